@@ -1,0 +1,55 @@
+"""The Insertion2D scene (thesis 4.1, Fig. 4.1a), built in code with ``mujoco.MjSpec``.
+
+A box peg moves in the x-y plane on two slide joints driven by force actuators; its z and
+orientation are fixed and gravity is off (it would act along the fixed z). The peg starts
+above the slot and to its right (``start``), and must be seated in the friction-sensitive slot
+of ``sim_backend.slot``. Joint coordinates are the goal frame: ``q = (0, 0)`` is the seated peg.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+
+from sim_backend.slot import SlotDesign, add_slot
+
+PEG_JOINTS = ("peg_x", "peg_y")
+PEG_GEOM = "peg"
+
+
+@dataclass(frozen=True)
+class Insertion2DDesign:
+    """The planar task: the slot, the peg's mass (kg), the start (m, goal frame) and the step (s)."""
+
+    slot: SlotDesign = field(default_factory=SlotDesign)
+    peg_mass: float = 1.0
+    start: tuple[float, float] = (0.08, 0.25)
+    timestep: float = 1e-3
+
+
+def build_insertion2d_spec(design: Insertion2DDesign = Insertion2DDesign()) -> mujoco.MjSpec:
+    """The Insertion2D scene as an ``MjSpec``; compile it with ``.compile()``."""
+    spec = mujoco.MjSpec()
+    spec.modelname = "insertion2d"
+    spec.option.timestep = design.timestep
+    spec.option.gravity = [0.0, 0.0, 0.0]
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    world = spec.worldbody
+    world.add_light(pos=[0.05, 0.15, 1.0], dir=[0, 0, -1])
+    world.add_camera(name="front", pos=[0.04, 0.1, 0.5], quat=[1, 0, 0, 0], fovy=45)
+
+    w = design.slot.peg_half
+    peg = world.add_body(name="peg_body")
+    for name, axis in zip(PEG_JOINTS, ([1, 0, 0], [0, 1, 0])):
+        peg.add_joint(name=name, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis)
+    peg.add_geom(name=PEG_GEOM, type=mujoco.mjtGeom.mjGEOM_BOX, size=[w, w, w], mass=design.peg_mass,
+                 rgba=[0.85, 0.45, 0.1, 1])
+    add_slot(spec, world, design.slot)
+    for joint in PEG_JOINTS:
+        spec.add_actuator(name=joint, target=joint, trntype=mujoco.mjtTrn.mjTRN_JOINT,
+                          gaintype=mujoco.mjtGain.mjGAIN_FIXED, biastype=mujoco.mjtBias.mjBIAS_NONE,
+                          gainprm=[1.0] + [0.0] * 9, ctrllimited=mujoco.mjtLimited.mjLIMITED_FALSE)
+    spec.add_key(name="start", qpos=[design.start[0], design.start[1], 0.0])
+    return spec
