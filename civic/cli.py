@@ -27,7 +27,7 @@ def _print_result(result: dict, as_json: bool, title: str) -> None:
             Console().print(f"{key}: {json.dumps(value)}")
 
 
-def _bench(args: argparse.Namespace) -> int:
+def _bench_tick(args: argparse.Namespace) -> int:
     from rt_controller.benchmark import run_tick_benchmark
 
     components = tuple(int(k) for k in args.components.split(","))
@@ -36,11 +36,85 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_sim(args: argparse.Namespace) -> int:
+    from sim_backend.benchmark import run_sim_benchmark
+
+    _print_result(run_sim_benchmark(args.task, steps=args.steps, repeats=args.repeats), args.json, "civic bench sim")
+    return 0
+
+
+def _rollout(args: argparse.Namespace) -> int:
+    from gateway.rollout import EpisodeRunner
+    from rt_controller.controllers import fixed_gain_params
+    from sim_backend.tasks import check_context, task_spec
+
+    spec = task_spec(args.task)
+    context = check_context(args.context)
+    runner = EpisodeRunner(args.task)
+    stiffness = spec.baseline_stiffness(context) if args.fixed_stiffness is None else args.fixed_stiffness
+    theta = fixed_gain_params(stiffness, spec.effective_mass, runner.dim)
+    result = runner.run(theta, context).to_dict()
+    result = {"task": args.task, "fixed_stiffness": stiffness, "seed": args.seed, **result}
+    if not args.json:
+        result.pop("stiffness_trace")
+        result["loop"] = {k: result["loop"][k] for k in ("ticks", "compute_us", "safety_counts")}
+        result["safety_events"] = len(result["safety_events"])
+    _print_result(result, args.json, f"civic rollout {args.task} mu={context}")
+    return 0
+
+
+def _landscape(args: argparse.Namespace) -> int:
+    import numpy as np
+    from rich.progress import Progress
+
+    from gateway.landscape import measure_landscape
+
+    contexts = [float(c) for c in args.contexts.split(",")]
+    stiffnesses = list(args.k_min * args.k_step ** np.arange(args.k_count))
+    with Progress(transient=True) as progress:
+        bar = progress.add_task(f"landscape {args.task}", total=len(contexts) * len(stiffnesses))
+        landscape = measure_landscape(args.task, contexts, stiffnesses, progress=lambda: progress.advance(bar))
+    summary = landscape.summary()
+    if args.out:
+        from pathlib import Path
+
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / f"landscape_{args.task}.json").write_text(json.dumps({
+            **summary, "stiffnesses": landscape.stiffnesses, "returns": landscape.returns.tolist(),
+            "success": landscape.success.tolist()}, indent=1))
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    table = Table(title=f"fixed-stiffness landscape, {args.task}")
+    for column in ("mu", "least successful k (N/m)", "return-best k (N/m)", "seated at best"):
+        table.add_column(column, justify="right")
+    for mu, least, best, ok in zip(contexts, summary["least_successful_stiffness"], summary["best_stiffness"],
+                                   summary["best_success"]):
+        table.add_row(f"{mu:.2f}", "none" if least is None else f"{least:.0f}", f"{best:.0f}", str(ok))
+    console = Console()
+    console.print(table)
+    console.print(f"mean return, best k per context: {summary['mean_return_best_per_context']:.1f}; "
+                  f"best single k ({summary['best_single_stiffness']:.0f} N/m): {summary['mean_return_best_single']:.1f} "
+                  f"({100 * summary['single_loss_fraction']:.1f}% worse)")
+    return 0
+
+
+def _render(args: argparse.Namespace) -> int:
+    from sim_backend.render import save_scene_picture
+
+    print(save_scene_picture(args.task, args.out))
+    return 0
+
+
 def _demo(args: argparse.Namespace) -> int:
     from rt_controller.demo import run_reach_demo
 
     _print_result(run_reach_demo(duration=args.duration, seed=args.seed), args.json, "IMOGIC reach on the Panda")
     return 0
+
+
+TASK_NAMES = ("insertion2d", "insertion_panda")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -54,7 +128,36 @@ def build_parser() -> argparse.ArgumentParser:
     tick.add_argument("--components", default="1,2,3,4", help="comma-separated K values")
     tick.add_argument("--seed", type=int, default=0)
     tick.add_argument("--json", action="store_true", help="print one JSON object")
-    tick.set_defaults(func=_bench)
+    tick.set_defaults(func=_bench_tick)
+    sim = bench_sub.add_parser("sim", help="environment steps/s with the controller in the loop vs. raw mj_step")
+    sim.add_argument("--task", choices=TASK_NAMES, default="insertion_panda")
+    sim.add_argument("--steps", type=int, default=3000)
+    sim.add_argument("--repeats", type=int, default=3)
+    sim.add_argument("--json", action="store_true")
+    sim.set_defaults(func=_bench_sim)
+
+    rollout = sub.add_parser("rollout", help="one episode with a fixed-gain controller through the loop")
+    rollout.add_argument("--task", choices=TASK_NAMES, required=True)
+    rollout.add_argument("--context", type=float, required=True, help="friction coefficient in [0.3, 1.5]")
+    rollout.add_argument("--fixed-stiffness", type=float, help="N/m; default: the task's hand-tuned baseline")
+    rollout.add_argument("--seed", type=int, default=0, help="recorded; the episode is deterministic")
+    rollout.add_argument("--json", action="store_true")
+    rollout.set_defaults(func=_rollout)
+
+    landscape = sub.add_parser("landscape", help="fixed-stiffness returns over contexts (does friction matter?)")
+    landscape.add_argument("--task", choices=TASK_NAMES, required=True)
+    landscape.add_argument("--contexts", default="0.3,0.6,0.9,1.2,1.5")
+    landscape.add_argument("--k-min", type=float, default=200.0)
+    landscape.add_argument("--k-step", type=float, default=1.25)
+    landscape.add_argument("--k-count", type=int, default=20)
+    landscape.add_argument("--out", help="directory for landscape_<task>.json")
+    landscape.add_argument("--json", action="store_true")
+    landscape.set_defaults(func=_landscape)
+
+    render = sub.add_parser("render", help="a PNG of a scene at its start pose (MUJOCO_GL=osmesa without a GPU)")
+    render.add_argument("--task", choices=TASK_NAMES, required=True)
+    render.add_argument("--out", required=True)
+    render.set_defaults(func=_render)
 
     demo = sub.add_parser("demo", help="one IMOGIC reach on the Panda (Pinocchio forward dynamics)")
     demo.add_argument("--duration", type=float, default=2.0)

@@ -4,7 +4,7 @@
 translation in the goal frame, a fixed-gain impedance on its orientation, damping in the
 Jacobian's null space, and compensation from Pinocchio:
 
-    tau = J^T [R_g f(x, xdot); -k_o R_g log(R_g^T R) - d_o omega] - d_n N dq + h
+    tau = J^T [R_g f(x, xdot); -k_o R_g log(R_g^T R) - d_o omega] - d_n N dq - d_j dq + h
 
 with ``x = R_g^T (p - p_g)``, ``N = I - J^T (J J^T + lambda^2 I)^-1 J`` and ``h`` the
 nonlinear effects ``C(q, dq) dq + g(q)`` (``compensation="nle"``, the default, as franka_ros's
@@ -14,7 +14,9 @@ compensation the closed loop is passive with storage
 spring added): its derivative is ``-xdot^T D_bar xdot - d_o |omega|^2 - d_n dq^T N dq <= 0``.
 Compensating the Coriolis term adds ``1/2 dq^T Mdot dq`` to that derivative, which has no
 sign; at the speeds of an insertion it is small against the damping, but the guarantee of
-thesis 2.3.2 is the gravity-compensated one.
+thesis 2.3.2 is the gravity-compensated one. The joint damping ``d_j`` (per joint) slows the
+light wrist joints, which the operational-space force alone accelerates past their speed
+limits; like every damping term it only removes energy.
 
 ``JointImogicLaw`` (the planar task): IMOGIC directly on joint positions, ``tau = f(q - q_g, dq) + g``.
 """
@@ -56,12 +58,13 @@ class Goal:
 @dataclass(frozen=True)
 class CartesianGains:
     """Fixed gains of the Panda torque law: orientation stiffness ``k_o`` (N m/rad) and
-    damping ``d_o`` (N m s/rad), null-space damping ``d_n`` (N m s/rad) and the damped
-    pseudo-inverse's ``lambda`` (dimensionless)."""
+    damping ``d_o`` (N m s/rad), null-space damping ``d_n`` (N m s/rad), joint damping ``d_j``
+    (N m s/rad, seven values) and the damped pseudo-inverse's ``lambda`` (dimensionless)."""
 
     orientation_stiffness: float = 30.0
     orientation_damping: float = 2.0
     nullspace_damping: float = 0.5
+    joint_damping: tuple[float, ...] = (0.0,) * 7
     singularity_damping: float = 1e-3
 
     def __post_init__(self) -> None:
@@ -69,6 +72,9 @@ class CartesianGains:
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name}: expected a non-negative finite number, got {value!r}")
+        d = np.asarray(self.joint_damping, dtype=float)
+        if d.shape != (7,) or not np.all(np.isfinite(d)) or np.any(d < 0):
+            raise ValueError(f"joint_damping: expected 7 non-negative finite numbers, got {self.joint_damping!r}")
 
 
 class CartesianImogicLaw:
@@ -81,6 +87,7 @@ class CartesianImogicLaw:
         self.gains = gains
         self.compensation = compensation
         self._lambda2_eye = gains.singularity_damping**2 * np.eye(6)
+        self._joint_damping = np.asarray(gains.joint_damping, dtype=float)
 
     def state(self, kin: TickKinematics) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """The IMOGIC state ``(x, xdot)``: the tool's position and velocity in the goal frame."""
@@ -105,7 +112,7 @@ class CartesianImogicLaw:
         dq = np.asarray(dq, dtype=float)
         null_dq = dq - J.T @ np.linalg.solve(J @ J.T + self._lambda2_eye, J @ dq)
         h = kin.nle if self.compensation == "nle" else kin.gravity
-        return J.T @ self.wrench(theta, kin) - self.gains.nullspace_damping * null_dq + h
+        return J.T @ self.wrench(theta, kin) - self.gains.nullspace_damping * null_dq - self._joint_damping * dq + h
 
     def storage(self, theta: ImogicParams, kin: TickKinematics) -> float:
         """The potential part of the passivity storage: ``V_pot(x) + 1/2 k_o |log(R_g^T R)|^2``."""

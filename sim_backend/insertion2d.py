@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import mujoco
 
-from sim_backend.slot import SlotDesign, add_slot
+from sim_backend.slot import LOW_FRICTION, SlotDesign, add_slot
 
 PEG_JOINTS = ("peg_x", "peg_y")
 PEG_GEOM = "peg"
@@ -38,14 +38,16 @@ def build_insertion2d_spec(design: Insertion2DDesign = Insertion2DDesign()) -> m
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     world = spec.worldbody
     world.add_light(pos=[0.05, 0.15, 1.0], dir=[0, 0, -1])
-    world.add_camera(name="front", pos=[0.04, 0.1, 0.5], quat=[1, 0, 0, 0], fovy=45)
+    world.add_camera(name="front", pos=[0.04, 0.11, 0.42], quat=[1, 0, 0, 0], fovy=45)
+    world.add_geom(name="backdrop", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.4, 0.4, 0.01], pos=[0.04, 0.1, -0.05],
+                   rgba=[0.92, 0.92, 0.9, 1], contype=0, conaffinity=0)
 
     w = design.slot.peg_half
     peg = world.add_body(name="peg_body")
     for name, axis in zip(PEG_JOINTS, ([1, 0, 0], [0, 1, 0])):
         peg.add_joint(name=name, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis)
     peg.add_geom(name=PEG_GEOM, type=mujoco.mjtGeom.mjGEOM_BOX, size=[w, w, w], mass=design.peg_mass,
-                 rgba=[0.85, 0.45, 0.1, 1])
+                 rgba=[0.85, 0.45, 0.1, 1], friction=LOW_FRICTION)
     add_slot(spec, world, design.slot)
     for joint in PEG_JOINTS:
         spec.add_actuator(name=joint, target=joint, trntype=mujoco.mjtTrn.mjTRN_JOINT,

@@ -22,11 +22,14 @@ from sim_backend.robot_assets import (
     example_robot_data_root,
     panda_urdf_path,
 )
-from sim_backend.slot import SlotDesign, add_slot
+from sim_backend.slot import LOW_FRICTION, SlotDesign, add_slot
 
 PEG_GEOM = "peg"
 FLANGE_OFFSET = 0.107  # panda_joint8: link7 -> flange (panda_link8), m
-START_Q = (0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785398163)
+# Tool 30 mm beside and 50 mm above the goal, peg pointing down with its faces aligned to the
+# slot walls (damped least-squares IK on the Pinocchio model; tests check the offset).
+START_Q = (0.0, -0.1983, 0.0, -2.4876, 0.0, 2.2893, 0.0)
+START_OFFSET = (0.03, 0.0, 0.05)
 
 
 @dataclass(frozen=True)
@@ -44,7 +47,8 @@ class InsertionPandaDesign:
     @property
     def slot_design(self) -> SlotDesign:
         """The slot, its width matched to the peg unless given."""
-        return self.slot or SlotDesign(peg_half=self.peg.half_size[0], depth=0.03, half_thickness=0.03)
+        return self.slot or SlotDesign(peg_half=self.peg.half_size[0], depth=0.03, half_thickness=0.03,
+                                       wall_stiffness=500.0, wall_preload=0.002)
 
     @property
     def goal_position(self) -> np.ndarray:
@@ -82,7 +86,8 @@ def build_insertion_panda_spec(design: InsertionPandaDesign = InsertionPandaDesi
     link7 = spec.body("panda_link7")
     peg_body = link7.add_body(name="peg_body", pos=[0, 0, FLANGE_OFFSET + peg.center_offset])
     peg_body.add_geom(name=PEG_GEOM, type=mujoco.mjtGeom.mjGEOM_BOX, size=list(peg.half_size),
-                      rgba=[0.85, 0.45, 0.1, 1], mass=0.0, density=0.0)
+                      rgba=[0.85, 0.45, 0.1, 1], mass=0.0, density=0.0,
+                      friction=LOW_FRICTION)
     peg_body.mass = peg.mass
     peg_body.inertia = list(peg.inertia_diagonal())
     peg_body.ipos = [0.0, 0.0, 0.0]
@@ -93,6 +98,8 @@ def build_insertion_panda_spec(design: InsertionPandaDesign = InsertionPandaDesi
     world = spec.worldbody
     world.add_light(pos=[0.4, -0.6, 1.6], dir=[0, 0.4, -1])
     world.add_camera(name="front", pos=[1.35, -0.9, 0.75], xyaxes=[0.55, 0.83, 0, -0.25, 0.17, 0.95], fovy=40)
+    world.add_geom(name="ground", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2, 2, 0.01], rgba=[0.85, 0.85, 0.82, 1],
+                   contype=0, conaffinity=0)
     slot = design.slot_design
     table_top = design.slot_position[2] + slot.floor_y - 0.02
     world.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.3, 0.4, table_top / 2],

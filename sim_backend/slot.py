@@ -1,7 +1,7 @@
 """The friction-sensitive slot both insertion scenes share, built into an ``MjSpec`` body.
 
 In the slot's frame the insertion axis is +y and the peg arrives from the +x side. The +x wall
-is fixed, with a 45-degree chamfer at the mouth that guides the peg in; the -x wall sits on a
+is fixed, its inner top corner cut at 45 degrees (a chamfer of ``chamfer`` m) to guide the peg in; the -x wall sits on a
 preloaded slide joint (a spring pressing into the slot) and carries a rounded lead-in. A peg
 entering pushes the spring wall out, so seating it must overcome
 ``mu * (preload + stiffness * displacement)`` on both faces: the least stiffness that seats
@@ -16,8 +16,11 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-SLOT_GEOMS = ("slot_floor", "slot_fixed_wall", "slot_chamfer", "slot_spring_wall", "slot_lead_in",
-              "slot_side_pos", "slot_side_neg")
+SLOT_GEOMS = ("slot_floor", "slot_fixed_wall", "slot_spring_wall", "slot_lead_in", "slot_side_pos", "slot_side_neg")
+# The walls whose friction the context sets; everything else (and the peg) keeps LOW_FRICTION,
+# so MuJoCo's max-of-the-pair rule gives the context's coefficient exactly on the peg-wall contacts.
+CONTEXT_GEOMS = ("slot_fixed_wall", "slot_spring_wall", "slot_lead_in")
+LOW_FRICTION = (0.05, 0.005, 0.0001)
 SPRING_WALL_JOINT = "slot_spring_wall"
 GREY = [0.55, 0.55, 0.6, 1.0]
 BLUE = [0.3, 0.55, 0.8, 1.0]
@@ -37,7 +40,7 @@ class SlotDesign:
     wall_preload: float = 0.005
     wall_mass: float = 0.2
     lead_in_radius: float = 0.005
-    chamfer_half: float = 0.015
+    chamfer: float = 0.02
     half_thickness: float = 0.04
 
     @property
@@ -55,14 +58,17 @@ def add_slot(spec: mujoco.MjSpec, parent: mujoco.MjsBody, design: SlotDesign, cl
     mouth_y = floor_y + design.depth
     box = mujoco.mjtGeom.mjGEOM_BOX
 
-    parent.add_geom(name="slot_floor", type=box, size=[w + c + 0.04, 0.01, thick], pos=[0, floor_y - 0.01, 0], rgba=GREY)
-    parent.add_geom(name="slot_fixed_wall", type=box, size=[0.02, half_wall_y, thick], pos=[w + c + 0.02, wall_y, 0], rgba=GREY)
-    h = design.chamfer_half
-    parent.add_geom(name="slot_chamfer", type=box, size=[h, h, thick], pos=[w + c + h * np.sqrt(2), mouth_y, 0],
-                    quat=[np.cos(np.pi / 8), 0, 0, np.sin(np.pi / 8)], rgba=GREY)
+    parent.add_geom(name="slot_floor", type=box, friction=LOW_FRICTION, size=[w + c + 0.04, 0.01, thick], pos=[0, floor_y - 0.01, 0], rgba=GREY)
+    # the fixed wall: a convex prism whose inner top corner is cut at 45 degrees (the chamfer)
+    h, x0, x1 = design.chamfer, w + c, w + c + 0.04
+    profile = [(x0, floor_y), (x1, floor_y), (x1, mouth_y), (x0 + h, mouth_y), (x0, mouth_y - h)]
+    vertices = [coord for x, y in profile for z in (-thick, thick) for coord in (x, y, z)]
+    spec.add_mesh(name=f"{parent.name}_fixed_wall", uservert=vertices)
+    parent.add_geom(name="slot_fixed_wall", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{parent.name}_fixed_wall",
+                    rgba=GREY)
     if closed:
         for name, sign in (("slot_side_pos", 1.0), ("slot_side_neg", -1.0)):
-            parent.add_geom(name=name, type=box, size=[w + c + 0.04, half_wall_y, 0.01],
+            parent.add_geom(name=name, type=box, size=[w + c + 0.04, half_wall_y, 0.01], friction=LOW_FRICTION,
                             pos=[0, wall_y, sign * (w + c + 0.01)], rgba=GREY)
 
     inner_x = -(w + c - design.wall_intrusion)

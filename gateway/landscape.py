@@ -1,0 +1,74 @@
+"""The friction landscape of a task: fixed-gain returns over a grid of stiffnesses and contexts.
+
+It answers the two questions the experiment stands on (thesis 4.1): does the least stiffness
+that seats the peg grow with friction, and does the return-best stiffness depend on the
+context, so that one stiffness for all contexts loses against the best per context?
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gateway.rollout import EpisodeRunner
+from rt_controller.controllers import fixed_gain_params
+
+
+@dataclass(frozen=True)
+class Landscape:
+    """Returns and successes of fixed-gain controllers, ``returns[i, j]`` for context ``i`` and stiffness ``j``."""
+
+    task: str
+    contexts: list[float]
+    stiffnesses: list[float]
+    returns: np.ndarray
+    success: np.ndarray
+    insertion_time: np.ndarray
+
+    def least_successful_stiffness(self) -> list[float | None]:
+        """Per context, the smallest grid stiffness that seated the peg (None if none did)."""
+        out = []
+        for row in self.success:
+            idx = np.flatnonzero(row)
+            out.append(float(self.stiffnesses[idx[0]]) if idx.size else None)
+        return out
+
+    def best_stiffness(self) -> list[float]:
+        """Per context, the return-maximising grid stiffness."""
+        return [float(self.stiffnesses[j]) for j in self.returns.argmax(axis=1)]
+
+    def summary(self) -> dict:
+        """The figures: least successful and best stiffness per context, the per-context optimum's
+        mean return, the best single stiffness's mean return, and the loss of the latter."""
+        per_context = float(self.returns.max(axis=1).mean())
+        single_idx = int(self.returns.mean(axis=0).argmax())
+        single = float(self.returns.mean(axis=0)[single_idx])
+        return {
+            "task": self.task,
+            "contexts": self.contexts,
+            "least_successful_stiffness": self.least_successful_stiffness(),
+            "best_stiffness": self.best_stiffness(),
+            "best_success": [bool(self.success[i, j]) for i, j in enumerate(self.returns.argmax(axis=1))],
+            "mean_return_best_per_context": per_context,
+            "best_single_stiffness": float(self.stiffnesses[single_idx]),
+            "mean_return_best_single": single,
+            "single_loss_fraction": (per_context - single) / abs(per_context),
+        }
+
+
+def measure_landscape(task: str, contexts: list[float], stiffnesses: list[float], mass: float | None = None,
+                      progress=None) -> Landscape:
+    """Run a fixed-gain episode for every (context, stiffness) pair."""
+    runner = EpisodeRunner(task)
+    mass = runner.backend.env.spec.effective_mass if mass is None else mass
+    shape = (len(contexts), len(stiffnesses))
+    returns, success, times = np.zeros(shape), np.zeros(shape, dtype=bool), np.full(shape, np.nan)
+    for i, mu in enumerate(contexts):
+        for j, k in enumerate(stiffnesses):
+            info = runner.run(fixed_gain_params(k, mass, runner.dim), mu).info
+            returns[i, j], success[i, j] = info["return"], info["success"]
+            times[i, j] = info["insertion_time_s"] if info["success"] else np.nan
+            if progress is not None:
+                progress()
+    return Landscape(task, list(contexts), list(stiffnesses), returns, success, times)

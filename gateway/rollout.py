@@ -1,0 +1,104 @@
+"""Run one episode through the loop on a MuJoCo backend: the gateway's unit of work.
+
+``EpisodeRunner`` wires, once per task, the backend, the task's controller (joint-space IMOGIC
+for Insertion2D, operational-space IMOGIC for InsertionPanda, goal at the seated peg), the
+safety filter with the robot's limits and the stability monitor; ``run`` validates a parameter
+set, resets the backend with a friction context and runs the loop until the episode ends,
+recording the stiffness trace of thesis Fig. 4.4 and every safety event.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hal.mujoco_backend import MujocoBackend
+from hal.backend import Lifecycle
+from rt_controller.controllers import CartesianImogicController, Controller, JointImogicController
+from rt_controller.loop import ControlLoop, TickRecord
+from rt_controller.panda_model import PandaModel
+from rt_controller.params import ImogicParams
+from rt_controller.torque_law import Goal
+from safety import SafetyFilter, StabilityMonitor, load_limits, validate_params
+from sim_backend.env import InsertionPandaEnv
+
+GOAL_ROTATION_PEG_DOWN = np.diag([1.0, -1.0, -1.0])
+ROBOT_LIMITS = {"insertion2d": "insertion2d", "insertion_panda": "panda"}
+
+
+@dataclass(frozen=True)
+class RolloutResult:
+    """One episode: the environment's summary, the stiffness-norm trace (one value every
+    ``trace_period_s``), safety events and the loop's statistics."""
+
+    info: dict
+    stiffness_trace: list[float]
+    trace_period_s: float
+    safety_events: list[dict]
+    loop: dict
+
+    def to_dict(self) -> dict:
+        """JSON-ready."""
+        return {**self.info, "stiffness_trace": self.stiffness_trace, "trace_period_s": self.trace_period_s,
+                "safety_events": self.safety_events, "loop": self.loop}
+
+
+class EpisodeRunner:
+    """Runs episodes of ``task`` on a MuJoCo backend; ``dim`` is the IMOGIC state dimension."""
+
+    def __init__(self, task: str, **options) -> None:
+        self.backend = MujocoBackend.for_task(task, **options)
+        env = self.backend.env
+        self.task = task
+        self.limits = load_limits(ROBOT_LIMITS[task])
+        placeholder = ImogicParams(S=[np.eye(self._dim())], D=[np.eye(self._dim())], x=np.zeros((0, self._dim())),
+                                   l=np.zeros(0))
+        tool_position = None
+        if isinstance(env, InsertionPandaEnv):
+            model = PandaModel(env.design.peg)
+            self.controller: Controller = CartesianImogicController(placeholder, Goal(env.goal, GOAL_ROTATION_PEG_DOWN),
+                                                                    model)
+            tool_position = lambda q: model.tool_pose(q).translation  # noqa: E731
+        else:
+            self.controller = JointImogicController(placeholder, env.goal, mass=env.design.peg_mass)
+        self.safety = SafetyFilter(self.limits, tool_position)
+        self.monitor = StabilityMonitor(self.limits.lyapunov_tolerance)
+        self.backend.configure()
+        self.backend.activate()
+
+    def _dim(self) -> int:
+        return 2 if self.task == "insertion2d" else 3
+
+    @property
+    def dim(self) -> int:
+        """The IMOGIC state dimension of the task (2 joints or 3-D translation)."""
+        return self._dim()
+
+    def run(self, theta: ImogicParams, context: float, trace_every: int = 10) -> RolloutResult:
+        """Validate ``theta``, reset with friction ``context`` and run until success or the step limit."""
+        validate_params(theta, self.limits, self.dim)
+        backend = self.backend
+        if backend.state is not Lifecycle.ACTIVE:
+            backend.configure()
+            backend.activate()
+        backend.reset(context)
+        self.controller.set_params(theta)
+        self.safety.events.clear()
+        self.safety.counts.clear()
+        self.safety.reset(backend.env.bias_forces())
+        self.monitor.events.clear()
+        self.monitor.reset()
+        trace: list[float] = []
+        controller = self.controller
+
+        def record(tick: TickRecord) -> None:
+            if tick.tick % trace_every == 0:
+                trace.append(float(np.linalg.norm(controller.stiffness(tick.state), 2)))
+
+        loop = ControlLoop(backend, controller, self.safety, monitor=self.monitor)
+        stats = loop.run(backend.env.spec.max_steps, until=lambda: backend.episode_done, on_tick=record)
+        loop_dict = stats.to_dict()
+        events = loop_dict.pop("events")
+        return RolloutResult(info=backend.env.info().to_dict(), stiffness_trace=trace,
+                             trace_period_s=trace_every * backend.env.dt, safety_events=events, loop=loop_dict)

@@ -1,0 +1,62 @@
+"""The MuJoCo backend: a ``sim_backend`` insertion environment behind ``hal.Backend``.
+
+Lockstep with the simulated clock: each ``write`` applies the torques and steps the physics
+by one period, and the next ``read`` returns the new state with a new sequence number.
+The measured torque is MuJoCo's actuator force on the robot joints.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+import sim_backend
+from hal.backend import Backend, BackendInfo, JointState
+from sim_backend import InsertionEnv
+
+
+class MujocoBackend(Backend):
+    """Drives ``env`` (from ``sim_backend.make``); ``reset(context)`` starts an episode."""
+
+    def __init__(self, env: InsertionEnv, effort_limit: NDArray[np.float64] | None = None) -> None:
+        model = env.model
+        joints = [model.joint(name) for name in env.joint_names]
+        lower = np.array([j.range[0] if model.jnt_limited[j.id] else -np.inf for j in joints])
+        upper = np.array([j.range[1] if model.jnt_limited[j.id] else np.inf for j in joints])
+        super().__init__(BackendInfo(
+            name=f"mujoco:{env.spec.name}", joint_names=tuple(env.joint_names), position_lower=lower,
+            position_upper=upper, velocity_limit=np.full(env.n_joints, np.inf),
+            effort_limit=np.full(env.n_joints, np.inf) if effort_limit is None else np.asarray(effort_limit, float),
+            period=env.dt,
+        ))
+        self.env = env
+        self._seq = 0
+        self.last_reward = 0.0
+
+    @classmethod
+    def for_task(cls, task: str, **options) -> "MujocoBackend":
+        """A backend on a new environment of ``task``."""
+        return cls(sim_backend.make(task, **options))
+
+    def reset(self, context: float) -> None:
+        """Start an episode with friction ``context`` (allowed in any state but ``ERROR``)."""
+        self.env.reset(context)
+        self._seq += 1
+
+    @property
+    def episode_done(self) -> bool:
+        """Whether the running episode has ended (success or step limit)."""
+        return self.env.done
+
+    def _read(self) -> JointState:
+        env = self.env
+        tau = env.data.qfrc_actuator[env.robot_dof].copy()
+        return JointState(t=env.time, q=env.q, dq=env.dq, tau_measured=tau, seq=self._seq, contact=env.data.ncon > 0)
+
+    def _write(self, tau: NDArray[np.float64]) -> None:
+        result = self.env.step(tau)
+        self.last_reward = result.reward
+        self._seq += 1
+
+    def _on_deactivate(self) -> None:
+        self.env.data.ctrl[:] = 0.0

@@ -1,0 +1,114 @@
+"""Controllers the loop runs: a parameter set ``theta`` and a torque law, from a ``JointState``.
+
+Both hold the running ``ImogicParams``; ``set_params`` swaps it between ticks (the gateway
+validates a new set with ``safety`` before it gets here).
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hal.backend import JointState
+from rt_controller import imogic
+from rt_controller.panda_model import PandaModel
+from rt_controller.params import ImogicParams
+from rt_controller.torque_law import CartesianGains, CartesianImogicLaw, Compensation, Goal, JointImogicLaw
+
+
+class Controller(Protocol):
+    """What the loop needs of a controller."""
+
+    theta: ImogicParams
+    dim: int
+
+    def torque(self, state: JointState) -> NDArray[np.float64]:
+        """Joint torques for ``state``."""
+
+    def hold_torque(self) -> NDArray[np.float64]:
+        """The torque that holds the robot against gravity at the state of the last ``torque`` call."""
+
+    def stiffness(self, state: JointState) -> NDArray[np.float64]:
+        """The state-varying stiffness ``S_bar`` at ``state`` (thesis Fig. 4.4)."""
+
+    def lyapunov(self, state: JointState) -> float:
+        """The storage function of the closed loop at ``state`` (thesis 2.3.2)."""
+
+    def set_params(self, theta: ImogicParams) -> None:
+        """Run ``theta`` from the next tick."""
+
+
+def _check_dim(theta: ImogicParams, dim: int) -> ImogicParams:
+    if theta.dim != dim:
+        raise ValueError(f"theta: expected state dimension {dim}, got {theta.dim}")
+    return theta
+
+
+class JointImogicController:
+    """IMOGIC on the joints (the planar task), ``tau = f(q - goal, dq)``; ``mass`` (kg) for ``lyapunov``."""
+
+    def __init__(self, theta: ImogicParams, goal: NDArray[np.float64], mass: float = 1.0) -> None:
+        self.law = JointImogicLaw(goal)
+        self.dim = self.law.goal.shape[0]
+        self.theta = _check_dim(theta, self.dim)
+        self.mass = mass
+        self._zero = np.zeros(self.dim)
+
+    def torque(self, state: JointState) -> NDArray[np.float64]:
+        return self.law.torque(self.theta, state.q, state.dq)
+
+    def hold_torque(self) -> NDArray[np.float64]:
+        return self._zero
+
+    def stiffness(self, state: JointState) -> NDArray[np.float64]:
+        return imogic.stiffness(self.theta, state.q - self.law.goal)
+
+    def lyapunov(self, state: JointState) -> float:
+        return imogic.potential(self.theta, state.q - self.law.goal) + 0.5 * self.mass * float(state.dq @ state.dq)
+
+    def set_params(self, theta: ImogicParams) -> None:
+        self.theta = _check_dim(theta, self.dim)
+
+
+class CartesianImogicController:
+    """Operational-space IMOGIC on the Panda (``rt_controller.torque_law.CartesianImogicLaw``)."""
+
+    def __init__(self, theta: ImogicParams, goal: Goal, model: PandaModel | None = None,
+                 gains: CartesianGains = CartesianGains(), compensation: Compensation = "nle") -> None:
+        self.model = model or PandaModel()
+        self.law = CartesianImogicLaw(goal, gains, compensation)
+        self.dim = 3
+        self.theta = _check_dim(theta, 3)
+        self._hold = np.zeros(self.model.nq)
+
+    def torque(self, state: JointState) -> NDArray[np.float64]:
+        kin = self.model.update(state.q, state.dq)
+        self._hold = kin.gravity
+        return self.law.torque(self.theta, kin, state.dq)
+
+    def hold_torque(self) -> NDArray[np.float64]:
+        return self._hold
+
+    def stiffness(self, state: JointState) -> NDArray[np.float64]:
+        x, _ = self.law.state(self.model.update(state.q, state.dq))
+        return imogic.stiffness(self.theta, x)
+
+    def lyapunov(self, state: JointState) -> float:
+        kin = self.model.update(state.q, state.dq)
+        return self.model.kinetic_energy(state.q, state.dq) + self.law.storage(self.theta, kin)
+
+    def set_params(self, theta: ImogicParams) -> None:
+        self.theta = _check_dim(theta, 3)
+
+
+def fixed_gain_params(stiffness: float, mass: float, dim: int, damping_ratio: float = 1.0) -> ImogicParams:
+    """A fixed-gain impedance as IMOGIC with K = 0: ``S^0 = k I``, ``D^0 = 2 zeta sqrt(k m) I``."""
+    if not (np.isfinite(stiffness) and stiffness > 0):
+        raise ValueError(f"stiffness: expected a positive finite number (N/m), got {stiffness!r}")
+    if not (np.isfinite(mass) and mass > 0):
+        raise ValueError(f"mass: expected a positive finite number (kg), got {mass!r}")
+    eye = np.eye(dim)
+    return ImogicParams(S=[stiffness * eye], D=[2.0 * damping_ratio * np.sqrt(stiffness * mass) * eye],
+                        x=np.zeros((0, dim)), l=np.zeros(0))

@@ -1,0 +1,226 @@
+"""Episodic MuJoCo insertion environments (thesis 4.1): reset with a friction context, step
+with joint torques, reward and termination as ``sim_backend.tasks`` documents them.
+
+Physics and control run at 1 kHz: one ``step`` is one ``mj_step``. The observation is the
+robot's joint positions and velocities (the peg's two slide joints, or the Panda's seven
+joints); the scene's passive joints (the slot's spring wall) are not observed.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from sim_backend.insertion2d import PEG_JOINTS, Insertion2DDesign, build_insertion2d_spec
+from sim_backend.insertion_panda import PEG_GEOM, InsertionPandaDesign, build_insertion_panda_spec
+from sim_backend.robot_assets import PANDA_ARM_JOINTS
+from sim_backend.slot import CONTEXT_GEOMS
+from sim_backend.tasks import TaskSpec, check_context, task_spec
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one 1 ms step returns: the observation, the step's reward, and whether the episode
+    ended by success (``terminated``) or by the step limit (``truncated``)."""
+
+    q: NDArray[np.float64]
+    dq: NDArray[np.float64]
+    reward: float
+    terminated: bool
+    truncated: bool
+
+
+@dataclass(frozen=True)
+class EpisodeInfo:
+    """Summary of an episode so far: ``success``; ``insertion_time_s`` (None until seated);
+    ``return_``; ``steps``; ``depth`` (m) of the peg below the slot's mouth; ``distance`` (m)
+    from the seated pose; peak contact normal force on the peg (N) and peak commanded effort
+    beyond bias forces (N or N m, ``peak_torque``)."""
+
+    context: float
+    success: bool
+    insertion_time_s: float | None
+    return_: float
+    steps: int
+    depth: float
+    distance: float
+    peak_contact_force: float
+    peak_torque: float
+
+    def to_dict(self) -> dict:
+        """JSON-ready, with ``return`` for ``return_``."""
+        return {
+            "context": self.context, "success": self.success, "insertion_time_s": self.insertion_time_s,
+            "return": self.return_, "steps": self.steps, "depth": self.depth, "distance": self.distance,
+            "peak_contact_force": self.peak_contact_force, "peak_torque": self.peak_torque,
+        }
+
+
+class InsertionEnv(ABC):
+    """One insertion task in MuJoCo. ``reset(context)`` then ``step(tau)`` until an episode ends."""
+
+    def __init__(self, spec: TaskSpec, model: mujoco.MjModel, robot_joints: tuple[str, ...],
+                 goal: NDArray[np.float64], mouth_height: float) -> None:
+        self.spec = spec
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self.robot_qpos = np.array([model.joint(j).qposadr[0] for j in robot_joints])
+        self.robot_dof = np.array([model.joint(j).dofadr[0] for j in robot_joints])
+        self.n_joints = len(robot_joints)
+        self.joint_names = robot_joints
+        self.goal = goal
+        self.mouth_height = mouth_height
+        self.dt = float(model.opt.timestep)
+        self._friction_geoms = np.array([model.geom(g).id for g in CONTEXT_GEOMS])
+        self._peg_geom = model.geom(PEG_GEOM).id
+        self._force6 = np.zeros(6)
+        self.context: float | None = None
+        self._reset_episode()
+
+    # -- scene-specific pieces ------------------------------------------------------------
+    @abstractmethod
+    def peg_point(self) -> NDArray[np.float64]:
+        """The point whose distance to ``goal`` decides success (world frame)."""
+
+    @abstractmethod
+    def insertion_axis_position(self) -> float:
+        """The peg's lowest point along the insertion axis (world frame)."""
+
+    def seating_error(self) -> tuple[float, float]:
+        """``(axial, lateral)`` distance (m) of the peg from its seated pose along and across the
+        insertion axis (the last coordinate of ``peg_point``)."""
+        err = self.peg_point() - self.goal
+        return abs(float(err[-1])), float(np.linalg.norm(err[:-1]))
+
+    # -- episode --------------------------------------------------------------------------
+    def _reset_episode(self) -> None:
+        self.steps = 0
+        self.return_ = 0.0
+        self.success = False
+        self.insertion_time: float | None = None
+        self.peak_contact_force = 0.0
+        self.peak_torque = 0.0
+
+    def reset(self, context: float, seed: int | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Start an episode with friction coefficient ``context``; returns ``(q, dq)``.
+
+        The start pose is the scene's ``start`` keyframe; ``seed`` is accepted for the
+        gymnasium convention (the episode itself is deterministic).
+        """
+        del seed
+        self.context = check_context(context)
+        self.model.geom_friction[self._friction_geoms, 0] = self.context
+        mujoco.mj_resetDataKeyframe(self.model, self.data, 0)
+        mujoco.mj_forward(self.model, self.data)
+        self._reset_episode()
+        return self.q, self.dq
+
+    @property
+    def q(self) -> NDArray[np.float64]:
+        """Robot joint positions."""
+        return self.data.qpos[self.robot_qpos].copy()
+
+    @property
+    def dq(self) -> NDArray[np.float64]:
+        """Robot joint velocities."""
+        return self.data.qvel[self.robot_dof].copy()
+
+    @property
+    def time(self) -> float:
+        """Simulated time (s) since reset."""
+        return float(self.data.time)
+
+    @property
+    def done(self) -> bool:
+        """Whether the current episode has ended."""
+        return self.success or self.steps >= self.spec.max_steps
+
+    def distance(self) -> float:
+        """Distance (m) of the peg from its seated pose."""
+        return float(np.linalg.norm(self.peg_point() - self.goal))
+
+    def bias_forces(self) -> NDArray[np.float64]:
+        """MuJoCo's bias forces on the robot joints (gravity and Coriolis)."""
+        return self.data.qfrc_bias[self.robot_dof].copy()
+
+    def _peg_contact_force(self) -> float:
+        d, peg = self.data, self._peg_geom
+        total = 0.0
+        for i in np.flatnonzero((d.contact.geom1[: d.ncon] == peg) | (d.contact.geom2[: d.ncon] == peg)):
+            mujoco.mj_contactForce(self.model, d, int(i), self._force6)
+            total += abs(self._force6[0])
+        return total
+
+    def step(self, tau: ArrayLike) -> StepResult:
+        """Apply joint forces/torques ``tau`` for one step (thesis 4.1 reward on the pre-step state)."""
+        if self.context is None:
+            raise RuntimeError("step: call reset(context) first")
+        if self.done:
+            raise RuntimeError(f"step: the episode has ended (success={self.success}, steps={self.steps}); call reset")
+        tau = np.asarray(tau, dtype=float)
+        if tau.shape != (self.n_joints,):
+            raise ValueError(f"tau: expected shape ({self.n_joints},), got {tau.shape}")
+        if not np.all(np.isfinite(tau)):
+            raise ValueError(f"tau: expected finite values, got {tau.tolist()}")
+        effort = float(np.linalg.norm(tau - self.bias_forces()))
+        dist = self.distance()
+        r = self.spec.reward
+        reward = -(r.alpha * dist + (r.beta * effort if dist <= r.eps else 0.0))
+        self.data.ctrl[:] = tau
+        mujoco.mj_step(self.model, self.data)
+        self.steps += 1
+        self.return_ += reward
+        self.peak_torque = max(self.peak_torque, effort)
+        self.peak_contact_force = max(self.peak_contact_force, self._peg_contact_force())
+        axial, lateral = self.seating_error()
+        if axial <= self.spec.success_tolerance and lateral <= self.spec.success_tolerance:
+            self.success = True
+            self.insertion_time = self.time
+        return StepResult(self.q, self.dq, reward, self.success, not self.success and self.steps >= self.spec.max_steps)
+
+    def info(self) -> EpisodeInfo:
+        """The episode's summary so far."""
+        return EpisodeInfo(
+            context=float(self.context) if self.context is not None else float("nan"),
+            success=self.success, insertion_time_s=self.insertion_time, return_=self.return_, steps=self.steps,
+            depth=max(0.0, self.mouth_height - self.insertion_axis_position()), distance=self.distance(),
+            peak_contact_force=float(self.peak_contact_force), peak_torque=float(self.peak_torque),
+        )
+
+
+class Insertion2DEnv(InsertionEnv):
+    """Insertion2D: the goal frame is the joint space; the peg's centre must reach ``q = 0``."""
+
+    def __init__(self, design: Insertion2DDesign = Insertion2DDesign()) -> None:
+        self.design = design
+        slot = design.slot
+        super().__init__(task_spec("insertion2d"), build_insertion2d_spec(design).compile(), PEG_JOINTS,
+                         goal=np.zeros(2), mouth_height=slot.floor_y + slot.depth)
+
+    def peg_point(self) -> NDArray[np.float64]:
+        return self.data.qpos[self.robot_qpos]
+
+    def insertion_axis_position(self) -> float:
+        return float(self.data.qpos[self.robot_qpos[1]] - self.design.slot.peg_half)
+
+
+class InsertionPandaEnv(InsertionEnv):
+    """InsertionPanda: the peg's tip (site ``tool``) must reach the slot's floor."""
+
+    def __init__(self, design: InsertionPandaDesign = InsertionPandaDesign()) -> None:
+        self.design = design
+        model = build_insertion_panda_spec(design).compile()
+        self._tool_site = model.site("tool").id
+        slot = design.slot_design
+        super().__init__(task_spec("insertion_panda"), model, PANDA_ARM_JOINTS, goal=design.goal_position,
+                         mouth_height=design.slot_position[2] + slot.floor_y + slot.depth)
+
+    def peg_point(self) -> NDArray[np.float64]:
+        return self.data.site_xpos[self._tool_site]
+
+    def insertion_axis_position(self) -> float:
+        return float(self.data.site_xpos[self._tool_site][2])

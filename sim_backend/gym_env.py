@@ -1,0 +1,60 @@
+"""A gymnasium ``Env`` around an insertion task: observations ``[q, dq]``, actions joint
+torques, the friction context from ``options={"context": mu}`` or drawn from U[0.3, 1.5]
+with the env's seeded generator; ``info`` carries the context and the episode summary."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+
+import sim_backend
+from sim_backend.tasks import CONTEXT_RANGE
+
+
+class InsertionGymEnv(gym.Env):
+    """``gymnasium.Env`` for task ``task`` ('insertion2d' or 'insertion_panda')."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+
+    def __init__(self, task: str = "insertion2d", max_action: float | None = None, render_mode: str | None = None,
+                 **options) -> None:
+        self.env = sim_backend.make(task, **options)
+        n = self.env.n_joints
+        limit = np.full(n, 2000.0 if task == "insertion2d" else 87.0) if max_action is None else np.full(n, max_action)
+        if task == "insertion_panda" and max_action is None:
+            limit = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
+        self.action_space = gym.spaces.Box(-limit, limit, dtype=np.float64)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(2 * n,), dtype=np.float64)
+        self.render_mode = render_mode
+        self._renderer = None
+
+    def _obs(self) -> np.ndarray:
+        return np.concatenate((self.env.q, self.env.dq))
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        context = (options or {}).get("context")
+        if context is None:
+            context = float(self.np_random.uniform(*CONTEXT_RANGE))
+        self.env.reset(context)
+        return self._obs(), {"context": self.env.context}
+
+    def step(self, action):
+        action = np.asarray(action, dtype=float)
+        if action.shape != self.action_space.shape:
+            raise ValueError(f"action: expected shape {self.action_space.shape}, got {action.shape}")
+        result = self.env.step(np.clip(action, self.action_space.low, self.action_space.high))
+        info = self.env.info().to_dict()
+        return self._obs(), float(result.reward), bool(result.terminated), bool(result.truncated), info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from sim_backend.render import render_frame
+
+        return render_frame(self.env.model, self.env.data, renderer_cache=self)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

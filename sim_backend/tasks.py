@@ -1,0 +1,96 @@
+"""The two insertion tasks: scene, episode limits, reward constants and the friction context.
+
+Reward (thesis 4.1), per 1 ms step, as a cost:
+
+    r_t = -(alpha * dist + beta * ||a - b|| * [dist <= eps])
+
+``dist`` (m) is the distance of the peg (Insertion2D: its centre; InsertionPanda: its tip) from
+the seated pose; ``a`` the commanded joint forces/torques and ``b`` MuJoCo's bias forces
+(gravity and Coriolis, zero on the planar task), so the torque penalty counts the effort a
+controller adds near the hole, not the torque that holds the arm up. An episode ends with
+success when the peg is seated: within ``success_tolerance`` of the seated pose both along
+the insertion axis and across it; or it is truncated after ``max_steps``. Failing to
+seat keeps paying ``alpha * dist`` until the time-out, which outweighs the torque a soft
+controller saves; stiffness beyond what the context needs pays ``beta`` near the hole. The
+constants were chosen by measurement (``civic landscape``, README): the return-best fixed
+stiffness rises with friction and one stiffness for all contexts loses clearly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+CONTEXT_RANGE = (0.3, 1.5)
+
+
+@dataclass(frozen=True)
+class RewardSpec:
+    """Constants of the thesis 4.1 reward: ``alpha`` (1/m per step), ``beta`` (1/N per step), ``eps`` (m)."""
+
+    alpha: float
+    beta: float
+    eps: float
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """One insertion task: its name, the episode limit, the success tolerance (m), the reward,
+    the effective mass (kg) that fixed-gain baselines use for critical damping, and the
+    hand-tuned fixed stiffness (N/m) per context (``baseline_stiffness``)."""
+
+    name: str
+    max_steps: int
+    success_tolerance: float
+    reward: RewardSpec
+    effective_mass: float
+    baseline_contexts: tuple[float, ...]
+    baseline_stiffnesses: tuple[float, ...]
+
+    def baseline_stiffness(self, context: float) -> float:
+        """The hand-tuned fixed stiffness for ``context``, log-interpolated between tuned contexts."""
+        check_context(context)
+        return float(np.exp(np.interp(context, self.baseline_contexts, np.log(self.baseline_stiffnesses))))
+
+
+# Baselines: the return-best stiffness of `civic landscape --task T` over a 1.25x grid.
+TASKS: dict[str, TaskSpec] = {
+    "insertion2d": TaskSpec(
+        name="insertion2d",
+        max_steps=3000,
+        success_tolerance=0.003,
+        reward=RewardSpec(alpha=1.0, beta=0.05, eps=0.02),
+        effective_mass=1.0,
+        baseline_contexts=(0.3, 0.6, 0.9, 1.2, 1.5),
+        baseline_stiffnesses=(2980.0, 5821.0, 9095.0, 11369.0, 11369.0),
+    ),
+    "insertion_panda": TaskSpec(
+        name="insertion_panda",
+        max_steps=3000,
+        success_tolerance=0.003,
+        reward=RewardSpec(alpha=1.0, beta=0.1, eps=0.02),
+        effective_mass=2.0,
+        baseline_contexts=(0.3, 1.5),
+        baseline_stiffnesses=(1000.0, 1000.0),
+    ),
+}
+
+
+def task_spec(task: str) -> TaskSpec:
+    """The ``TaskSpec`` named ``task``; an unknown name is a ValueError listing the known ones."""
+    try:
+        return TASKS[task]
+    except KeyError:
+        raise ValueError(f"task: expected one of {sorted(TASKS)}, got {task!r}") from None
+
+
+def check_context(context: float) -> float:
+    """``context`` (the friction coefficient) as a float in ``CONTEXT_RANGE``, or a ValueError."""
+    try:
+        mu = float(context)
+    except (TypeError, ValueError):
+        raise ValueError(f"context: expected a friction coefficient in {list(CONTEXT_RANGE)}, got {context!r}") from None
+    if not (CONTEXT_RANGE[0] <= mu <= CONTEXT_RANGE[1]):
+        raise ValueError(f"context: expected a friction coefficient in {list(CONTEXT_RANGE)}, got {context!r}")
+    return mu
