@@ -4,7 +4,8 @@
 for Insertion2D, operational-space IMOGIC for InsertionPanda, goal at the seated peg), the
 safety filter with the robot's limits and the stability monitor; ``run`` validates a parameter
 set, resets the backend with a friction context and runs the loop until the episode ends,
-recording the stiffness trace of thesis Fig. 4.4 and every safety event.
+recording the stiffness trace of thesis Fig. 4.4 and every safety event. A safety trip (the
+filter leaving its normal mode) ends the episode at once, charged as a failure.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from rt_controller.loop import ControlLoop, TickRecord
 from rt_controller.panda_model import PandaModel
 from rt_controller.params import ImogicParams
 from rt_controller.torque_law import Goal
-from safety import SafetyFilter, StabilityMonitor, load_limits, validate_params
+from safety import SafetyFilter, SafetyMode, StabilityMonitor, load_limits, validate_params
 from sim_backend.env import InsertionPandaEnv
 
 GOAL_ROTATION_PEG_DOWN = np.diag([1.0, -1.0, -1.0])
@@ -96,8 +97,13 @@ class EpisodeRunner:
             if tick.tick % trace_every == 0:
                 trace.append(float(np.linalg.norm(controller.stiffness(tick.state), 2)))
 
-        loop = ControlLoop(backend, controller, self.safety, monitor=self.monitor)
-        stats = loop.run(backend.env.spec.max_steps, until=lambda: backend.episode_done, on_tick=record)
+        safety = self.safety
+        loop = ControlLoop(backend, controller, safety, monitor=self.monitor)
+        stats = loop.run(backend.env.spec.max_steps, on_tick=record,
+                         until=lambda: backend.episode_done or safety.mode is not SafetyMode.NORMAL)
+        if safety.mode is not SafetyMode.NORMAL:
+            cause = next((e.values.get("cause") for e in safety.events if e.kind.startswith("mode_")), safety.fault)
+            backend.env.abort(f"safety: {cause}")
         loop_dict = stats.to_dict()
         events = loop_dict.pop("events")
         return RolloutResult(info=backend.env.info().to_dict(), stiffness_trace=trace,

@@ -36,13 +36,15 @@ class StepResult:
 
 @dataclass(frozen=True)
 class EpisodeInfo:
-    """Summary of an episode so far: ``success``; ``insertion_time_s`` (None until seated);
+    """Summary of an episode so far: ``success``; ``aborted`` (why the episode was cut short,
+    e.g. a safety trip, else None); ``insertion_time_s`` (None until seated);
     ``return_``; ``steps``; ``depth`` (m) of the peg below the slot's mouth; ``distance`` (m)
     from the seated pose; peak contact normal force on the peg (N) and peak commanded effort
     beyond bias forces (N or N m, ``peak_torque``)."""
 
     context: float
     success: bool
+    aborted: str | None
     insertion_time_s: float | None
     return_: float
     steps: int
@@ -54,7 +56,7 @@ class EpisodeInfo:
     def to_dict(self) -> dict:
         """JSON-ready, with ``return`` for ``return_``."""
         return {
-            "context": self.context, "success": self.success, "insertion_time_s": self.insertion_time_s,
+            "context": self.context, "success": self.success, "aborted": self.aborted, "insertion_time_s": self.insertion_time_s,
             "return": self.return_, "steps": self.steps, "depth": self.depth, "distance": self.distance,
             "peak_contact_force": self.peak_contact_force, "peak_torque": self.peak_torque,
         }
@@ -102,6 +104,7 @@ class InsertionEnv(ABC):
         self.return_ = 0.0
         self.success = False
         self.insertion_time: float | None = None
+        self.aborted: str | None = None
         self.peak_contact_force = 0.0
         self.peak_torque = 0.0
 
@@ -117,6 +120,7 @@ class InsertionEnv(ABC):
         mujoco.mj_resetDataKeyframe(self.model, self.data, 0)
         mujoco.mj_forward(self.model, self.data)
         self._reset_episode()
+        self.start_distance = self.distance()
         return self.q, self.dq
 
     @property
@@ -182,11 +186,22 @@ class InsertionEnv(ABC):
             self.insertion_time = self.time
         return StepResult(self.q, self.dq, reward, self.success, not self.success and self.steps >= self.spec.max_steps)
 
+    def abort(self, reason: str) -> None:
+        """End the episode now (a safety trip, an operator stop). It is charged as a failure
+        that never moved: the distance cost of the start pose for every remaining step, so a
+        controller cannot save effort by tripping the safety layer near the hole."""
+        if self.done:
+            return
+        remaining = self.spec.max_steps - self.steps
+        self.return_ -= self.spec.reward.alpha * self.start_distance * remaining
+        self.steps = self.spec.max_steps
+        self.aborted = reason
+
     def info(self) -> EpisodeInfo:
         """The episode's summary so far."""
         return EpisodeInfo(
             context=float(self.context) if self.context is not None else float("nan"),
-            success=self.success, insertion_time_s=self.insertion_time, return_=self.return_, steps=self.steps,
+            success=self.success, aborted=self.aborted, insertion_time_s=self.insertion_time, return_=self.return_, steps=self.steps,
             depth=max(0.0, self.mouth_height - self.insertion_axis_position()), distance=self.distance(),
             peak_contact_force=float(self.peak_contact_force), peak_torque=float(self.peak_torque),
         )

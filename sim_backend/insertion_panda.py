@@ -26,10 +26,10 @@ from sim_backend.slot import LOW_FRICTION, SlotDesign, add_slot
 
 PEG_GEOM = "peg"
 FLANGE_OFFSET = 0.107  # panda_joint8: link7 -> flange (panda_link8), m
-# Tool 30 mm beside and 50 mm above the goal, peg pointing down with its faces aligned to the
+# Tool 20 mm beside and 40 mm above the goal, peg pointing down with its faces aligned to the
 # slot walls (damped least-squares IK on the Pinocchio model; tests check the offset).
-START_Q = (0.0, -0.1983, 0.0, -2.4876, 0.0, 2.2893, 0.0)
-START_OFFSET = (0.03, 0.0, 0.05)
+START_Q = (0.0, -0.211, 0.0, -2.5303, 0.0, 2.3193, 0.0)
+START_OFFSET = (0.02, 0.0, 0.04)
 
 
 @dataclass(frozen=True)
@@ -48,7 +48,7 @@ class InsertionPandaDesign:
     def slot_design(self) -> SlotDesign:
         """The slot, its width matched to the peg unless given."""
         return self.slot or SlotDesign(peg_half=self.peg.half_size[0], depth=0.03, half_thickness=0.03,
-                                       wall_stiffness=500.0, wall_preload=0.002)
+                                       wall_stiffness=1000.0, wall_preload=0.003)
 
     @property
     def goal_position(self) -> np.ndarray:

@@ -69,7 +69,7 @@ TASKS: dict[str, TaskSpec] = {
         name="insertion_panda",
         max_steps=3000,
         success_tolerance=0.003,
-        reward=RewardSpec(alpha=1.0, beta=0.1, eps=0.02),
+        reward=RewardSpec(alpha=1.0, beta=0.05, eps=0.05),
         effective_mass=2.0,
         baseline_contexts=(0.3, 1.5),
         baseline_stiffnesses=(1000.0, 1000.0),

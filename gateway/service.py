@@ -1,0 +1,46 @@
+"""The gateway's request handling: a ``RolloutRequest`` in, a ``RolloutReply`` out.
+
+Bad requests (unknown task, context out of range, a parameter set that fails validation)
+get a reply with ``error`` naming the field; nothing runs and the gateway keeps serving.
+"""
+
+from __future__ import annotations
+
+from gateway.protocol import RolloutReply, RolloutRequest
+from gateway.rollout import EpisodeRunner
+from rt_controller.params import ImogicParams
+from safety import ParamsRejected, validate_params
+from sim_backend.tasks import check_context, task_spec
+
+
+class Gateway:
+    """Serves rollouts on MuJoCo backends, one ``EpisodeRunner`` per task, made on first use."""
+
+    def __init__(self) -> None:
+        self._runners: dict[str, EpisodeRunner] = {}
+
+    def runner(self, task: str) -> EpisodeRunner:
+        """The task's episode runner."""
+        task_spec(task)
+        if task not in self._runners:
+            self._runners[task] = EpisodeRunner(task)
+        return self._runners[task]
+
+    def handle(self, request: RolloutRequest) -> RolloutReply:
+        """Run ``request``, or refuse it with a reason."""
+        try:
+            runner = self.runner(request.task)
+            context = check_context(request.context)
+            validate_params(request.params, runner.limits, runner.dim)
+            theta = ImogicParams.from_dict(request.params)
+        except (ValueError, ParamsRejected) as err:
+            return RolloutReply(request_id=request.request_id, error=str(err))
+        result = runner.run(theta, context)
+        info = result.info
+        return RolloutReply(
+            request_id=request.request_id, return_=info["return"], success=info["success"],
+            insertion_time_s=info["insertion_time_s"], steps=info["steps"], aborted=info["aborted"],
+            peak_torque=info["peak_torque"], peak_contact_force=info["peak_contact_force"],
+            safety_events=result.safety_events, stiffness_trace=result.stiffness_trace,
+            trace_period_s=result.trace_period_s,
+        )

@@ -1,0 +1,94 @@
+"""The compact learned parameterisation: what the learner searches, and how it becomes a
+stable IMOGIC controller through the transformation of thesis eq. 3.1.
+
+The thesis budget (10 rollouts per iteration) cannot support a Gaussian over every entry of
+eq. 3.1 with a mean weight per feature, so the learner searches three numbers per context:
+
+    z = (log k0 / k0_ref,  log s1 / s1_ref,  log l1 / l1_ref)
+
+- ``S^0 = k0 I``: the always-active stiffness, which sets the stiffness near the goal;
+- ``S^1 = s1 I`` with its attractor at the goal (``x^1 = 0``) and length scale ``l1``: the
+  state-dependent component. Its weight ``omega = alpha exp(-l1 alpha^2 / 4)`` with
+  ``alpha = s1 |x|^2`` is zero at the goal and grows with the distance (up to ``alpha ~ sqrt(2 / l1)``),
+  so the stiffness ``S_bar = (k0 + omega s1) I`` is high in free space and ``k0`` near the hole
+  (thesis Fig. 4.4);
+- damping derived: ``D^k = 2 zeta sqrt(m s_k) I`` for each component (``m`` the task's
+  effective mass).
+
+``z`` maps to the eq. 3.1 vector ``phi`` (isotropic Cholesky factors: diagonal entries
+``log(s / ref) / 2``, off-diagonals zero), so every sample passes through the bijection and is a
+globally asymptotically stable controller.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from rt_controller.params import ImogicParams, ParamSpace
+
+NAMES = ("log_k0", "log_s1", "log_l1")
+
+
+@dataclass(frozen=True)
+class ImpedanceFamily:
+    """Maps the learned ``z`` (3,) to ``phi`` and ``theta`` for a ``dim``-dimensional state."""
+
+    dim: int
+    k0_ref: float
+    s1_ref: float
+    l1_ref: float
+    mass: float
+    damping_ratio: float = 1.0
+
+    @property
+    def space(self) -> ParamSpace:
+        """The eq. 3.1 space (K = 1) the family lives in; its references are 1 N/m, 1 N s/m, 1."""
+        return ParamSpace(self.dim, 1)
+
+    @property
+    def size(self) -> int:
+        """Length of ``z``."""
+        return len(NAMES)
+
+    def gains(self, z: ArrayLike) -> tuple[float, float, float]:
+        """``(k0, s1, l1)`` of ``z``."""
+        z = np.asarray(z, dtype=float)
+        if z.shape != (self.size,) or not np.all(np.isfinite(z)):
+            raise ValueError(f"z: expected {self.size} finite values {NAMES}, got {z.tolist() if z.ndim else z}")
+        return (self.k0_ref * float(np.exp(z[0])), self.s1_ref * float(np.exp(z[1])), self.l1_ref * float(np.exp(z[2])))
+
+    def to_phi(self, z: ArrayLike) -> NDArray[np.float64]:
+        """The eq. 3.1 vector ``phi`` of ``z``."""
+        k0, s1, l1 = self.gains(z)
+        d0 = 2.0 * self.damping_ratio * np.sqrt(self.mass * k0)
+        d1 = 2.0 * self.damping_ratio * np.sqrt(self.mass * s1)
+        space = self.space
+        n = space.n_chol
+        diag = np.cumsum(np.r_[0, np.arange(self.dim, 1, -1)])  # column-major positions of the diagonal
+        blocks = np.zeros((2, 2, n))
+        for k, (stiff, damp) in enumerate(((k0, d0), (s1, d1))):
+            blocks[k, 0, diag] = 0.5 * np.log(stiff)
+            blocks[k, 1, diag] = 0.5 * np.log(damp)
+        return np.concatenate((blocks.reshape(-1), np.zeros(self.dim), [np.log(l1)]))
+
+    def to_theta(self, z: ArrayLike) -> ImogicParams:
+        """The stable IMOGIC parameters of ``z``."""
+        return self.space.to_theta(self.to_phi(z))
+
+
+# Per task: references chosen so that z = 0 is a mid-range controller of the task's landscape.
+FAMILIES = {
+    "insertion2d": ImpedanceFamily(dim=2, k0_ref=3000.0, s1_ref=1000.0, l1_ref=4e-4, mass=1.0),
+    "insertion_panda": ImpedanceFamily(dim=3, k0_ref=1500.0, s1_ref=500.0, l1_ref=2.0, mass=2.0),
+}
+
+
+def family_for(task: str) -> ImpedanceFamily:
+    """The learned parameterisation of ``task``."""
+    try:
+        return FAMILIES[task]
+    except KeyError:
+        raise ValueError(f"task: expected one of {sorted(FAMILIES)}, got {task!r}") from None

@@ -1,0 +1,244 @@
+"""Episodic and contextual REPS (thesis 2.1.2, 2.1.3; Deisenroth, Neumann, Peters 2013;
+Kupcsik et al. 2013) with an ask/tell interface.
+
+The upper-level policy is a Gaussian ``N(theta | W^T psi(s), Sigma)`` over the unconstrained
+parameters (EREPS: ``psi(s) = [1]``). An update
+
+1. normalises the returns (z-score), so the dual is scale free;
+2. minimises the REPS dual over ``(eta, vartheta)`` with scipy's L-BFGS-B and its analytic
+   gradient, its log-sum-exp shifted by the largest exponent (the maximum advantage),
+
+       g(eta, vartheta) = eta eps + vartheta^T phi_hat + eta log sum_i q_i exp(A_i / eta),
+       A_i = R_i - vartheta^T phi(s_i),  phi_hat = sum_i q_i phi(s_i),
+
+   (``phi`` the features without their bias, which is a flat direction of ``g``; ``q_i`` the
+   self-normalised importance weights of reused samples, uniform without reuse);
+3. refits the policy by weighted maximum likelihood on ``d_i ~ q_i exp(A_i / eta)``:
+   the mean by weighted ridge regression over the features, the covariance by the weighted
+   residuals of the new mean, both optionally pulled toward the previous policy with strength
+   ``prior_strength`` (a MAP fit, learning.md 1.5), the covariance kept positive definite by an
+   eigenvalue floor.
+
+Sample reuse (``reuse`` = earlier batches kept) weighs each old sample by
+``pi_now(theta | s) / pi_then(theta | s)``, the density ratio of the current and the sampling policy.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import minimize
+
+ETA_MIN = 1e-8
+
+
+@dataclass(frozen=True)
+class DualSolution:
+    """The REPS dual's optimum: ``eta``, ``vartheta``, the sample weights ``p`` (sum 1),
+    their KL divergence to the sampling distribution ``kl`` and effective sample size ``ess``."""
+
+    eta: float
+    vartheta: NDArray[np.float64]
+    p: NDArray[np.float64]
+    kl: float
+    ess: float
+    converged: bool
+
+
+def dual(x: NDArray, returns: NDArray, phi: NDArray, log_q: NDArray, epsilon: float) -> tuple[float, NDArray]:
+    """``g(eta, vartheta)`` and its gradient at ``x = [eta, vartheta...]`` (learning.md 1.2), with
+    ``log_q`` the log sample weights; the log-sum-exp is shifted by its largest exponent."""
+    eta, vartheta = x[0], x[1:]
+    q = np.exp(log_q)
+    phi_hat = q @ phi
+    A = returns - phi @ vartheta
+    exponent = log_q + A / eta
+    shift = exponent.max()
+    Z = np.exp(exponent - shift)
+    sum_Z = Z.sum()
+    A_bar = Z @ A / sum_Z
+    g = eta * epsilon + vartheta @ phi_hat + eta * (shift + np.log(sum_Z))
+    d_eta = epsilon + shift + np.log(sum_Z) - A_bar / eta
+    d_vartheta = phi_hat - Z @ phi / sum_Z
+    return float(g), np.concatenate(([d_eta], d_vartheta))
+
+
+def solve_dual(returns: ArrayLike, epsilon: float, phi: ArrayLike | None = None, q: ArrayLike | None = None,
+               x0: ArrayLike | None = None) -> DualSolution:
+    """Minimise the REPS dual for ``returns`` (already normalised), features ``phi`` (N, m)
+    without a bias column (None: episodic REPS) and sample weights ``q`` (uniform if None)."""
+    R = np.asarray(returns, dtype=float)
+    N = R.size
+    phi = np.zeros((N, 0)) if phi is None else np.asarray(phi, dtype=float).reshape(N, -1)
+    q = np.full(N, 1.0 / N) if q is None else np.asarray(q, dtype=float) / np.sum(q)
+    log_q = np.log(np.maximum(q, 1e-300))
+    x0 = np.concatenate(([1.0], np.zeros(phi.shape[1]))) if x0 is None else np.asarray(x0, dtype=float)
+    bounds = [(ETA_MIN, None)] + [(None, None)] * phi.shape[1]
+    result = minimize(dual, x0, args=(R, phi, log_q, epsilon), jac=True, method="L-BFGS-B", bounds=bounds,
+                      options={"maxiter": 1000, "ftol": 1e-13, "gtol": 1e-10})
+    eta, vartheta = float(result.x[0]), result.x[1:]
+    log_w = log_q + (R - phi @ vartheta) / eta
+    p = np.exp(log_w - log_w.max())
+    p /= p.sum()
+    nz = (p > 0) & (q > 0)
+    kl = float(np.sum(p[nz] * (np.log(p[nz]) - log_q[nz])))
+    return DualSolution(eta=eta, vartheta=vartheta, p=p, kl=kl, ess=float(1.0 / np.sum(p**2)), converged=bool(result.success))
+
+
+@dataclass(frozen=True)
+class UpdateInfo:
+    """What an update did: the dual's ``eta``, the weights' ``kl`` and ``ess``, samples used."""
+
+    eta: float
+    kl: float
+    ess: float
+    n_samples: int
+    converged: bool
+
+
+class CREPS:
+    """Contextual REPS over a linear-Gaussian policy ``N(W^T psi(s), Sigma)``.
+
+    ``mean0`` (d,) is the initial mean at every context, ``cov0`` (d, d) the initial covariance,
+    ``features`` maps contexts (N,) to (N, m) with a bias first column (``learner.features.RBF``).
+    """
+
+    def __init__(self, mean0: ArrayLike, cov0: ArrayLike, features: Callable[[ArrayLike], NDArray],
+                 epsilon: float = 1.0, reuse: int = 0, prior_strength: float = 0.0, ridge: float = 1e-6,
+                 min_std: ArrayLike | None = None) -> None:
+        mean0 = np.asarray(mean0, dtype=float)
+        cov0 = np.asarray(cov0, dtype=float)
+        d = mean0.shape[0]
+        if mean0.ndim != 1 or not np.all(np.isfinite(mean0)):
+            raise ValueError(f"mean0: expected a finite vector, got shape {mean0.shape}")
+        if cov0.shape != (d, d) or not np.allclose(cov0, cov0.T) or np.linalg.eigvalsh(cov0).min() <= 0:
+            raise ValueError(f"cov0: expected a symmetric positive-definite ({d}, {d}) matrix")
+        if not epsilon > 0:
+            raise ValueError(f"epsilon: expected a positive KL bound, got {epsilon!r}")
+        if reuse < 0 or prior_strength < 0:
+            raise ValueError(f"reuse, prior_strength: expected non-negative values, got {reuse}, {prior_strength}")
+        self.features = features
+        self.epsilon = float(epsilon)
+        self.reuse = int(reuse)
+        self.prior_strength = float(prior_strength)
+        self.ridge = float(ridge)
+        m = np.atleast_2d(features(np.zeros(1))).shape[1]
+        self.W = np.zeros((m, d))
+        self.W[0] = mean0
+        self.cov = cov0.copy()
+        self.min_var = (1e-3 * np.sqrt(np.diag(cov0)) if min_std is None else np.asarray(min_std, dtype=float)) ** 2
+        self._history: deque = deque(maxlen=self.reuse + 1)
+        self._x0: NDArray | None = None
+
+    @property
+    def dim(self) -> int:
+        """Dimension of the parameter vector."""
+        return int(self.W.shape[1])
+
+    def _psi(self, contexts: ArrayLike) -> NDArray[np.float64]:
+        return np.atleast_2d(self.features(np.atleast_1d(np.asarray(contexts, dtype=float))))
+
+    def mean(self, context: ArrayLike) -> NDArray[np.float64]:
+        """The policy's mean ``W^T psi(s)``: (d,) for a scalar context, (N, d) for N contexts."""
+        psi = self._psi(context)
+        out = psi @ self.W
+        return out[0] if np.ndim(context) == 0 else out
+
+    def sample(self, contexts: ArrayLike, rng: np.random.Generator) -> NDArray[np.float64]:
+        """One parameter vector per context, (N, d)."""
+        mu = self._psi(contexts) @ self.W
+        L = np.linalg.cholesky(self.cov)
+        return mu + rng.standard_normal(mu.shape) @ L.T
+
+    def _log_density(self, psi: NDArray, params: NDArray, W: NDArray, cov: NDArray) -> NDArray:
+        L = np.linalg.cholesky(cov)
+        z = np.linalg.solve(L, (params - psi @ W).T)
+        return -0.5 * np.sum(z**2, axis=0) - np.sum(np.log(np.diag(L)))
+
+    def update(self, contexts: ArrayLike, params: ArrayLike, returns: ArrayLike) -> UpdateInfo:
+        """Tell the learner a batch: contexts (N,), the parameters sampled for them (N, d), returns (N,)."""
+        contexts = np.atleast_1d(np.asarray(contexts, dtype=float))
+        params = np.asarray(params, dtype=float).reshape(contexts.size, -1)
+        returns = np.asarray(returns, dtype=float)
+        if params.shape[1] != self.dim or returns.shape != contexts.shape:
+            raise ValueError(f"update: expected params ({contexts.size}, {self.dim}) and returns ({contexts.size},), "
+                             f"got {params.shape} and {returns.shape}")
+        if not (np.all(np.isfinite(params)) and np.all(np.isfinite(returns))):
+            raise ValueError("update: expected finite params and returns")
+        psi_new = self._psi(contexts)
+        self._history.append((psi_new, params, returns, self._log_density(psi_new, params, self.W, self.cov)))
+        psi = np.vstack([h[0] for h in self._history])
+        theta = np.vstack([h[1] for h in self._history])
+        R = np.concatenate([h[2] for h in self._history])
+        log_behaviour = np.concatenate([h[3] for h in self._history])
+        log_q = self._log_density(psi, theta, self.W, self.cov) - log_behaviour
+        q = np.exp(log_q - log_q.max())
+        q /= q.sum()
+        R = (R - q @ R) / max(np.sqrt(q @ (R - q @ R) ** 2), 1e-12)
+        phi = psi[:, 1:]
+        x0 = self._x0 if self._x0 is not None and self._x0.size == phi.shape[1] + 1 else None
+        sol = solve_dual(R, self.epsilon, phi, q, x0)
+        self._x0 = np.concatenate(([sol.eta], sol.vartheta))
+        self._fit(psi, theta, sol.p, q)
+        return UpdateInfo(eta=sol.eta, kl=sol.kl, ess=sol.ess, n_samples=int(R.size), converged=sol.converged)
+
+    def _fit(self, psi: NDArray, theta: NDArray, p: NDArray, q: NDArray) -> None:
+        """Weighted (MAP) maximum-likelihood refit of ``W`` and ``Sigma`` (learning.md 1.4, 1.5)."""
+        kappa = self.prior_strength
+        old_mean = psi @ self.W
+        v = kappa * q  # pseudo-observations of the old policy at the same contexts
+        A = psi.T @ ((p + v)[:, None] * psi)
+        A += self.ridge * np.trace(A) / A.shape[0] * np.eye(A.shape[0])
+        W = np.linalg.solve(A, psi.T @ (p[:, None] * theta + v[:, None] * old_mean))
+        residual = theta - psi @ W
+        shift = psi @ W - old_mean
+        Z = max(1.0 - np.sum(p**2), 1e-3)
+        cov = (residual.T @ (p[:, None] * residual) + kappa * self.cov + shift.T @ (v[:, None] * shift)) / (Z + kappa)
+        cov = 0.5 * (cov + cov.T)
+        eigval, eigvec = np.linalg.eigh(cov)
+        floor = float(np.min(self.min_var))
+        self.cov = (eigvec * np.maximum(eigval, floor)) @ eigvec.T
+        self.W = W
+
+    def state_dict(self) -> dict:
+        """Everything an exact resume needs (JSON-ready)."""
+        return {"W": self.W.tolist(), "cov": self.cov.tolist(), "x0": None if self._x0 is None else self._x0.tolist(),
+                "history": [[h.tolist() for h in entry] for entry in self._history]}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore ``state_dict``'s state."""
+        self.W = np.asarray(state["W"], dtype=float)
+        self.cov = np.asarray(state["cov"], dtype=float)
+        self._x0 = None if state["x0"] is None else np.asarray(state["x0"], dtype=float)
+        self._history.clear()
+        for entry in state["history"]:
+            self._history.append(tuple(np.asarray(a, dtype=float) for a in entry))
+
+
+def _bias_only(contexts: ArrayLike) -> NDArray[np.float64]:
+    return np.ones((np.atleast_1d(contexts).size, 1))
+
+
+class EREPS(CREPS):
+    """Episodic REPS: one Gaussian ``N(mu, Sigma)`` for every context (the context-blind baseline)."""
+
+    def __init__(self, mean0: ArrayLike, cov0: ArrayLike, epsilon: float = 1.0, **options) -> None:
+        super().__init__(mean0, cov0, _bias_only, epsilon=epsilon, **options)
+
+    def sample(self, contexts: ArrayLike | int | None, rng: np.random.Generator) -> NDArray[np.float64]:
+        """``contexts`` (ignored but for their count), an int count, or None for one sample."""
+        n = 1 if contexts is None else int(contexts) if np.ndim(contexts) == 0 else np.asarray(contexts).size
+        return super().sample(np.zeros(n), rng)
+
+    def mean(self, context: ArrayLike | None = None) -> NDArray[np.float64]:
+        """The policy's mean (the same for every context)."""
+        return self.W[0].copy() if context is None or np.ndim(context) == 0 else np.tile(self.W[0], (np.size(context), 1))
+
+    def update(self, contexts: ArrayLike | None, params: ArrayLike, returns: ArrayLike) -> UpdateInfo:
+        """Tell a batch; ``contexts`` may be None."""
+        returns = np.asarray(returns, dtype=float)
+        return super().update(np.zeros(returns.size), params, returns)
