@@ -100,6 +100,48 @@ def _landscape(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    from learner.experiment import parse_seeds, run_experiment
+
+    summary = run_experiment(args.task, args.algo, parse_seeds(args.seeds), args.out, workers=args.workers,
+                             iterations=args.iterations, rollouts=args.rollouts, epsilon=args.epsilon,
+                             eval_contexts=args.eval_contexts, reuse=args.reuse, prior_strength=args.prior_strength)
+    brief = {k: summary[k] for k in ("task", "algo", "seeds", "final_eval_success", "final_eval_return",
+                                     "insertion_time_s", "wall_time_s", "rollouts_per_s")}
+    if args.json:
+        print(json.dumps(brief))
+    else:
+        Console().print_json(json.dumps(brief))
+        Console().print(f"summary, plots: {args.out}/summary.json, return.png, success.png, stiffness.png")
+    return 0
+
+
+def _preflight(args: argparse.Namespace) -> int:
+    from gateway.preflight import run_preflight
+
+    result = run_preflight(args.backend, args.task, args.duration)
+    if args.json:
+        print(json.dumps(result))
+        return 0 if result["all_passed"] else 1
+    console = Console()
+    loop = result["loop"]
+    table = Table(title=f"preflight: loop on {args.backend} ({args.task}), {result['duration_s']:.1f} s real time")
+    for column in ("phase", "median us", "p99 us", "max us"):
+        table.add_column(column, justify="right")
+    for phase in ("wait_us", "read_us", "compute_us", "write_us"):
+        stats = loop[phase]
+        table.add_row(phase[:-3], f"{stats['median']:.1f}", f"{stats['p99']:.1f}", f"{stats['max']:.1f}")
+    console.print(table)
+    console.print(f"deadline overruns: {loop['overruns']} in {loop['ticks']} ticks; safety trips: {loop['safety_counts']}")
+    checks = Table(title="safety checks")
+    checks.add_column("check")
+    checks.add_column("result")
+    for check in result["safety_checks"]:
+        checks.add_row(check["check"], "pass" if check["passed"] else "FAIL")
+    console.print(checks)
+    return 0 if result["all_passed"] else 1
+
+
 def _render(args: argparse.Namespace) -> int:
     from sim_backend.render import save_scene_picture
 
@@ -153,6 +195,28 @@ def build_parser() -> argparse.ArgumentParser:
     landscape.add_argument("--out", help="directory for landscape_<task>.json")
     landscape.add_argument("--json", action="store_true")
     landscape.set_defaults(func=_landscape)
+
+    train = sub.add_parser("train", help="EREPS or CREPS training with the thesis protocol")
+    train.add_argument("--task", choices=TASK_NAMES, required=True)
+    train.add_argument("--algo", choices=("creps", "ereps"), required=True)
+    train.add_argument("--seeds", default="0", help="e.g. 0-9 or 0,1,2")
+    train.add_argument("--iterations", type=int, default=25)
+    train.add_argument("--rollouts", type=int, default=10, help="per iteration")
+    train.add_argument("--eval-contexts", type=int, default=10)
+    train.add_argument("--epsilon", type=float, default=1.0, help="KL bound")
+    train.add_argument("--reuse", type=int, default=3, help="earlier batches reused with importance weights")
+    train.add_argument("--prior-strength", type=float, default=3.0, help="pull of each fit toward the previous policy")
+    train.add_argument("--workers", type=int, help="rollout processes (default: one per core)")
+    train.add_argument("--out", required=True)
+    train.add_argument("--json", action="store_true")
+    train.set_defaults(func=_train)
+
+    preflight = sub.add_parser("preflight", help="loop statistics and safety self-checks on a backend")
+    preflight.add_argument("--backend", default="mujoco", help="mujoco")
+    preflight.add_argument("--task", choices=TASK_NAMES, default="insertion_panda")
+    preflight.add_argument("--duration", type=float, default=3.0, help="seconds of real-time loop")
+    preflight.add_argument("--json", action="store_true")
+    preflight.set_defaults(func=_preflight)
 
     render = sub.add_parser("render", help="a PNG of a scene at its start pose (MUJOCO_GL=osmesa without a GPU)")
     render.add_argument("--task", choices=TASK_NAMES, required=True)

@@ -76,6 +76,13 @@ class EpisodeRunner:
         """The IMOGIC state dimension of the task (2 joints or 3-D translation)."""
         return self._dim()
 
+    def refuse(self, context: float, reason: str) -> RolloutResult:
+        """An episode aborted before its first step (a refused parameter set), charged as such."""
+        self.backend.reset(context)
+        self.backend.env.abort(reason)
+        return RolloutResult(info=self.backend.env.info().to_dict(), stiffness_trace=[], trace_period_s=0.0,
+                             safety_events=[], loop={})
+
     def run(self, theta: ImogicParams, context: float, trace_every: int = 10) -> RolloutResult:
         """Validate ``theta``, reset with friction ``context`` and run until success or the step limit."""
         validate_params(theta, self.limits, self.dim)

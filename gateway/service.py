@@ -1,7 +1,9 @@
 """The gateway's request handling: a ``RolloutRequest`` in, a ``RolloutReply`` out.
 
-Bad requests (unknown task, context out of range, a parameter set that fails validation)
-get a reply with ``error`` naming the field; nothing runs and the gateway keeps serving.
+Bad requests (unknown task, context out of range) get a reply with ``error`` naming the field;
+nothing runs and the gateway keeps serving. A parameter set that fails the safety validation
+is refused the same way, and its reply also carries the return of an episode aborted before
+its first step (``aborted`` says why), so a learner can score the sample instead of crashing.
 """
 
 from __future__ import annotations
@@ -31,10 +33,15 @@ class Gateway:
         try:
             runner = self.runner(request.task)
             context = check_context(request.context)
+        except ValueError as err:
+            return RolloutReply(request_id=request.request_id, error=str(err))
+        try:
             validate_params(request.params, runner.limits, runner.dim)
             theta = ImogicParams.from_dict(request.params)
-        except (ValueError, ParamsRejected) as err:
-            return RolloutReply(request_id=request.request_id, error=str(err))
+        except (ParamsRejected, ValueError) as err:
+            info = runner.refuse(context, f"rejected: {err}").info
+            return RolloutReply(request_id=request.request_id, error=str(err), return_=info["return"],
+                                aborted=info["aborted"])
         result = runner.run(theta, context)
         info = result.info
         return RolloutReply(

@@ -122,7 +122,7 @@ class Trainer:
                                    request_id=f"{self.config.seed}-{self.iteration}-{kind}-{i}", seed=self.config.seed)
                     for i, (c, zi) in enumerate(zip(contexts, z))]
         replies = self.client.run(requests)
-        errors = [r.error for r in replies if r.error]
+        errors = [r.error for r in replies if r.error and r.aborted is None]
         if errors:
             raise RuntimeError(f"gateway refused rollouts: {errors[0]}")
         with self.log_path.open("a") as log:

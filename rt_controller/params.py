@@ -67,7 +67,10 @@ class ImogicParams:
         n, d = S.shape[0], S.shape[1]
         object.__setattr__(self, "S", _finite_array("S", S, (n, d, d)))
         object.__setattr__(self, "D", _finite_array("D", self.D, (n, d, d)))
-        object.__setattr__(self, "x", _finite_array("x", self.x, (n - 1, d)))
+        x = np.asarray(self.x, dtype=float)
+        if x.size == 0 and n == 1:  # K = 0: JSON turns the (0, d) attractor array into []
+            x = x.reshape(0, d)
+        object.__setattr__(self, "x", _finite_array("x", x, (n - 1, d)))
         object.__setattr__(self, "l", _finite_array("l", self.l, (n - 1,)))
         # Derived once per parameter set for the 1 kHz path: S^0..S^K and D^0..D^K stacked
         # to ((K+1) d, d), and S^k x^k for k = 0..K (zero for k = 0, whose attractor is the origin).

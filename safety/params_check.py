@@ -40,6 +40,8 @@ def validate_params(theta: Any, limits: RobotLimits, dim: int, n_components: int
     K = S.shape[0] - 1 if S.ndim == 3 else -1
     if S.ndim != 3 or S.shape[1:] != (dim, dim) or K < 0:
         raise ParamsRejected(f"S: expected shape (K+1, {dim}, {dim}), got {S.shape}")
+    if K == 0 and x.size == 0:  # JSON turns the (0, d) attractor array into []
+        x = x.reshape(0, dim)
     if n_components is not None and K != n_components:
         raise ParamsRejected(f"S: expected {n_components + 1} matrices (K = {n_components}), got {K + 1}")
     for name, arr, shape in (("D", D, (K + 1, dim, dim)), ("x", x, (K, dim)), ("l", l, (K,))):

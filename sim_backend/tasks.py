@@ -54,7 +54,9 @@ class TaskSpec:
         return float(np.exp(np.interp(context, self.baseline_contexts, np.log(self.baseline_stiffnesses))))
 
 
-# Baselines: the return-best stiffness of `civic landscape --task T` over a 1.25x grid.
+# Baselines ("hand-tuned" fixed gains, thesis Figs. 4.4, 4.5): the return-best stiffness per
+# context of `civic landscape --task insertion2d --k-min 200 --k-count 20` and
+# `civic landscape --task insertion_panda --k-min 100 --k-count 20` (docs/landscape_*.json).
 TASKS: dict[str, TaskSpec] = {
     "insertion2d": TaskSpec(
         name="insertion2d",
@@ -63,7 +65,7 @@ TASKS: dict[str, TaskSpec] = {
         reward=RewardSpec(alpha=1.0, beta=0.05, eps=0.02),
         effective_mass=1.0,
         baseline_contexts=(0.3, 0.6, 0.9, 1.2, 1.5),
-        baseline_stiffnesses=(2980.0, 5821.0, 9095.0, 11369.0, 11369.0),
+        baseline_stiffnesses=(2910.0, 5684.0, 7105.0, 13878.0, 13878.0),
     ),
     "insertion_panda": TaskSpec(
         name="insertion_panda",
@@ -71,8 +73,8 @@ TASKS: dict[str, TaskSpec] = {
         success_tolerance=0.003,
         reward=RewardSpec(alpha=1.0, beta=0.05, eps=0.05),
         effective_mass=2.0,
-        baseline_contexts=(0.3, 1.5),
-        baseline_stiffnesses=(1000.0, 1000.0),
+        baseline_contexts=(0.3, 0.6, 0.9, 1.2, 1.5),
+        baseline_stiffnesses=(1164.0, 3553.0, 3553.0, 3553.0, 3553.0),
     ),
 }
 

@@ -1,0 +1,99 @@
+"""``civic preflight``: the check a deployer runs before letting the arm move.
+
+1. The loop runs on the backend with the real-time clock for ``duration`` seconds, holding the
+   robot where it is (fixed-gain impedance to its current pose), and reports where the
+   millisecond went: waiting, reading, computing, writing, deadline overruns.
+2. Each safety check is exercised on a filter with the robot's own limits, fed synthetic
+   commands and states (nothing of it reaches the robot): torque and rate limits, NaN command,
+   stale state, joint position and velocity limits, and parameter-set validation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gateway.rollout import GOAL_ROTATION_PEG_DOWN, EpisodeRunner
+from hal.backend import JointState
+from rt_controller.controllers import CartesianImogicController, JointImogicController, fixed_gain_params
+from rt_controller.loop import ControlLoop, RealtimeClock
+from rt_controller.torque_law import Goal
+from safety import ParamsRejected, RobotLimits, SafetyFilter, SafetyMode, validate_params
+
+BACKENDS = ("mujoco",)
+
+
+def _safety_checks(limits: RobotLimits, q_ok: np.ndarray, dim: int) -> list[dict]:
+    n = limits.n_joints
+    checks = []
+
+    def sample(seq, q=q_ok, dq=None):
+        return JointState(t=seq * limits.period_s, q=np.asarray(q, float), dq=np.zeros(n) if dq is None else dq,
+                          tau_measured=np.zeros(n), seq=seq)
+
+    f = SafetyFilter(limits)
+    out = f.filter(10 * limits.torque_limit, sample(1))
+    checks.append({"check": "torque rate limit", "passed": bool(np.all(np.abs(out) <= limits.max_torque_step + 1e-12))})
+    for i in range(2, 2 + int(np.max(limits.torque_limit) / limits.max_torque_step) + 2):
+        out = f.filter(10 * limits.torque_limit, sample(i))
+    checks.append({"check": "torque limit", "passed": bool(np.all(np.abs(out) <= limits.torque_limit + 1e-12))})
+
+    f = SafetyFilter(limits)
+    f.filter(np.full(n, np.nan), sample(1))
+    checks.append({"check": "NaN command -> damping", "passed": f.mode is SafetyMode.DAMPING})
+
+    f = SafetyFilter(limits)
+    for _ in range(limits.watchdog_ticks + 1):
+        f.filter(np.zeros(n), sample(1))
+    ok = f.mode is SafetyMode.DAMPING and f.fault == "stale_state"
+    for _ in range(limits.damping_ticks + 1):
+        f.filter(np.zeros(n), sample(1))
+    checks.append({"check": f"stale state for {limits.watchdog_ticks} ticks -> damping -> zero torque",
+                   "passed": ok and f.mode is SafetyMode.ZERO_TORQUE})
+
+    f = SafetyFilter(limits)
+    q_bad = q_ok.copy()
+    q_bad[0] = limits.position_upper[0] - 0.5 * limits.position_soft_zone
+    f.filter(np.zeros(n), sample(1, q=q_bad))
+    checks.append({"check": "joint position soft zone -> damping", "passed": f.mode is SafetyMode.DAMPING})
+
+    f = SafetyFilter(limits)
+    f.filter(np.zeros(n), sample(1, dq=1.5 * limits.velocity_limit))
+    checks.append({"check": "joint velocity limit -> damping", "passed": f.mode is SafetyMode.DAMPING})
+
+    bad = fixed_gain_params(100.0, 1.0, dim).to_dict()
+    bad["S"] = (-np.asarray(bad["S"])).tolist()
+    try:
+        validate_params(bad, limits, dim)
+        rejected = False
+    except ParamsRejected:
+        rejected = True
+    checks.append({"check": "non-positive-definite parameter set rejected", "passed": rejected})
+    return checks
+
+
+def run_preflight(backend: str = "mujoco", task: str = "insertion_panda", duration: float = 3.0) -> dict:
+    """Loop statistics on ``backend`` and the safety checks' results."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
+    if not duration > 0:
+        raise ValueError(f"duration: expected a positive number of seconds, got {duration}")
+    runner = EpisodeRunner(task)
+    env = runner.backend.env
+    runner.backend.reset(1.0)
+    if task == "insertion_panda":
+        pose = runner.controller.model.tool_pose(env.q)
+        controller = CartesianImogicController(fixed_gain_params(500.0, 2.0, 3), Goal(pose.translation, GOAL_ROTATION_PEG_DOWN),
+                                               runner.controller.model)
+    else:
+        controller = JointImogicController(fixed_gain_params(500.0, 1.0, 2), env.q)
+    runner.safety.reset(env.bias_forces())
+    ticks = int(round(duration / env.dt))
+    q_start = env.q
+    loop = ControlLoop(runner.backend, controller, runner.safety, clock=RealtimeClock())
+    stats = loop.run(min(ticks, env.spec.max_steps))
+    drift = float(np.abs(env.q - q_start).max())
+    checks = _safety_checks(runner.limits, env.q, runner.dim)
+    return {
+        "backend": backend, "task": task, "duration_s": stats.ticks * env.dt, "loop": stats.to_dict(),
+        "hold_drift_rad": drift, "safety_checks": checks, "all_passed": all(c["passed"] for c in checks),
+    }

@@ -1,0 +1,104 @@
+"""EREPS and CREPS: the dual's gradient, the KL bound, and learning a context mapping."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.optimize import approx_fprime
+
+from learner.features import RBF
+from learner.reps import CREPS, EREPS, dual, solve_dual
+
+
+@settings(max_examples=30)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 3), st.floats(0.1, 2.0), st.floats(0.05, 5.0))
+def test_analytic_gradient_equals_finite_differences(seed, m, epsilon, eta):
+    rng = np.random.default_rng(seed)
+    N = 20
+    R = rng.normal(size=N)
+    phi = rng.normal(size=(N, m))
+    q = rng.dirichlet(np.ones(N))
+    x = np.r_[eta, rng.normal(scale=0.5, size=m)]
+    g, grad = dual(x, R, phi, np.log(q), epsilon)
+    numeric = approx_fprime(x, lambda y: dual(y, R, phi, np.log(q), epsilon)[0], 1e-7)
+    np.testing.assert_allclose(grad, numeric, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("epsilon", [0.1, 0.5, 1.0])
+@pytest.mark.parametrize("m", [0, 2])
+def test_weights_spend_exactly_the_kl_bound_and_match_the_features(epsilon, m):
+    rng = np.random.default_rng(7)
+    R = rng.normal(size=40)
+    phi = rng.normal(size=(40, m))
+    sol = solve_dual(R, epsilon, phi)
+    assert sol.converged and sol.eta > 1e-6
+    assert sol.kl == pytest.approx(epsilon, abs=1e-4)
+    np.testing.assert_allclose(sol.p @ phi, phi.mean(axis=0), atol=1e-4)
+    assert sol.ess <= 40 * np.exp(-epsilon) + 1e-9
+
+
+def test_creps_update_spends_epsilon():
+    rng = np.random.default_rng(0)
+    learner = CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2), epsilon=0.5)
+    s = rng.uniform(0.3, 1.5, 30)
+    theta = learner.sample(s, rng)
+    info = learner.update(s, theta, -np.sum((theta - s[:, None]) ** 2, axis=1))
+    assert info.kl == pytest.approx(0.5, abs=1e-3) and info.n_samples == 30
+
+
+def optimum(s):
+    """The synthetic task's best parameters, a known function of the context."""
+    return np.stack([2 * s - 1, np.sin(2 * s), 0.5 * np.ones_like(s)], axis=1)
+
+
+def synthetic_run(algo: str, seed: int, iterations: int = 25, rollouts: int = 10):
+    rng = np.random.default_rng(seed)
+    options = dict(epsilon=1.0, reuse=3, prior_strength=3.0)
+    learner = (CREPS(np.zeros(3), np.eye(3), RBF.spanning(0.3, 1.5, 3), **options) if algo == "creps"
+               else EREPS(np.zeros(3), np.eye(3), **options))
+    for _ in range(iterations):
+        s = rng.uniform(0.3, 1.5, rollouts)
+        theta = learner.sample(s, rng)
+        learner.update(s, theta, -np.sum((theta - optimum(s)) ** 2, axis=1))
+    grid = np.linspace(0.3, 1.5, 50)
+    return float(np.sqrt(np.mean((learner.mean(grid) - optimum(grid)) ** 2))), learner
+
+
+def test_creps_recovers_a_context_mapping_that_ereps_cannot():
+    grid = np.linspace(0.3, 1.5, 50)
+    blind_floor = float(np.sqrt(np.mean((optimum(grid) - optimum(grid).mean(axis=0)) ** 2)))
+    creps = [synthetic_run("creps", seed)[0] for seed in range(3)]
+    ereps = [synthetic_run("ereps", seed)[0] for seed in range(3)]
+    assert max(creps) < 0.5 * blind_floor, (creps, blind_floor)
+    assert min(ereps) >= blind_floor * 0.99, (ereps, blind_floor)  # a constant can do no better
+
+
+def test_a_fixed_seed_gives_the_same_run_twice():
+    a, la = synthetic_run("creps", 11, iterations=5)
+    b, lb = synthetic_run("creps", 11, iterations=5)
+    assert a == b
+    np.testing.assert_array_equal(la.W, lb.W)
+    np.testing.assert_array_equal(la.cov, lb.cov)
+
+
+def test_ereps_interface_and_errors():
+    learner = EREPS(np.ones(2), np.eye(2))
+    rng = np.random.default_rng(0)
+    assert learner.sample(5, rng).shape == (5, 2) and learner.sample(None, rng).shape == (1, 2)
+    np.testing.assert_array_equal(learner.mean(), np.ones(2))
+    with pytest.raises(ValueError, match="cov0"):
+        EREPS(np.zeros(2), -np.eye(2))
+    with pytest.raises(ValueError, match="update: expected params"):
+        learner.update(None, np.zeros((3, 3)), np.zeros(3))
+    with pytest.raises(ValueError, match="finite"):
+        learner.update(None, np.full((3, 2), np.nan), np.zeros(3))
+
+
+def test_rbf_features_have_a_bias_and_validate():
+    f = RBF((0.3, 1.5), 0.6)
+    psi = f(np.array([0.3, 0.9]))
+    assert psi.shape == (2, 3) and np.all(psi[:, 0] == 1.0) and psi[0, 1] == 1.0
+    with pytest.raises(ValueError, match="width"):
+        RBF((0.3,), 0.0)

@@ -1,0 +1,70 @@
+"""The training protocol end to end on Insertion2D: logs, checkpoints, exact resume."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from learner.clients import InProcessClient
+from learner.experiment import parse_seeds, run_experiment
+from learner.trainer import TrainConfig, Trainer
+
+SMALL = dict(iterations=4, rollouts=4, eval_contexts=2)
+
+
+@pytest.fixture(scope="module")
+def client():
+    c = InProcessClient(workers=1)
+    yield c
+    c.close()
+
+
+def test_a_killed_run_resumes_exactly(tmp_path, client):
+    config = TrainConfig(task="insertion2d", algo="creps", seed=5, **SMALL)
+    full = Trainer(config, client, tmp_path / "full")
+    full.run()
+
+    partial = Trainer(config, client, tmp_path / "killed")
+    partial.step()
+    partial.step()
+    with partial.log_path.open("a") as log:  # the kill came mid-iteration: half a batch was logged
+        log.write(json.dumps({"iteration": 2, "kind": "train"}) + "\n")
+    resumed = Trainer(config, client, tmp_path / "killed")
+    assert resumed.iteration == 2
+    resumed.run()
+
+    assert resumed.history == full.history
+    np.testing.assert_array_equal(resumed.learner.W, full.learner.W)
+    assert resumed.log_path.read_text() == full.log_path.read_text()
+    lines = [json.loads(line) for line in full.log_path.read_text().splitlines()]
+    assert len(lines) == SMALL["iterations"] * (SMALL["rollouts"] + SMALL["eval_contexts"])
+    assert {"context", "z", "k0", "return", "success", "insertion_time_s"} <= set(lines[0])
+
+
+def test_a_checkpoint_of_another_config_is_refused(tmp_path, client):
+    Trainer(TrainConfig(task="insertion2d", algo="creps", seed=1, **SMALL), client, tmp_path).step()
+    with pytest.raises(ValueError, match="use another --out"):
+        Trainer(TrainConfig(task="insertion2d", algo="ereps", seed=1, **SMALL), client, tmp_path)
+
+
+def test_experiment_writes_summary_and_plots(tmp_path, client):
+    summary = run_experiment("insertion2d", "ereps", [0, 1], tmp_path, client=client, quiet=True,
+                             iterations=2, rollouts=3, eval_contexts=2)
+    data = json.loads((tmp_path / "summary.json").read_text())
+    assert data["task"] == "insertion2d" and data["algo"] == "ereps" and data["seeds"] == [0, 1]
+    assert np.shape(data["eval_success"]) == (2, 2) and np.shape(data["eval_return"]) == (2, 2)
+    for png in ("return.png", "success.png", "stiffness.png"):
+        assert (tmp_path / png).stat().st_size > 1000
+    assert summary["rollouts_run"] == 2 * 2 * (3 + 2)
+
+
+def test_config_and_seed_parsing_errors():
+    assert parse_seeds("0-3,7") == [0, 1, 2, 3, 7]
+    with pytest.raises(ValueError, match="seeds"):
+        parse_seeds("a-b")
+    with pytest.raises(ValueError, match="algo"):
+        TrainConfig(task="insertion2d", algo="ppo", seed=0)
+    with pytest.raises(ValueError, match="task"):
+        TrainConfig(task="insertion9d", algo="creps", seed=0)
