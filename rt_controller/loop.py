@@ -186,7 +186,8 @@ class ControlLoop:
         tick = 0
         stopped_by = "max_ticks"
         gc_was_enabled = gc.isenabled()
-        gc.collect()
+        if self.clock.realtime:
+            gc.collect()
         gc.freeze()
         gc.disable()
         self.clock.start(backend.info.period)

@@ -55,6 +55,7 @@ class SafetyFilter:
         self._soft_lower = limits.position_lower + limits.position_soft_zone
         self._soft_upper = limits.position_upper - limits.position_soft_zone
         self._last = np.zeros(n)
+        self._zero = np.zeros(n)
         self._active_trips: set[str] = set()
         self.reset(np.zeros(n))
 
@@ -119,21 +120,21 @@ class SafetyFilter:
         if state is None:
             return None
         q, dq = np.asarray(state.q, dtype=float), np.asarray(state.dq, dtype=float)
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
+        if not (np.isfinite(q).all() and np.isfinite(dq).all()):
             self._enter(SafetyMode.DAMPING, "nonfinite_state", fault=True,
                         q=np.where(np.isfinite(q), q, np.nan).tolist(), dq=np.where(np.isfinite(dq), dq, np.nan).tolist())
             return np.nan_to_num(q), np.nan_to_num(dq, nan=0.0, posinf=0.0, neginf=0.0)
         outside = (q < self._soft_lower) | (q > self._soft_upper)
-        if np.any(outside):
+        if outside.any():
             self._enter(SafetyMode.DAMPING, "position_limit", fault=False, joints=np.flatnonzero(outside).tolist(),
                         q=q[outside].tolist())
         fast = np.abs(dq) > lim.velocity_limit
-        if np.any(fast):
+        if fast.any():
             self._enter(SafetyMode.DAMPING, "velocity_limit", fault=False, joints=np.flatnonzero(fast).tolist(),
                         dq=dq[fast].tolist())
         if self.tool_position is not None and lim.workspace_lower is not None:
             p = np.asarray(self.tool_position(q), dtype=float)
-            if np.any(p < lim.workspace_lower) or np.any(p > lim.workspace_upper):
+            if (p < lim.workspace_lower).any() or (p > lim.workspace_upper).any():
                 self._enter(SafetyMode.DAMPING, "workspace", fault=False, position=p.tolist())
         return q, dq
 
@@ -141,7 +142,7 @@ class SafetyFilter:
         """``target`` within the torque limits: the part beyond ``hold`` is scaled as a whole
         (keeping the commanded wrench's direction), then each joint is clipped as a backstop."""
         limit = self.limits.torque_limit
-        if np.all(np.abs(target) <= limit):
+        if (np.abs(target) <= limit).all():
             return target
         hold = np.clip(hold, -limit, limit)
         extra = target - hold
@@ -159,9 +160,11 @@ class SafetyFilter:
         if tau.shape != (lim.n_joints,):
             self._enter(SafetyMode.DAMPING, "bad_command_shape", fault=True, shape=list(tau.shape))
             tau = np.zeros(lim.n_joints)
-        elif not np.all(np.isfinite(tau)):
+        elif not np.isfinite(tau).all():
             self._enter(SafetyMode.DAMPING, "nonfinite_command", fault=True, tau=tau.tolist())
-        hold_arr = np.zeros(lim.n_joints) if hold is None else np.nan_to_num(np.asarray(hold, dtype=float))
+        hold_arr = self._zero if hold is None else np.asarray(hold, dtype=float)
+        if not np.isfinite(hold_arr).all():
+            hold_arr = np.nan_to_num(hold_arr, nan=0.0, posinf=0.0, neginf=0.0)
 
         if self.fault is not None:
             self._fault_ticks += 1
@@ -178,7 +181,7 @@ class SafetyFilter:
             target = tau
 
         clipped = self._saturate(target, hold_arr)
-        if np.any(clipped != target):
+        if clipped is not target:
             over = np.flatnonzero(clipped != target)
             self._trip("torque_limit", joints=over.tolist(), tau=target[over].tolist())
         else:

@@ -79,7 +79,6 @@ class InsertionEnv(ABC):
         self.dt = float(model.opt.timestep)
         self._friction_geoms = np.array([model.geom(g).id for g in CONTEXT_GEOMS])
         self._peg_geom = model.geom(PEG_GEOM).id
-        self._force6 = np.zeros(6)
         self.context: float | None = None
         self._reset_episode()
 
@@ -152,12 +151,14 @@ class InsertionEnv(ABC):
         return self.data.qfrc_bias[self.robot_dof].copy()
 
     def _peg_contact_force(self) -> float:
-        d, peg = self.data, self._peg_geom
-        total = 0.0
-        for i in np.flatnonzero((d.contact.geom1[: d.ncon] == peg) | (d.contact.geom2[: d.ncon] == peg)):
-            mujoco.mj_contactForce(self.model, d, int(i), self._force6)
-            total += abs(self._force6[0])
-        return total
+        """Sum of the normal forces of the peg's contacts (the first constraint row of each
+        elliptic-cone contact is its normal force)."""
+        d, n = self.data, self.data.ncon
+        if n == 0:
+            return 0.0
+        contact = d.contact
+        on_peg = (contact.geom1[:n] == self._peg_geom) | (contact.geom2[:n] == self._peg_geom)
+        return float(np.abs(d.efc_force[contact.efc_address[:n][on_peg]]).sum())
 
     def step(self, tau: ArrayLike) -> StepResult:
         """Apply joint forces/torques ``tau`` for one step (thesis 4.1 reward on the pre-step state)."""
