@@ -29,6 +29,7 @@ from typing import Literal
 import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import lapack
 
 from rt_controller import imogic
 from rt_controller.panda_model import TickKinematics
@@ -110,7 +111,10 @@ class CartesianImogicLaw:
         """Joint torques for ``theta`` at the state summarised by ``kin`` with velocities ``dq``."""
         J = kin.jacobian
         dq = np.asarray(dq, dtype=float)
-        null_dq = dq - J.T @ np.linalg.solve(J @ J.T + self._lambda2_eye, J @ dq)
+        _, task_dq, info = lapack.dposv(J @ J.T + self._lambda2_eye, J @ dq)  # Cholesky solve, SPD by the damping
+        if info != 0:
+            raise np.linalg.LinAlgError(f"J J^T + lambda^2 I: not positive definite (LAPACK info {info})")
+        null_dq = dq - J.T @ task_dq
         h = kin.nle if self.compensation == "nle" else kin.gravity
         return J.T @ self.wrench(theta, kin) - self.gains.nullspace_damping * null_dq - self._joint_damping * dq + h
 
