@@ -142,6 +142,30 @@ def _preflight(args: argparse.Namespace) -> int:
     return 0 if result["all_passed"] else 1
 
 
+def _compare(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from learner.plots import plot_learning_curves
+
+    runs = {}
+    for directory in args.runs:
+        path = Path(directory) / "summary.json"
+        if not path.is_file():
+            raise FileNotFoundError(f"runs: no summary.json in {directory}")
+        summary = json.loads(path.read_text())
+        runs[summary["algo"]] = summary
+    tasks = {s["task"] for s in runs.values()}
+    if len(tasks) != 1:
+        raise ValueError(f"runs: expected summaries of one task, got {sorted(tasks)}")
+    task = tasks.pop()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    plot_learning_curves(runs, "eval_return", "evaluation return", out / f"{task}_return.png", f"{task}: return")
+    plot_learning_curves(runs, "eval_success", "evaluation success rate", out / f"{task}_success.png", f"{task}: success")
+    print(out / f"{task}_return.png", out / f"{task}_success.png")
+    return 0
+
+
 def _render(args: argparse.Namespace) -> int:
     from sim_backend.render import save_scene_picture
 
@@ -210,6 +234,11 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--out", required=True)
     train.add_argument("--json", action="store_true")
     train.set_defaults(func=_train)
+
+    compare = sub.add_parser("compare", help="plot CREPS and EREPS runs of one task together (thesis Figs. 4.2, 4.3)")
+    compare.add_argument("runs", nargs="+", help="directories written by civic train")
+    compare.add_argument("--out", required=True)
+    compare.set_defaults(func=_compare)
 
     preflight = sub.add_parser("preflight", help="loop statistics and safety self-checks on a backend")
     preflight.add_argument("--backend", default="mujoco", help="mujoco")

@@ -106,7 +106,10 @@ class EpisodeRunner:
 
         safety = self.safety
         loop = ControlLoop(backend, controller, safety, monitor=self.monitor)
-        stats = loop.run(backend.env.spec.max_steps, on_tick=record,
+        def command(tau_law, _tau_safe) -> None:
+            backend.commanded = tau_law
+
+        stats = loop.run(backend.env.spec.max_steps, on_tick=record, on_command=command,
                          until=lambda: backend.episode_done or safety.mode is not SafetyMode.NORMAL)
         if safety.mode is not SafetyMode.NORMAL:
             cause = next((e.values.get("cause") for e in safety.events if e.kind.startswith("mode_")), safety.fault)

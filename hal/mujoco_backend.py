@@ -1,7 +1,9 @@
 """The MuJoCo backend: a ``sim_backend`` insertion environment behind ``hal.Backend``.
 
 Lockstep with the simulated clock: each ``write`` applies the torques and steps the physics
-by one period, and the next ``read`` returns the new state with a new sequence number.
+by one period, and the next ``read`` returns the new state with a new sequence number. A caller
+that filters commands may set ``commanded`` (the controller's own action) before a write, for the
+episode's reward.
 The measured torque is MuJoCo's actuator force on the robot joints.
 """
 
@@ -32,6 +34,7 @@ class MujocoBackend(Backend):
         self.env = env
         self._seq = 0
         self.last_reward = 0.0
+        self.commanded: NDArray[np.float64] | None = None
 
     @classmethod
     def for_task(cls, task: str, **options) -> "MujocoBackend":
@@ -54,7 +57,8 @@ class MujocoBackend(Backend):
         return JointState(t=env.time, q=env.q, dq=env.dq, tau_measured=tau, seq=self._seq, contact=env.data.ncon > 0)
 
     def _write(self, tau: NDArray[np.float64]) -> None:
-        result = self.env.step(tau)
+        result = self.env.step(tau, commanded=self.commanded)
+        self.commanded = None
         self.last_reward = result.reward
         self._seq += 1
 

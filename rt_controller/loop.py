@@ -175,8 +175,10 @@ class ControlLoop:
             self.monitor.reset()
 
     def run(self, max_ticks: int, until: Callable[[], bool] | None = None,
-            on_tick: Callable[[TickRecord], None] | None = None) -> LoopStats:
-        """Tick until ``until()`` is true or ``max_ticks`` ticks have run."""
+            on_tick: Callable[[TickRecord], None] | None = None,
+            on_command: Callable[[NDArray, NDArray], None] | None = None) -> LoopStats:
+        """Tick until ``until()`` is true or ``max_ticks`` ticks have run. ``on_command(tau_law,
+        tau_safe)`` runs before each write, ``on_tick`` after it."""
         if max_ticks < 1:
             raise ValueError(f"max_ticks: expected a positive integer, got {max_ticks}")
         phases = np.zeros((4, max_ticks), dtype=np.int64)  # wait, read, compute, write
@@ -216,6 +218,8 @@ class ControlLoop:
                     tau_law = safety.last_command
                 tau = safety.filter(tau_law, state, hold=controller.hold_torque())
                 t2 = clock_ns()
+                if on_command is not None:
+                    on_command(tau_law, tau)
                 backend.write(tau)
                 t3 = clock_ns()
                 phases[:, tick] = (waited, t1 - t0, t2 - t1, t3 - t2)

@@ -160,8 +160,13 @@ class InsertionEnv(ABC):
         on_peg = (contact.geom1[:n] == self._peg_geom) | (contact.geom2[:n] == self._peg_geom)
         return float(np.abs(d.efc_force[contact.efc_address[:n][on_peg]]).sum())
 
-    def step(self, tau: ArrayLike) -> StepResult:
-        """Apply joint forces/torques ``tau`` for one step (thesis 4.1 reward on the pre-step state)."""
+    def step(self, tau: ArrayLike, commanded: ArrayLike | None = None) -> StepResult:
+        """Apply joint forces/torques ``tau`` for one step (thesis 4.1 reward on the pre-step state).
+
+        ``commanded`` is the controller's own action when a safety filter changed it into ``tau``;
+        the reward's effort term charges what the controller asked for (the policy's action),
+        so a controller gains nothing from commands the safety layer had to cut.
+        """
         if self.context is None:
             raise RuntimeError("step: call reset(context) first")
         if self.done:
@@ -171,7 +176,12 @@ class InsertionEnv(ABC):
             raise ValueError(f"tau: expected shape ({self.n_joints},), got {tau.shape}")
         if not np.all(np.isfinite(tau)):
             raise ValueError(f"tau: expected finite values, got {tau.tolist()}")
-        effort = float(np.linalg.norm(tau - self.bias_forces()))
+        action = tau
+        if commanded is not None:
+            commanded = np.asarray(commanded, dtype=float)
+            if commanded.shape == tau.shape and np.isfinite(commanded).all():
+                action = commanded
+        effort = float(np.linalg.norm(action - self.bias_forces()))
         dist = self.distance()
         r = self.spec.reward
         reward = -(r.alpha * dist + (r.beta * effort if dist <= r.eps else 0.0))

@@ -5,7 +5,8 @@ Reward (thesis 4.1), per 1 ms step, as a cost:
     r_t = -(alpha * dist + beta * ||a - b|| * [dist <= eps])
 
 ``dist`` (m) is the distance of the peg (Insertion2D: its centre; InsertionPanda: its tip) from
-the seated pose; ``a`` the commanded joint forces/torques and ``b`` MuJoCo's bias forces
+the seated pose; ``a`` the joint forces/torques the controller commands (before the safety
+filter cuts them to the limits) and ``b`` MuJoCo's bias forces
 (gravity and Coriolis, zero on the planar task), so the torque penalty counts the effort a
 controller adds near the hole, not the torque that holds the arm up. An episode ends with
 success when the peg is seated: within ``success_tolerance`` of the seated pose both along
@@ -69,7 +70,7 @@ TASKS: dict[str, TaskSpec] = {
     ),
     "insertion_panda": TaskSpec(
         name="insertion_panda",
-        max_steps=3000,
+        max_steps=5000,
         success_tolerance=0.003,
         reward=RewardSpec(alpha=1.0, beta=0.05, eps=0.05),
         effective_mass=2.0,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
@@ -81,3 +82,17 @@ def test_gymnasium_wrapper_passes_the_env_checker(task):
     assert 0.3 <= info["context"] <= 1.5 and obs.shape == env.observation_space.shape
     with pytest.raises(ValueError, match="action: expected shape"):
         env.step(np.zeros(env.env.n_joints + 1))
+
+
+def test_the_effort_penalty_charges_the_controllers_own_command(env2d):
+    spec = env2d.spec
+    env2d.reset(0.9)
+    env2d.data.qpos[:2] = [0.0, 0.01]  # inside eps: the effort term is active
+    mujoco.mj_forward(env2d.model, env2d.data)
+    dist = env2d.distance()
+    applied, commanded = np.array([3.0, 4.0]), np.array([30.0, 40.0])
+    result = env2d.step(applied, commanded=commanded)
+    assert result.reward == pytest.approx(-(spec.reward.alpha * dist + spec.reward.beta * 50.0))
+    dist = env2d.distance()
+    result = env2d.step(applied, commanded=np.array([np.nan, 0.0]))  # a broken command: charge what was applied
+    assert result.reward == pytest.approx(-(spec.reward.alpha * dist + spec.reward.beta * 5.0))
