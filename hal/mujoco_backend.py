@@ -33,7 +33,6 @@ class MujocoBackend(Backend):
         ))
         self.env = env
         self._seq = 0
-        self.last_reward = 0.0
         self.commanded: NDArray[np.float64] | None = None
 
     @classmethod

@@ -14,7 +14,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import mujoco
-import numpy as np
 
 SLOT_GEOMS = ("slot_floor", "slot_fixed_wall", "slot_spring_wall", "slot_lead_in", "slot_side_pos", "slot_side_neg")
 # The walls whose friction the context sets; everything else (and the peg) keeps LOW_FRICTION,
