@@ -75,7 +75,7 @@ TASKS: dict[str, TaskSpec] = {
         reward=RewardSpec(alpha=1.0, beta=0.05, eps=0.05),
         effective_mass=2.0,
         baseline_contexts=(0.3, 0.6, 0.9, 1.2, 1.5),
-        baseline_stiffnesses=(1164.0, 3553.0, 3553.0, 3553.0, 3553.0),
+        baseline_stiffnesses=(931.0, 1164.0, 3553.0, 3553.0, 3553.0),
     ),
 }
 
