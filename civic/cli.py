@@ -105,7 +105,8 @@ def _train(args: argparse.Namespace) -> int:
 
     summary = run_experiment(args.task, args.algo, parse_seeds(args.seeds), args.out, workers=args.workers,
                              iterations=args.iterations, rollouts=args.rollouts, epsilon=args.epsilon,
-                             eval_contexts=args.eval_contexts, reuse=args.reuse, prior_strength=args.prior_strength)
+                             eval_contexts=args.eval_contexts, reuse=args.reuse, prior_strength=args.prior_strength,
+                             k0_ref=args.init_k0)
     brief = {k: summary[k] for k in ("task", "algo", "seeds", "final_eval_success", "final_eval_return",
                                      "insertion_time_s", "wall_time_s", "rollouts_per_s")}
     if args.json:
@@ -230,6 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--epsilon", type=float, default=1.0, help="KL bound")
     train.add_argument("--reuse", type=int, default=3, help="earlier batches reused with importance weights")
     train.add_argument("--prior-strength", type=float, default=3.0, help="pull of each fit toward the previous policy")
+    train.add_argument("--init-k0", type=float, help="N/m: stiffness of the initial mean (default: the task's reference)")
     train.add_argument("--workers", type=int, help="rollout processes (default: one per core)")
     train.add_argument("--out", required=True)
     train.add_argument("--json", action="store_true")

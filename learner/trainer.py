@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +20,7 @@ import numpy as np
 from gateway.protocol import RolloutReply, RolloutRequest
 from learner.clients import RolloutClient
 from learner.features import RBF
-from learner.parameterization import family_for
+from learner.parameterization import ImpedanceFamily, family_for
 from learner.reps import CREPS, EREPS
 from sim_backend.tasks import CONTEXT_RANGE, task_spec
 
@@ -32,7 +32,9 @@ class TrainConfig:
     """One training run: task, algorithm, seed and the protocol's numbers. ``reuse`` earlier
     batches are kept with importance weights; ``prior_strength`` pulls each fit toward the
     previous policy; ``n_rbf`` radial-basis features (plus a bias) for CREPS; ``init_std`` the
-    initial standard deviation of every learned log-parameter."""
+    initial standard deviation of every learned log-parameter; ``k0_ref`` (N/m), if given,
+    replaces the family's reference ``k0`` and so sets the stiffness of the initial mean (a soft
+    start is the safe one on a robot)."""
 
     task: str
     algo: str
@@ -46,6 +48,7 @@ class TrainConfig:
     n_rbf: int = 2
     rbf_overlap: float = 1.0
     init_std: float = 0.7
+    k0_ref: float | None = None
 
     def __post_init__(self) -> None:
         task_spec(self.task)
@@ -56,11 +59,19 @@ class TrainConfig:
                 raise ValueError(f"{name}: expected a positive integer, got {getattr(self, name)}")
         if not self.epsilon > 0:
             raise ValueError(f"epsilon: expected a positive number, got {self.epsilon}")
+        if self.k0_ref is not None and not self.k0_ref > 0:
+            raise ValueError(f"k0_ref: expected a positive stiffness (N/m), got {self.k0_ref}")
+
+
+def family_of(config: TrainConfig) -> ImpedanceFamily:
+    """The task's learned parameterisation, with the configured initial stiffness."""
+    family = family_for(config.task)
+    return family if config.k0_ref is None else replace(family, k0_ref=config.k0_ref)
 
 
 def make_learner(config: TrainConfig) -> CREPS:
     """The configured search distribution over the task's learned parameters."""
-    family = family_for(config.task)
+    family = family_of(config)
     mean0, cov0 = np.zeros(family.size), config.init_std**2 * np.eye(family.size)
     options = dict(epsilon=config.epsilon, reuse=config.reuse, prior_strength=config.prior_strength)
     if config.algo == "ereps":
@@ -77,7 +88,7 @@ class Trainer:
         self.client = client
         self.out = Path(out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
-        self.family = family_for(config.task)
+        self.family = family_of(config)
         self.learner = make_learner(config)
         self.rng = np.random.default_rng(config.seed)
         self.iteration = 0
