@@ -1,0 +1,42 @@
+"""The command line: each verb prints what it promises and fails with a named error."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from civic.cli import main
+
+
+def civic(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "civic.cli", *args], capture_output=True, text=True)
+
+
+def test_landscape_json_has_the_summary():
+    out = civic("landscape", "--task", "insertion2d", "--contexts", "0.3,1.5", "--k-min", "1000", "--k-step", "4",
+                "--k-count", "2", "--json")
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout)
+    assert data["contexts"] == [0.3, 1.5] and len(data["best_stiffness"]) == 2
+    assert data["least_successful_stiffness"] == [4000.0, 4000.0]  # 1000 N/m seats neither
+
+
+def test_bench_tick_prints_the_promised_keys():
+    out = civic("bench", "tick", "--ticks", "200", "--components", "1,2", "--json")
+    data = json.loads(out.stdout)
+    assert {"tick_median_us", "tick_p99_us", "reference_median_us", "ratio"} <= set(data)
+    assert [c["n_components"] for c in data["components"]] == [1, 2]
+
+
+def test_compare_needs_summaries(tmp_path):
+    with pytest.raises(SystemExit):
+        main(["compare"])
+    assert main(["compare", str(tmp_path), "--out", str(tmp_path / "plots")]) == 2
+
+
+def test_train_rejects_bad_seeds(capsys):
+    assert main(["train", "--task", "insertion2d", "--algo", "creps", "--seeds", "x", "--out", "unused"]) == 2
+    assert "seeds: expected" in capsys.readouterr().err
