@@ -37,7 +37,7 @@ def _bench_tick(args: argparse.Namespace) -> int:
 
 
 def _bench_sim(args: argparse.Namespace) -> int:
-    from sim_backend.benchmark import run_sim_benchmark
+    from gateway.sim_benchmark import run_sim_benchmark
 
     _print_result(run_sim_benchmark(args.task, steps=args.steps, repeats=args.repeats), args.json, "civic bench sim")
     return 0

@@ -9,6 +9,9 @@ import time
 import mujoco
 import numpy as np
 
+from gateway.rollout import EpisodeRunner
+from rt_controller.controllers import fixed_gain_params
+
 
 def time_raw_steps(model: mujoco.MjModel, data: mujoco.MjData, steps: int) -> float:
     """Raw ``mj_step`` calls per second on ``model`` from ``data``'s state, zero controls."""
@@ -21,9 +24,6 @@ def time_raw_steps(model: mujoco.MjModel, data: mujoco.MjData, steps: int) -> fl
 
 def run_sim_benchmark(task: str, steps: int = 3000, repeats: int = 3) -> dict:
     """Median over ``repeats`` of steps/s for raw physics and for full episodes through the loop."""
-    from gateway.rollout import EpisodeRunner
-    from rt_controller.controllers import fixed_gain_params
-
     if steps < 100:
         raise ValueError(f"steps: expected at least 100, got {steps}")
     runner = EpisodeRunner(task)
