@@ -49,11 +49,14 @@ class SimulatedClock:
 
 class RealtimeClock:
     """Absolute deadlines every period on CLOCK_MONOTONIC; a tick that finds its deadline more
-    than one period past skips the missed periods and counts them as overruns."""
+    than one period past skips the missed periods and counts them as overruns. The wait sleeps
+    until ``spin_us`` before the deadline and spins the rest, so the tick does not start cold."""
 
     realtime = True
 
-    def __init__(self, sched_fifo: bool = False, priority: int = 80, lock_memory: bool = False) -> None:
+    def __init__(self, sched_fifo: bool = False, priority: int = 80, lock_memory: bool = False,
+                 spin_us: float = 150.0) -> None:
+        self.spin_ns = int(spin_us * 1e3)
         self.sched_fifo = sched_fifo
         self.priority = priority
         self.lock_memory = lock_memory
@@ -81,9 +84,12 @@ class RealtimeClock:
             overruns = (now - self._deadline) // self._period
             self._deadline += overruns * self._period
         remaining = self._deadline - now
-        if remaining > 0:
-            time.sleep(remaining / 1e9)
-        waited = max(0, time.clock_gettime_ns(time.CLOCK_MONOTONIC) - now)
+        if remaining > self.spin_ns:
+            time.sleep((remaining - self.spin_ns) / 1e9)
+        clock = time.clock_gettime_ns
+        while clock(time.CLOCK_MONOTONIC) < self._deadline:
+            pass
+        waited = max(0, clock(time.CLOCK_MONOTONIC) - now)
         self._deadline += self._period
         return waited, int(overruns)
 
