@@ -56,9 +56,8 @@ class MujocoBackend(Backend):
         return JointState(t=env.time, q=env.q, dq=env.dq, tau_measured=tau, seq=self._seq, contact=env.data.ncon > 0)
 
     def _write(self, tau: NDArray[np.float64]) -> None:
-        result = self.env.step(tau, commanded=self.commanded)
+        self.env.step(tau, commanded=self.commanded)
         self.commanded = None
-        self.last_reward = result.reward
         self._seq += 1
 
     def _on_deactivate(self) -> None:

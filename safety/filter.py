@@ -54,7 +54,6 @@ class SafetyFilter:
         n = limits.n_joints
         self._soft_lower = limits.position_lower + limits.position_soft_zone
         self._soft_upper = limits.position_upper - limits.position_soft_zone
-        self._last = np.zeros(n)
         self._zero = np.zeros(n)
         self._active_trips: set[str] = set()
         self.reset(np.zeros(n))
@@ -121,8 +120,7 @@ class SafetyFilter:
             return None
         q, dq = np.asarray(state.q, dtype=float), np.asarray(state.dq, dtype=float)
         if not (np.isfinite(q).all() and np.isfinite(dq).all()):
-            self._enter(SafetyMode.DAMPING, "nonfinite_state", fault=True,
-                        q=np.where(np.isfinite(q), q, np.nan).tolist(), dq=np.where(np.isfinite(dq), dq, np.nan).tolist())
+            self._enter(SafetyMode.DAMPING, "nonfinite_state", fault=True, q=q.tolist(), dq=dq.tolist())
             return np.nan_to_num(q), np.nan_to_num(dq, nan=0.0, posinf=0.0, neginf=0.0)
         outside = (q < self._soft_lower) | (q > self._soft_upper)
         if outside.any():
