@@ -16,7 +16,7 @@ import numpy as np
 
 from hal.mujoco_backend import MujocoBackend
 from hal.backend import Lifecycle
-from rt_controller.controllers import CartesianImogicController, Controller, JointImogicController
+from rt_controller.controllers import CartesianImogicController, Controller, JointImogicController, fixed_gain_params
 from rt_controller.loop import ControlLoop, TickRecord
 from rt_controller.panda_model import PandaModel
 from rt_controller.params import ImogicParams
@@ -46,35 +46,29 @@ class RolloutResult:
 
 
 class EpisodeRunner:
-    """Runs episodes of ``task`` on a MuJoCo backend; ``dim`` is the IMOGIC state dimension."""
+    """Runs episodes of ``task`` on a MuJoCo backend; ``dim`` is the IMOGIC state dimension
+    (2 joints or 3-D translation)."""
 
     def __init__(self, task: str, **options) -> None:
         self.backend = MujocoBackend.for_task(task, **options)
         env = self.backend.env
         self.task = task
         self.limits = load_limits(ROBOT_LIMITS[task])
-        placeholder = ImogicParams(S=[np.eye(self._dim())], D=[np.eye(self._dim())], x=np.zeros((0, self._dim())),
-                                   l=np.zeros(0))
+        panda = isinstance(env, InsertionPandaEnv)
+        self.dim = 3 if panda else env.n_joints  # IMOGIC state: 3-D translation, or the joints
+        placeholder = fixed_gain_params(1.0, 1.0, self.dim)  # replaced by every run's theta
         tool_position = None
-        if isinstance(env, InsertionPandaEnv):
-            model = PandaModel(env.design.peg)
-            self.controller: Controller = CartesianImogicController(placeholder, Goal(env.goal, GOAL_ROTATION_PEG_DOWN),
-                                                                    model)
-            tool_position = lambda q: model.tool_pose(q).translation  # noqa: E731
+        if panda:
+            cartesian = CartesianImogicController(placeholder, Goal(env.goal, GOAL_ROTATION_PEG_DOWN),
+                                                  PandaModel(env.design.peg))
+            tool_position = cartesian.tool_position
+            self.controller: Controller = cartesian
         else:
             self.controller = JointImogicController(placeholder, env.goal, mass=env.design.peg_mass)
         self.safety = SafetyFilter(self.limits, tool_position)
         self.monitor = StabilityMonitor(self.limits.lyapunov_tolerance)
         self.backend.configure()
         self.backend.activate()
-
-    def _dim(self) -> int:
-        return 2 if self.task == "insertion2d" else 3
-
-    @property
-    def dim(self) -> int:
-        """The IMOGIC state dimension of the task (2 joints or 3-D translation)."""
-        return self._dim()
 
     def refuse(self, context: float, reason: str) -> RolloutResult:
         """An episode aborted before its first step (a refused parameter set), charged as such."""
@@ -106,6 +100,7 @@ class EpisodeRunner:
 
         safety = self.safety
         loop = ControlLoop(backend, controller, safety, monitor=self.monitor)
+
         def command(tau_law, _tau_safe) -> None:
             backend.commanded = tau_law
 

@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from hal.backend import JointState
 from rt_controller import imogic
-from rt_controller.panda_model import PandaModel
+from rt_controller.panda_model import PandaModel, TickKinematics
 from rt_controller.params import ImogicParams
 from rt_controller.torque_law import CartesianGains, CartesianImogicLaw, Compensation, Goal, JointImogicLaw
 
@@ -73,7 +73,11 @@ class JointImogicController:
 
 
 class CartesianImogicController:
-    """Operational-space IMOGIC on the Panda (``rt_controller.torque_law.CartesianImogicLaw``)."""
+    """Operational-space IMOGIC on the Panda (``rt_controller.torque_law.CartesianImogicLaw``).
+
+    The model terms of the state last passed to ``torque`` are kept, so ``stiffness``,
+    ``lyapunov`` and ``tool_position`` for that same tick reuse them instead of recomputing.
+    """
 
     def __init__(self, theta: ImogicParams, goal: Goal, model: PandaModel | None = None,
                  gains: CartesianGains = CartesianGains(), compensation: Compensation = "nle") -> None:
@@ -82,22 +86,36 @@ class CartesianImogicController:
         self.dim = 3
         self.theta = _check_dim(theta, 3)
         self._hold = np.zeros(self.model.nq)
+        self._state: JointState | None = None
+        self._kin: TickKinematics | None = None
+
+    def _kinematics(self, state: JointState) -> TickKinematics:
+        if state is not self._state:
+            self._kin = self.model.update(state.q, state.dq)
+            self._state = state
+        return self._kin
 
     def torque(self, state: JointState) -> NDArray[np.float64]:
-        kin = self.model.update(state.q, state.dq)
+        kin = self._kinematics(state)
         self._hold = kin.gravity
         return self.law.torque(self.theta, kin, state.dq)
 
     def hold_torque(self) -> NDArray[np.float64]:
         return self._hold
 
+    def tool_position(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The tool frame's position at ``q`` (from this tick's model terms when ``q`` is theirs)."""
+        if self._state is not None and q is self._state.q:
+            return self._kin.position
+        return self.model.tool_pose(q).translation
+
     def stiffness(self, state: JointState) -> NDArray[np.float64]:
-        x, _ = self.law.state(self.model.update(state.q, state.dq))
+        x, _ = self.law.state(self._kinematics(state))
         return imogic.stiffness(self.theta, x)
 
     def lyapunov(self, state: JointState) -> float:
-        kin = self.model.update(state.q, state.dq)
-        return self.model.kinetic_energy(state.q, state.dq) + self.law.storage(self.theta, kin)
+        kin = self._kinematics(state)
+        return 0.5 * float(state.dq @ kin.mass @ state.dq) + self.law.storage(self.theta, kin)
 
     def set_params(self, theta: ImogicParams) -> None:
         self.theta = _check_dim(theta, 3)
