@@ -11,7 +11,7 @@ from __future__ import annotations
 from gateway.protocol import RolloutReply, RolloutRequest
 from gateway.rollout import EpisodeRunner
 from rt_controller.params import ImogicParams
-from safety import ParamsRejected, validate_params
+from safety import ParamsRejected
 from sim_backend.tasks import check_context, task_spec
 
 
@@ -28,6 +28,11 @@ class Gateway:
             self._runners[task] = EpisodeRunner(task)
         return self._runners[task]
 
+    @staticmethod
+    def _refuse(runner: EpisodeRunner, request: RolloutRequest, context: float, err: Exception) -> RolloutReply:
+        info = runner.refuse(context, f"rejected: {err}").info
+        return RolloutReply(request_id=request.request_id, error=str(err), return_=info["return"], aborted=info["aborted"])
+
     def handle(self, request: RolloutRequest) -> RolloutReply:
         """Run ``request``, or refuse it with a reason."""
         try:
@@ -36,13 +41,13 @@ class Gateway:
         except ValueError as err:
             return RolloutReply(request_id=request.request_id, error=str(err))
         try:
-            validate_params(request.params, runner.limits, runner.dim)
-            theta = ImogicParams.from_dict(request.params)
-        except (ParamsRejected, ValueError) as err:
-            info = runner.refuse(context, f"rejected: {err}").info
-            return RolloutReply(request_id=request.request_id, error=str(err), return_=info["return"],
-                                aborted=info["aborted"])
-        result = runner.run(theta, context)
+            theta = ImogicParams.from_dict(request.params)  # missing fields, wrong shapes, NaN
+        except ValueError as err:
+            return self._refuse(runner, request, context, err)
+        try:
+            result = runner.run(theta, context)  # validates theta against the limits before anything moves
+        except ParamsRejected as err:
+            return self._refuse(runner, request, context, err)
         info = result.info
         return RolloutReply(
             request_id=request.request_id, return_=info["return"], success=info["success"],
