@@ -15,9 +15,9 @@ eq. 3.1 with a mean weight per feature, so the learner searches three numbers pe
 - damping derived: ``D^k = 2 zeta sqrt(m s_k) I`` for each component (``m`` the task's
   effective mass).
 
-``z`` maps to the eq. 3.1 vector ``phi`` (isotropic Cholesky factors: diagonal entries
-``log(s / ref) / 2``, off-diagonals zero), so every sample passes through the bijection and is a
-globally asymptotically stable controller.
+``z`` maps to the eq. 3.1 vector ``phi`` (through ``ParamSpace.to_phi`` of the isotropic gains:
+diagonal Cholesky entries ``log(s) / 2``, off-diagonals zero), and ``to_theta`` maps that back
+through the bijection, so every sample is a globally asymptotically stable controller.
 """
 
 from __future__ import annotations
@@ -61,18 +61,13 @@ class ImpedanceFamily:
         return (self.k0_ref * float(np.exp(z[0])), self.s1_ref * float(np.exp(z[1])), self.l1_ref * float(np.exp(z[2])))
 
     def to_phi(self, z: ArrayLike) -> NDArray[np.float64]:
-        """The eq. 3.1 vector ``phi`` of ``z``."""
+        """The eq. 3.1 vector ``phi`` of ``z``: the inverse map of the isotropic gains ``z`` names."""
         k0, s1, l1 = self.gains(z)
-        d0 = 2.0 * self.damping_ratio * np.sqrt(self.mass * k0)
-        d1 = 2.0 * self.damping_ratio * np.sqrt(self.mass * s1)
-        space = self.space
-        n = space.n_chol
-        diag = np.cumsum(np.r_[0, np.arange(self.dim, 1, -1)])  # column-major positions of the diagonal
-        blocks = np.zeros((2, 2, n))
-        for k, (stiff, damp) in enumerate(((k0, d0), (s1, d1))):
-            blocks[k, 0, diag] = 0.5 * np.log(stiff)
-            blocks[k, 1, diag] = 0.5 * np.log(damp)
-        return np.concatenate((blocks.reshape(-1), np.zeros(self.dim), [np.log(l1)]))
+        eye = np.eye(self.dim)
+        damping = 2.0 * self.damping_ratio * np.sqrt(self.mass * np.array([k0, s1]))
+        gains = ImogicParams(S=np.stack((k0 * eye, s1 * eye)), D=damping[:, None, None] * eye,
+                             x=np.zeros((1, self.dim)), l=[l1])
+        return self.space.to_phi(gains)
 
     def to_theta(self, z: ArrayLike) -> ImogicParams:
         """The stable IMOGIC parameters of ``z``."""
