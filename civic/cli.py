@@ -259,6 +259,13 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--json", action="store_true")
     demo.set_defaults(func=_demo)
+
+    from importlib import import_module
+
+    from civic.commands import MODULES
+
+    for name in MODULES:
+        import_module(f"civic.commands.{name}").register(sub, bench_sub)
     return parser
 
 

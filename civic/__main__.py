@@ -1,0 +1,5 @@
+"""``python -m civic``: the command line."""
+
+from civic.cli import main
+
+main()
