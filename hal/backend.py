@@ -11,6 +11,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from enum import Enum
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -56,6 +57,16 @@ class BackendInfo:
     def n_joints(self) -> int:
         """Number of actuated joints."""
         return len(self.joint_names)
+
+
+@runtime_checkable
+class SimulatedScene(Protocol):
+    """A backend whose world is simulated (MuJoCo, the sim driver, the simulated motor board): it
+    sets the friction context and puts the scene back at the task's start. A real robot has no
+    such verb: the operator mounts a part and the gateway homes the arm."""
+
+    def reset(self, context: float) -> None:
+        """Start an episode with friction coefficient ``context`` from the task's start pose."""
 
 
 class LifecycleError(RuntimeError):
