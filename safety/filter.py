@@ -2,36 +2,48 @@
 
 Per tick, in order:
 
-1. watchdog: no fresh state (the sequence number did not advance) for ``watchdog_ticks`` ticks,
-   or NaN/inf in the state, is a fault;
-2. a NaN/inf command is a fault;
-3. joint positions inside the soft zone of a limit, joint speeds above their limit, or the
+1. input check: ``tau``, ``state`` and ``hold`` of the wrong type or shape (anything but real
+   numbers in arrays of ``(n_joints,)``; a state whose ``t`` is not a finite number or whose
+   ``seq`` is not an integer) is a fault naming the field (``bad_command``, ``bad_state``,
+   ``bad_hold``), never an exception and never broadcast;
+2. watchdog: a state is fresh only if its ``seq`` is above every ``seq`` seen since ``reset`` and
+   its ``t`` later than every ``t`` seen (a sequence number that runs backwards or alternates,
+   time that stands still or runs backwards are stale); no fresh state for ``watchdog_ticks``
+   ticks is a fault, as is NaN/inf in the state;
+3. a NaN/inf command is a fault;
+4. joint positions inside the soft zone of a limit, joint speeds above their limit, or the
    tool outside the workspace box switch to the damping mode;
-4. in the damping mode the command is ``hold - K_d dq`` (``hold`` the gravity torque if the
+5. in the damping mode the command is ``hold - K_d dq`` (``hold`` the gravity torque if the
    caller gives it); a fault stays in damping for ``damping_ticks`` ticks, then commands zero
    torque; modes are latched until ``recover()``;
-5. the command is brought within the per-joint torque limits by scaling its part beyond
+6. the command is brought within the per-joint torque limits by scaling its part beyond
    ``hold`` as a whole (a saturated wrench keeps its direction), then to the torque-rate limit
    against the last command sent: a change larger than one rate step on any joint is scaled
    down as a whole, so a ramping command keeps its direction (clipping each joint on its own
    lets the light wrist joints take the load first and spin up).
 
-So the output is always finite, within the torque limits and within one rate step of the last
-output, whatever the input. Every trip is a ``SafetyEvent`` (on its first tick; the counts
-keep the ticks).
+Steps 1-5 turn whatever came in into well-formed float arrays and a mode; step 6
+(``bound_command``) is arithmetic on those arrays only. So the output is always finite, of
+shape ``(n_joints,)``, within the torque limits and within one rate step of the last output,
+whatever the input, and ``filter`` never raises. Every trip is a ``SafetyEvent`` (on its first
+tick; the counts keep the ticks). Call ``reset`` at the start of every run: the watchdog's
+memory of ``seq`` and ``t`` starts again there.
 """
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Callable
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from safety.events import SafetyEvent, SafetyMode
 from safety.limits import RobotLimits
+
+_NUMERIC_KINDS = "fiu"  # float, signed and unsigned integer dtypes; bool, str, object are not numbers
 
 
 class JointState(Protocol):
@@ -41,6 +53,56 @@ class JointState(Protocol):
     q: NDArray[np.float64]
     dq: NDArray[np.float64]
     seq: int
+
+
+def cut(value: Any, limit: int = 60) -> str:
+    """``repr(value)`` cut to ``limit`` characters, for error messages and events."""
+    try:
+        text = repr(value)
+    except Exception:  # a hostile __repr__ must not turn a refusal into a crash
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _vector(value: Any, n: int) -> tuple[NDArray[np.float64] | None, str]:
+    """``value`` as a float array of shape ``(n,)``, or ``(None, what was wrong)``; never broadcasts."""
+    if isinstance(value, np.ndarray) and value.dtype.kind == "f" and value.shape == (n,):
+        return value, ""
+    try:
+        arr = np.asarray(value)
+    except Exception as err:  # ragged sequences, objects numpy refuses
+        return None, f"expected {n} numbers, got {cut(value)} ({type(err).__name__})"
+    if arr.dtype.kind not in _NUMERIC_KINDS:
+        return None, f"expected {n} numbers, got dtype {arr.dtype} ({cut(value)})"
+    if arr.shape != (n,):
+        return None, f"expected shape ({n},), got {arr.shape}"
+    return arr.astype(float), ""
+
+
+def _is_real(value: Any) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+
+
+def bound_command(target: NDArray[np.float64], hold: NDArray[np.float64], last: NDArray[np.float64],
+                  limit: NDArray[np.float64], step: float) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    """The arithmetic of step 6 on well-formed float arrays of one shape: ``target`` within the
+    torque ``limit`` (the part beyond ``hold`` scaled as a whole, keeping the commanded wrench's
+    direction, then each joint clipped as a backstop), then the change from ``last`` scaled as a
+    whole to at most ``step`` on any joint. Returns ``(command, saturated target, largest change
+    before rate limiting)``; ``saturated is target`` when no torque limit was hit."""
+    clipped = target
+    if not (np.abs(target) <= limit).all():
+        hold = np.clip(hold, -limit, limit)
+        extra = target - hold
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            room = np.where(extra > 0, (limit - hold) / extra, np.where(extra < 0, (-limit - hold) / extra, np.inf))
+        scale = float(np.clip(np.min(room), 0.0, 1.0))
+        clipped = np.clip(hold + scale * extra, -limit, limit)
+    delta = clipped - last
+    largest = float(np.abs(delta).max())
+    # scale the whole change, so the command keeps its direction while it ramps
+    command = last + delta * (step / largest) if largest > step else clipped
+    return command, clipped, largest
 
 
 class SafetyFilter:
@@ -58,21 +120,35 @@ class SafetyFilter:
         self._active_trips: set[str] = set()
         self.reset(np.zeros(n))
 
+    @property
+    def shutdown_ticks(self) -> int:
+        """Ticks from a fault to a zero command at most: the damping ticks, the switch, then the
+        rate-limited ramp from the largest torque to zero."""
+        lim = self.limits
+        return lim.damping_ticks + 1 + int(math.ceil(float(lim.torque_limit.max()) / lim.max_torque_step)) + 1
+
     # -- state ----------------------------------------------------------------------------
     def reset(self, hold_torque: ArrayLike) -> None:
-        """Start a run: the last command is ``hold_torque`` (what the robot holds now), mode NORMAL."""
-        hold = np.nan_to_num(np.asarray(hold_torque, dtype=float), nan=0.0, posinf=0.0, neginf=0.0)
-        if hold.shape != (self.limits.n_joints,):
-            raise ValueError(f"hold_torque: expected shape ({self.limits.n_joints},), got {hold.shape}")
-        self._last = np.clip(hold, -self.limits.torque_limit, self.limits.torque_limit)
+        """Start a run: the last command is ``hold_torque`` (what the robot holds now), mode
+        NORMAL, the watchdog's memory cleared. A ``hold_torque`` of the wrong shape or type makes
+        the last command zero and is a ``bad_hold`` fault, as is one with NaN or inf."""
+        n = self.limits.n_joints
+        hold, problem = _vector(hold_torque, n)
+        if hold is not None and not np.isfinite(hold).all():
+            hold, problem = None, "non-finite values"
+        self._last = self._zero.copy() if hold is None else np.clip(hold, -self.limits.torque_limit,
+                                                                     self.limits.torque_limit)
         self.mode = SafetyMode.NORMAL
         self.fault: str | None = None
         self._fault_ticks = 0
         self._last_seq: int | None = None
+        self._last_stamp: float | None = None
         self._stale = 0
         self._tick = 0
         self._last_t = 0.0
         self._active_trips.clear()
+        if hold is None:
+            self._enter(SafetyMode.DAMPING, "bad_hold", fault=True, field="hold_torque", problem=problem)
 
     def recover(self) -> None:
         """Leave a latched damping or zero-torque mode (the operator's or gateway's decision)."""
@@ -106,19 +182,60 @@ class SafetyFilter:
             self.mode = mode
             self.events.append(SafetyEvent(self._last_t, self._tick, f"mode_{mode.value}", {"cause": kind}))
 
-    # -- the filter -----------------------------------------------------------------------
-    def _check_state(self, state: JointState | None) -> tuple[NDArray, NDArray] | None:
+    def enter_fault(self, kind: str, **values) -> None:
+        """A fault found outside the filter (the loop's: a backend, controller or callback
+        failed): damping now, zero torque after ``damping_ticks``; ``values`` go in the event."""
+        self._enter(SafetyMode.DAMPING, kind, fault=True, **values)
+
+    # -- input checks ---------------------------------------------------------------------
+    def state_problem(self, state: Any) -> str | None:
+        """What makes ``state`` not a well-formed sample of this robot (None if it is one): it
+        must have ``t`` (a finite real number), ``q`` and ``dq`` (real arrays of shape
+        ``(n_joints,)``) and ``seq`` (an integer). Values may be NaN: that is the watchdog's
+        ``nonfinite_state``, not a malformed sample."""
+        return self._parse_state(state)[0]
+
+    def _parse_state(self, state: Any) -> tuple[str | None, NDArray | None, NDArray | None]:
+        n = self.limits.n_joints
+        try:
+            t, q, dq, seq = state.t, state.q, state.dq, state.seq
+        except Exception:
+            return f"state: expected a joint state (t, q, dq, seq), got {type(state).__name__}", None, None
+        if not _is_real(t) or not math.isfinite(t):
+            return f"state.t: expected a finite number of seconds, got {cut(t)}", None, None
+        if not isinstance(seq, (int, np.integer)) or isinstance(seq, (bool, np.bool_)):
+            return f"state.seq: expected an integer, got {cut(seq)}", None, None
+        q_arr, problem = _vector(q, n)
+        if q_arr is None:
+            return f"state.q: {problem}", None, None
+        dq_arr, problem = _vector(dq, n)
+        if dq_arr is None:
+            return f"state.dq: {problem}", None, None
+        return None, q_arr, dq_arr
+
+    def _check_state(self, state: Any) -> tuple[NDArray, NDArray] | None:
+        """Validation, watchdog and limit checks of step 1, 2 and 4; the state's (q, dq) if usable."""
         lim = self.limits
-        fresh = state is not None and state.seq != self._last_seq
-        self._stale = 0 if fresh else self._stale + 1
+        parsed = None
+        fresh = False
         if state is not None:
-            self._last_seq = state.seq
-            self._last_t = float(state.t)
+            problem, q, dq = self._parse_state(state)
+            if problem is not None:
+                self._enter(SafetyMode.DAMPING, "bad_state", fault=True, problem=problem)
+            else:
+                seq, t = int(state.seq), float(state.t)
+                fresh = (self._last_seq is None or seq > self._last_seq) and (self._last_stamp is None or t > self._last_stamp)
+                if fresh:
+                    self._last_seq, self._last_stamp = seq, t
+                    self._last_t = t
+                parsed = (q, dq)
+        self._stale = 0 if fresh else self._stale + 1
         if self._stale >= lim.watchdog_ticks:
-            self._enter(SafetyMode.DAMPING, "stale_state", fault=True, stale_ticks=self._stale)
-        if state is None:
+            self._enter(SafetyMode.DAMPING, "stale_state", fault=True, stale_ticks=self._stale,
+                        last_seq=self._last_seq, last_t=self._last_stamp)
+        if parsed is None:
             return None
-        q, dq = np.asarray(state.q, dtype=float), np.asarray(state.dq, dtype=float)
+        q, dq = parsed
         if not (np.isfinite(q).all() and np.isfinite(dq).all()):
             self._enter(SafetyMode.DAMPING, "nonfinite_state", fault=True, q=q.tolist(), dq=dq.tolist())
             return np.nan_to_num(q), np.nan_to_num(dq, nan=0.0, posinf=0.0, neginf=0.0)
@@ -131,38 +248,52 @@ class SafetyFilter:
             self._enter(SafetyMode.DAMPING, "velocity_limit", fault=False, joints=np.flatnonzero(fast).tolist(),
                         dq=dq[fast].tolist())
         if self.tool_position is not None and lim.workspace_lower is not None:
-            p = np.asarray(self.tool_position(q), dtype=float)
-            if (p < lim.workspace_lower).any() or (p > lim.workspace_upper).any():
-                self._enter(SafetyMode.DAMPING, "workspace", fault=False, position=p.tolist())
+            self._check_workspace(q)
         return q, dq
 
-    def _saturate(self, target: NDArray, hold: NDArray) -> NDArray:
-        """``target`` within the torque limits: the part beyond ``hold`` is scaled as a whole
-        (keeping the commanded wrench's direction), then each joint is clipped as a backstop."""
-        limit = self.limits.torque_limit
-        if (np.abs(target) <= limit).all():
-            return target
-        hold = np.clip(hold, -limit, limit)
-        extra = target - hold
-        with np.errstate(divide="ignore", invalid="ignore"):
-            room = np.where(extra > 0, (limit - hold) / extra, np.where(extra < 0, (-limit - hold) / extra, np.inf))
-        scale = float(np.clip(np.min(room), 0.0, 1.0))
-        return np.clip(hold + scale * extra, -limit, limit)
+    def _check_workspace(self, q: NDArray) -> None:
+        lim = self.limits
+        try:
+            p, problem = _vector(self.tool_position(q), 3)
+        except Exception as err:  # the model's forward kinematics failed: no position, no motion
+            p, problem = None, f"{type(err).__name__}: {cut(str(err), 120)}"
+        if p is None or not np.isfinite(p).all():
+            self._enter(SafetyMode.DAMPING, "tool_position_failed", fault=True,
+                        problem=problem or f"non-finite position {cut(p.tolist())}")
+        elif (p < lim.workspace_lower).any() or (p > lim.workspace_upper).any():
+            self._enter(SafetyMode.DAMPING, "workspace", fault=False, position=p.tolist())
 
+    def _check_command(self, tau: Any) -> NDArray[np.float64]:
+        n = self.limits.n_joints
+        arr, problem = _vector(tau, n)
+        if arr is None:
+            self._enter(SafetyMode.DAMPING, "bad_command", fault=True, problem=f"tau: {problem}")
+            return self._zero
+        if not np.isfinite(arr).all():
+            self._enter(SafetyMode.DAMPING, "nonfinite_command", fault=True, tau=arr.tolist())
+        return arr
+
+    def _check_hold(self, hold: Any) -> NDArray[np.float64]:
+        if hold is None:
+            return self._zero
+        arr, problem = _vector(hold, self.limits.n_joints)
+        if arr is None:
+            self._enter(SafetyMode.DAMPING, "bad_hold", fault=True, field="hold", problem=problem)
+            return self._zero
+        if not np.isfinite(arr).all():
+            self._enter(SafetyMode.DAMPING, "bad_hold", fault=True, field="hold", problem="non-finite values")
+            return self._zero
+        return arr
+
+    # -- the filter -----------------------------------------------------------------------
     def filter(self, tau: ArrayLike, state: JointState | None, hold: ArrayLike | None = None) -> NDArray[np.float64]:
-        """The safe command for controller output ``tau`` at ``state`` (None: no fresh state this tick)."""
+        """The safe command for controller output ``tau`` at ``state`` (None: no fresh state this
+        tick), ``hold`` the torque that holds the robot (the damping mode's centre); never raises."""
         lim = self.limits
         self._tick += 1
         checked = self._check_state(state)
-        tau = np.asarray(tau, dtype=float)
-        if tau.shape != (lim.n_joints,):
-            self._enter(SafetyMode.DAMPING, "bad_command_shape", fault=True, shape=list(tau.shape))
-            tau = np.zeros(lim.n_joints)
-        elif not np.isfinite(tau).all():
-            self._enter(SafetyMode.DAMPING, "nonfinite_command", fault=True, tau=tau.tolist())
-        hold_arr = self._zero if hold is None else np.asarray(hold, dtype=float)
-        if not np.isfinite(hold_arr).all():
-            hold_arr = np.nan_to_num(hold_arr, nan=0.0, posinf=0.0, neginf=0.0)
+        tau_arr = self._check_command(tau)
+        hold_arr = self._check_hold(hold)
 
         if self.fault is not None:
             self._fault_ticks += 1
@@ -170,29 +301,23 @@ class SafetyFilter:
                 self.mode = SafetyMode.ZERO_TORQUE
                 self.events.append(SafetyEvent(self._last_t, self._tick, "mode_zero_torque", {"cause": self.fault}))
         if self.mode is SafetyMode.DAMPING:
-            dq = checked[1] if checked is not None else np.zeros(lim.n_joints)
+            dq = checked[1] if checked is not None else self._zero
             with np.errstate(over="ignore", invalid="ignore"):  # absurd speeds saturate at the clip below
                 target = np.nan_to_num(hold_arr - lim.damping_mode_gain * dq)
         elif self.mode is SafetyMode.ZERO_TORQUE:
-            target = np.zeros(lim.n_joints)
+            target = self._zero
         else:
-            target = tau
+            target = tau_arr
 
-        clipped = self._saturate(target, hold_arr)
+        limited, clipped, largest = bound_command(target, hold_arr, self._last, lim.torque_limit, lim.max_torque_step)
         if clipped is not target:
             over = np.flatnonzero(clipped != target)
             self._trip("torque_limit", joints=over.tolist(), tau=target[over].tolist())
         else:
             self._clear("torque_limit")
-        step = lim.max_torque_step
-        delta = clipped - self._last
-        largest = float(np.abs(delta).max())
-        if largest > step:
-            # scale the whole change, so the command keeps its direction while it ramps
-            limited = self._last + delta * (step / largest)
+        if largest > lim.max_torque_step:
             self._trip("torque_rate", max_delta=largest)
         else:
-            limited = clipped
             self._clear("torque_rate")
         self._last = limited
         return limited.copy()
