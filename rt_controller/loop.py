@@ -12,6 +12,20 @@ the deadline, reading, computing (law and safety) and writing; ``LoopStats`` giv
 answering where the millisecond went. A new parameter set is handed over with
 ``request_params``; it is validated by ``safety`` at the next tick boundary, and a rejected set
 leaves the running one untouched (the reason is an event).
+
+The fault contract of ``ControlLoop.run``: any exception from the backend's ``read`` or
+``write``, from the controller, the stability monitor or a callback (``until``, ``on_command``,
+``on_tick``), and any state that is not a well-formed ``JointState`` of the robot's joint count
+(``SafetyFilter.state_problem``), is a fault. The loop then hands the fault to the safety filter
+(damping now, zero torque after ``damping_ticks``) and keeps ticking that sequence on the clock
+through ``write`` while the backend accepts writes, until the command written is zero or
+``SafetyFilter.shutdown_ticks`` ticks have passed; it moves the backend to ``ERROR`` with the
+reason, stops, and returns ``LoopStats`` with ``stopped_by="fault"``, the fault in ``fault`` and
+as an event. It never raises for such a fault, so it never leaves a non-zero command in place by
+raising; a ``KeyboardInterrupt`` or ``SystemExit`` gets the same safe sequence and is raised
+again after it. Data the backend signals as stale (a ``seq`` that does not strictly increase,
+time that does not advance) is the safety filter's watchdog's: damping after
+``watchdog_ticks``, then zero torque, while the loop runs on.
 """
 
 from __future__ import annotations
@@ -29,9 +43,20 @@ from numpy.typing import NDArray
 from hal.backend import Backend, JointState
 from rt_controller.controllers import Controller
 from rt_controller.params import ImogicParams
-from safety import ParamsRejected, SafetyEvent, SafetyFilter, StabilityMonitor, validate_params
+from safety import ParamsRejected, SafetyEvent, SafetyFilter, SafetyMode, StabilityMonitor, validate_params
+from safety.filter import describe
 
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
+
+# The event kind of a loop fault, by the stage of the tick where it happened.
+FAULT_KINDS = {"read": "backend_read_error", "write": "backend_write_error", "state": "bad_state",
+               "controller": "controller_error", "params": "callback_error", "until": "callback_error",
+               "on_command": "callback_error", "monitor": "callback_error", "on_tick": "callback_error",
+               "interrupt": "interrupted"}
+
+
+class _MalformedState(Exception):
+    """A backend returned something that is not a well-formed joint state."""
 
 
 class SimulatedClock:
@@ -128,6 +153,7 @@ class LoopStats:
     params_applied: int = 0
     params_rejected: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    fault: dict | None = None
 
     def to_dict(self) -> dict:
         """JSON-ready."""
@@ -136,6 +162,7 @@ class LoopStats:
             "compute_us": self.compute_us, "write_us": self.write_us, "overruns": self.overruns,
             "events": [e.to_dict() for e in self.events], "safety_counts": self.safety_counts,
             "params_applied": self.params_applied, "params_rejected": self.params_rejected, "notes": self.notes,
+            "fault": self.fault,
         }
 
 
@@ -184,7 +211,8 @@ class ControlLoop:
             on_tick: Callable[[TickRecord], None] | None = None,
             on_command: Callable[[NDArray, NDArray], None] | None = None) -> LoopStats:
         """Tick until ``until()`` is true or ``max_ticks`` ticks have run. ``on_command(tau_law,
-        tau_safe)`` runs before each write, ``on_tick`` after it."""
+        tau_safe)`` runs before each write, ``on_tick`` after it. A fault ends the run as the
+        module docstring's contract says (at most ``safety.shutdown_ticks`` more ticks)."""
         if max_ticks < 1:
             raise ValueError(f"max_ticks: expected a positive integer, got {max_ticks}")
         phases = np.zeros((4, max_ticks), dtype=np.int64)  # wait, read, compute, write
@@ -193,58 +221,122 @@ class ControlLoop:
         overruns = 0
         tick = 0
         stopped_by = "max_ticks"
+        failure: tuple[str, BaseException] | None = None
         gc_was_enabled = gc.isenabled()
         if self.clock.realtime:
             gc.collect()
         gc.freeze()
         gc.disable()
-        self.clock.start(backend.info.period)
         try:
+            self.clock.start(backend.info.period)
             while tick < max_ticks:
-                if until is not None and until():
-                    stopped_by = "until"
-                    break
-                waited, missed = self.clock.wait_next()
-                overruns += missed
-                if self._requested is not None:
-                    self._apply_requested()
-                t0 = clock_ns()
+                stage = "until"
                 try:
-                    state: JointState | None = backend.read()
-                except (OSError, RuntimeError, TimeoutError):
-                    state = None
-                t1 = clock_ns()
-                if state is not None:
+                    if until is not None and until():
+                        stopped_by = "until"
+                        break
+                    waited, missed = self.clock.wait_next()
+                    overruns += missed
+                    if self._requested is not None:
+                        stage = "params"
+                        self._apply_requested()
+                    stage = "read"
+                    t0 = clock_ns()
+                    state = backend.read()
+                    t1 = clock_ns()
+                    stage = "state"
+                    problem = safety.state_problem(state)
+                    if problem is not None:
+                        raise _MalformedState(problem)
                     self._tick_t = state.t
-                    try:
-                        tau_law = controller.torque(state)
-                    except (ValueError, FloatingPointError, np.linalg.LinAlgError):
-                        tau_law = np.full(safety.limits.n_joints, np.nan)
-                else:
-                    tau_law = safety.last_command
-                tau = safety.filter(tau_law, state, hold=controller.hold_torque())
-                t2 = clock_ns()
-                if on_command is not None:
-                    on_command(tau_law, tau)
-                backend.write(tau)
-                t3 = clock_ns()
-                phases[:, tick] = (waited, t1 - t0, t2 - t1, t3 - t2)
-                if monitor is not None and state is not None and tick % self.monitor_every == 0:
-                    checkable = state.contact is False and np.array_equal(tau, tau_law)
-                    monitor.update(state.t, tick, controller.lyapunov(state), checkable)
-                if on_tick is not None and state is not None:
-                    on_tick(TickRecord(tick, state, tau_law, tau))
-                tick += 1
-                self._tick = tick
+                    stage = "controller"
+                    tau_law = controller.torque(state)
+                    hold = controller.hold_torque()
+                    tau = safety.filter(tau_law, state, hold=hold)
+                    t2 = clock_ns()
+                    stage = "on_command"
+                    if on_command is not None:
+                        on_command(tau_law, tau)
+                    stage = "write"
+                    backend.write(tau)
+                    t3 = clock_ns()
+                    phases[:, tick] = (waited, t1 - t0, t2 - t1, t3 - t2)
+                    done = tick
+                    tick += 1
+                    self._tick = tick
+                    stage = "monitor"
+                    if monitor is not None and done % self.monitor_every == 0:
+                        checkable = state.contact is False and np.array_equal(tau, tau_law)
+                        monitor.update(state.t, done, controller.lyapunov(state), checkable)
+                    stage = "on_tick"
+                    if on_tick is not None:
+                        on_tick(TickRecord(done, state, tau_law, tau))
+                except Exception as err:
+                    failure = (stage, err)
+                    break
+        except BaseException as err:  # KeyboardInterrupt, SystemExit: the safe sequence, then raised again
+            failure = ("interrupt", err)
         finally:
             if gc_was_enabled:
                 gc.enable()
             gc.unfreeze()
+        fault = None
+        notes = list(getattr(self.clock, "notes", []))
+        measured = tick
+        if failure is not None:
+            stopped_by = "fault"
+            fault, extra = self._shut_down(*failure, notes)
+            tick += extra
         events = sorted(self.events + safety.events + (monitor.events if monitor else []), key=lambda e: e.tick)
-        return LoopStats(
-            ticks=tick, stopped_by=stopped_by, wait_us=_percentiles(phases[0, :tick]),
-            read_us=_percentiles(phases[1, :tick]), compute_us=_percentiles(phases[2, :tick]),
-            write_us=_percentiles(phases[3, :tick]), overruns=overruns, events=events,
+        stats = LoopStats(
+            ticks=tick, stopped_by=stopped_by, wait_us=_percentiles(phases[0, :measured]),
+            read_us=_percentiles(phases[1, :measured]), compute_us=_percentiles(phases[2, :measured]),
+            write_us=_percentiles(phases[3, :measured]), overruns=overruns, events=events,
             safety_counts=dict(safety.counts), params_applied=self.applied, params_rejected=list(self.rejections),
-            notes=list(getattr(self.clock, "notes", [])),
+            notes=notes, fault=fault,
         )
+        if failure is not None and not isinstance(failure[1], Exception):
+            raise failure[1]
+        return stats
+
+    def _shut_down(self, stage: str, err: BaseException, notes: list[str]) -> tuple[dict, int]:
+        """The fault contract: the filter's damping-then-zero through ``write`` while the backend
+        accepts writes, then the backend in ``ERROR``. Returns the fault and the ticks it took."""
+        backend, safety, controller = self.backend, self.safety, self.controller
+        kind = FAULT_KINDS[stage]
+        message = str(err) if isinstance(err, _MalformedState) else describe(err)
+        fault = {"kind": kind, "stage": stage, "error": message, "tick": self._tick}
+        safety.enter_fault(kind, stage=stage, error=message)
+        try:
+            hold = controller.hold_torque()
+        except Exception:
+            hold = None
+        ticks = 0
+        refused = False
+        while ticks < safety.shutdown_ticks:
+            if safety.mode is SafetyMode.ZERO_TORQUE and not safety.last_command.any():
+                break
+            try:
+                self.clock.wait_next()
+                state = backend.read()
+            except Exception:
+                state = None
+            if state is not None and safety.state_problem(state) is not None:
+                state = None
+            tau = safety.filter(safety.last_command, state, hold=hold)
+            try:
+                backend.write(tau)
+            except Exception as write_err:
+                notes.append(f"shutdown: the backend refused a write after {ticks} ticks "
+                             f"({describe(write_err)})")
+                refused = True
+                break
+            ticks += 1
+        fault["zero_command_written"] = bool(not refused and safety.mode is SafetyMode.ZERO_TORQUE
+                                             and not safety.last_command.any())
+        fault["shutdown_ticks"] = ticks
+        try:
+            backend.error(f"{kind} in {stage}: {message}")
+        except Exception as error_err:
+            notes.append(f"shutdown: backend.error failed ({describe(error_err)})")
+        return fault, ticks

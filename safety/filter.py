@@ -55,13 +55,27 @@ class JointState(Protocol):
     seq: int
 
 
+def shorten(text: str, limit: int = 160) -> str:
+    """``text`` cut to ``limit`` characters (ending in ``...`` when cut)."""
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def cut(value: Any, limit: int = 60) -> str:
     """``repr(value)`` cut to ``limit`` characters, for error messages and events."""
     try:
         text = repr(value)
     except Exception:  # a hostile __repr__ must not turn a refusal into a crash
         text = f"<{type(value).__name__}>"
-    return text if len(text) <= limit else text[: limit - 3] + "..."
+    return shorten(text, limit)
+
+
+def describe(err: BaseException, limit: int = 160) -> str:
+    """``"ExceptionType: message"``, cut to ``limit`` characters."""
+    try:
+        message = str(err)
+    except Exception:
+        message = ""
+    return shorten(f"{type(err).__name__}: {message}", limit)
 
 
 def _vector(value: Any, n: int) -> tuple[NDArray[np.float64] | None, str]:
@@ -256,7 +270,7 @@ class SafetyFilter:
         try:
             p, problem = _vector(self.tool_position(q), 3)
         except Exception as err:  # the model's forward kinematics failed: no position, no motion
-            p, problem = None, f"{type(err).__name__}: {cut(str(err), 120)}"
+            p, problem = None, describe(err)
         if p is None or not np.isfinite(p).all():
             self._enter(SafetyMode.DAMPING, "tool_position_failed", fault=True,
                         problem=problem or f"non-finite position {cut(p.tolist())}")

@@ -43,7 +43,7 @@ def test_a_healthy_run_converges_with_no_trips_and_reports_its_statistics():
     assert stats.overruns == 0
 
 
-@pytest.mark.parametrize("kind", ["stale", "frozen_seq", "read_error"])
+@pytest.mark.parametrize("kind", ["stale", "frozen_seq"])
 def test_no_fresh_state_reaches_damping_within_the_watchdog_ticks_then_zero_torque(kind):
     start = 100
     backend, _, safety, loop = setup(faults=(Fault(kind, start, 10_000),))
