@@ -2,16 +2,21 @@
 
 Bad requests (unknown task, context out of range) get a reply with ``error`` naming the field;
 nothing runs and the gateway keeps serving. A parameter set that fails the safety validation
-is refused the same way, and its reply also carries the return of an episode aborted before
-its first step (``aborted`` says why), so a learner can score the sample instead of crashing.
+(thesis 2.3.2 conditions and the robot's configured bounds) is refused the same way, and its
+reply also carries the return of an episode aborted before its first step (``aborted`` says
+why), so a learner can score the sample instead of crashing. ``handle`` and ``handle_json``
+never raise: an unexpected failure is an error reply too.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 from gateway.protocol import RolloutReply, RolloutRequest
 from gateway.rollout import EpisodeRunner
 from rt_controller.params import ImogicParams
 from safety import ParamsRejected
+from safety.filter import describe
 from sim_backend.tasks import check_context, task_spec
 
 
@@ -34,7 +39,29 @@ class Gateway:
         return RolloutReply(request_id=request.request_id, error=str(err), return_=info["return"], aborted=info["aborted"])
 
     def handle(self, request: RolloutRequest) -> RolloutReply:
-        """Run ``request``, or refuse it with a reason."""
+        """Run ``request``, or refuse it with a reason; never raises."""
+        if not isinstance(request, RolloutRequest):
+            return RolloutReply(request_id="", error=f"request: expected a RolloutRequest, got {type(request).__name__}")
+        try:
+            return self._handle(request)
+        except Exception as err:  # a bug or a failing backend: the caller gets a reason, the gateway keeps serving
+            return RolloutReply(request_id=request.request_id, error=f"gateway: the rollout failed: {describe(err)}")
+
+    def handle_json(self, payload: Any) -> str:
+        """``handle`` for a JSON message (``bytes`` or ``str``): the reply as standard JSON; never raises."""
+        try:
+            request = RolloutRequest.from_json(payload)
+        except ValueError as err:
+            return RolloutReply(request_id="", error=str(err)).to_json()
+        except Exception as err:
+            return RolloutReply(request_id="", error=f"rollout request: unreadable: {describe(err)}").to_json()
+        reply = self.handle(request)
+        try:
+            return reply.to_json()
+        except Exception as err:
+            return RolloutReply(request_id=request.request_id, error=f"gateway: the reply failed: {describe(err)}").to_json()
+
+    def _handle(self, request: RolloutRequest) -> RolloutReply:
         try:
             runner = self.runner(request.task)
             context = check_context(request.context)

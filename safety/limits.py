@@ -20,7 +20,10 @@ class RobotLimits:
     """Limits of one robot: per-joint torque (N m), torque rate (N m/s), position limits (rad)
     with a soft zone, velocity limits (rad/s), the damping mode's gains (N m s/rad), the
     watchdog (ticks without fresh state) and damping-before-zero-torque ticks, an optional
-    Cartesian workspace box (m), bounds on parameter sets and the stability monitor's tolerance (J)."""
+    Cartesian workspace box (m), bounds on parameter sets (largest stiffness and damping
+    eigenvalue, ``l^k`` in ``[length_scale_min, length_scale_max]``, at most ``max_components``
+    state-dependent components K, attractors ``x^k`` within ``attractor_distance_max`` (m or rad)
+    of the goal) and the stability monitor's tolerance (J)."""
 
     name: str
     period_s: float
@@ -36,6 +39,9 @@ class RobotLimits:
     stiffness_max: float
     damping_max: float
     length_scale_max: float
+    length_scale_min: float
+    max_components: int
+    attractor_distance_max: float
     lyapunov_tolerance: float
     workspace_lower: NDArray[np.float64] | None = None
     workspace_upper: NDArray[np.float64] | None = None
@@ -74,12 +80,17 @@ class RobotLimits:
                 raise ValueError(f"{source}: {key}: expected positive values, got {values[key].tolist()}")
         if np.any(values["position_lower"] >= values["position_upper"]):
             raise ValueError(f"{source}: position_lower: expected below position_upper")
-        for key in ("period_s", "torque_rate_limit", "stiffness_max", "damping_max", "length_scale_max"):
-            if not (np.isfinite(values[key]) and values[key] > 0):
-                raise ValueError(f"{source}: {key}: expected a positive number, got {values[key]!r}")
-        for key in ("watchdog_ticks", "damping_ticks"):
-            if int(values[key]) != values[key] or values[key] < 1:
-                raise ValueError(f"{source}: {key}: expected a positive integer, got {values[key]!r}")
+        for key in ("period_s", "torque_rate_limit", "stiffness_max", "damping_max", "length_scale_max",
+                    "length_scale_min", "attractor_distance_max", "lyapunov_tolerance"):
+            value = values[key]
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{source}: {key}: expected a positive number, got {value!r}")
+        if values["length_scale_min"] >= values["length_scale_max"]:
+            raise ValueError(f"{source}: length_scale_min: expected below length_scale_max, got {values['length_scale_min']!r}")
+        for key, least in (("watchdog_ticks", 1), ("damping_ticks", 1), ("max_components", 0)):
+            value = values[key]
+            if isinstance(value, bool) or not isinstance(value, int) or value < least:
+                raise ValueError(f"{source}: {key}: expected an integer of at least {least}, got {value!r}")
         return cls(**values)
 
 

@@ -53,7 +53,7 @@ def test_an_unsafe_parameter_set_is_refused_and_scored_as_an_abort(gateway):
 @pytest.mark.parametrize("text, message", [
     ("{not json", "expected JSON"),
     (json.dumps({"schema": 2}), "schema: expected 1"),
-    (json.dumps({"schema": 1, "task": "insertion2d", "context": 0.5, "params": {"S": []}}), "params: missing"),
+    (json.dumps({"schema": 1, "task": "insertion2d", "context": 0.5, "params": {"S": []}}), "params: expected exactly S, D, x, l; missing"),
     (json.dumps({"schema": 1, "task": "insertion2d", "params": {}}), "context: missing"),
 ])
 def test_malformed_messages_name_the_field(text, message):

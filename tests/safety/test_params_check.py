@@ -27,7 +27,14 @@ def good() -> dict:
     (lambda p: p.update(S=np.array(p["S"]) * np.array([-1, 1, 1])[:, None, None]), r"S\[0\]: expected positive definite"),
     (lambda p: p.update(D=[np.eye(3), [[1, 0.5, 0], [0, 1, 0], [0, 0, 1]], np.eye(3)]), r"D\[1\]: expected a symmetric"),
     (lambda p: p.update(S=np.array(p["S"]) * 1000), r"S\[0\]: expected eigenvalues at most 20000"),
-    (lambda p: p.update(l=[1.0, -1.0]), r"l: expected values in \(0"),
+    (lambda p: p.update(l=[1.0, -1.0]), r"l\[1\]: expected a value in \[1e-09, 1e\+06\]"),
+    (lambda p: p.update(l=[1e-13, 1.0]), r"l\[0\]: expected a value in \[1e-09"),
+    (lambda p: p.update(x=[[0.0, 0.0, 0.0], [0.0, -1e308, 0.0]]), r"x\[1\]: expected an attractor within 1 of the goal"),
+    (lambda p: p.update(x=[[10.0, 0.0, 0.0], [0.0, 0.0, 0.0]]), r"x\[0\]: expected an attractor within 1"),
+    (lambda p: p.update(S=np.array(p["S"]) * 1e300), r"S\[0\]: expected eigenvalues at most 20000, an entry is 3e\+302"),
+    (lambda p: p.update(S=[[[True, False, False], [False, True, False], [False, False, True]]] * 3),
+     r"S: expected real numbers, got bool"),
+    (lambda p: p.update(D=[[["1", "0", "0"], ["0", "1", "0"], ["0", "0", "1"]]] * 3), r"D: expected real numbers"),
     (lambda p: p.update(x=np.zeros((3, 3))), r"x: expected shape \(2, 3\), got \(3, 3\)"),
     (lambda p: p.update(S=np.full((3, 3, 3), np.nan)), r"S: expected finite values"),
     (lambda p: p.pop("D"), r"D: missing"),
@@ -38,6 +45,20 @@ def test_bad_sets_are_rejected_naming_the_field(mutate, message):
     mutate(params)
     with pytest.raises(ParamsRejected, match=message):
         validate_params(params, LIMITS, dim=3)
+
+
+def test_more_components_than_the_robot_allows_are_refused_before_any_eigenvalue():
+    space = ParamSpace(3, LIMITS.max_components + 1, stiffness_ref=300.0, damping_ref=30.0, length_ref=1.0,
+                       attractor_scale=0.01)
+    with pytest.raises(ParamsRejected, match=r"S: expected at most 21 matrices \(K <= 20 for panda\), got 22"):
+        validate_params(space.to_theta(np.zeros(space.size)), LIMITS, dim=3)
+
+
+def test_the_robots_parameter_bounds_are_at_least_as_strict_as_the_issue_asks():
+    for robot in ("panda", "insertion2d"):
+        limits = load_limits(robot)
+        assert limits.max_components <= 100 and limits.attractor_distance_max <= 10.0
+        assert limits.length_scale_min >= 1e-12
 
 
 def test_wrong_dimension_or_component_count():
