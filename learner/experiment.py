@@ -2,7 +2,12 @@
 client, with rich progress bars; ``summary.json`` beside PNG plots of return and success
 (mean and standard deviation over seeds, thesis Figs. 4.2, 4.3) and, after training, the
 learned stiffness profiles against the hand-tuned fixed gains (Fig. 4.4) and their insertion
-times (Fig. 4.5)."""
+times (Fig. 4.5).
+
+A run directory holds one experiment: ``experiment.json`` (written before the first rollout)
+records its task, algorithm, seeds and protocol, and a later run into the same directory with
+other arguments is refused (the same arguments resume it). Every file is written atomically.
+"""
 
 from __future__ import annotations
 
@@ -15,26 +20,60 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from gateway.protocol import RolloutRequest
 from learner.clients import InProcessClient, RolloutClient
+from learner.files import check_writable_dir, write_atomic
 from learner.plots import plot_learning_curves, plot_stiffness_profiles
 from learner.trainer import TrainConfig, Trainer
 from rt_controller.controllers import fixed_gain_params
 from sim_backend.tasks import task_spec
 
 PROFILE_CONTEXTS = (0.3, 0.9, 1.5)
+MAX_SEEDS = 1000
 
 
 def parse_seeds(text: str) -> list[int]:
-    """``"0-9"``, ``"3"`` or ``"0,2,5"`` as a list of seeds."""
-    try:
-        seeds: list[int] = []
-        for part in text.split(","):
-            lo, _, hi = part.partition("-")
-            seeds.extend(range(int(lo), int(hi) + 1) if hi else [int(lo)])
-    except ValueError:
-        raise ValueError(f"seeds: expected e.g. '0-9' or '0,1,2', got {text!r}") from None
-    if not seeds:
-        raise ValueError(f"seeds: expected at least one seed, got {text!r}")
+    """``"0-9"``, ``"3"`` or ``"0,2,5"`` as a list of distinct seeds in ``[0, 2**63)``, at most
+    ``MAX_SEEDS``; a ValueError naming ``seeds`` otherwise (a seed given twice included)."""
+    shown = f"{text!r:.60}"
+    seeds: list[int] = []
+    for part in text.split(","):
+        lo, dash, hi = part.strip().partition("-")
+        if not lo.isdigit() or (dash and not hi.isdigit()) or len(lo) > 19 or len(hi) > 19:
+            raise ValueError(f"seeds: expected non-negative integers like '0-9' or '0,1,2', got {shown}")
+        first, last = int(lo), int(hi) if dash else int(lo)
+        if last < first:
+            raise ValueError(f"seeds: expected a range low-high with low <= high, got {part.strip()!r:.40}")
+        if last >= 2**63 or len(seeds) + last - first + 1 > MAX_SEEDS:
+            raise ValueError(f"seeds: expected at most {MAX_SEEDS} seeds below 2**63, got {shown}")
+        seeds.extend(range(first, last + 1))
+    repeated = sorted({s for s in seeds if seeds.count(s) > 1})
+    if repeated:
+        raise ValueError(f"seeds: each seed once, got {repeated[:5]} more than once in {shown}")
     return seeds
+
+
+def claim_run_dir(out: Path, manifest: dict) -> None:
+    """Record the experiment ``manifest`` in ``out/experiment.json``, or check that the one there
+    is the same; a different experiment in ``out`` is a ValueError naming what differs."""
+    path = out / "experiment.json"
+    if path.exists():
+        try:
+            existing = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as err:
+            raise ValueError(f"out: {path} unreadable ({err!s:.80}); use another --out") from None
+    elif (out / "summary.json").exists():  # a run from before manifests: its summary says what it was
+        try:
+            summary = json.loads((out / "summary.json").read_text())
+            existing = {k: summary[k] for k in ("task", "algo", "seeds", "protocol")}
+        except (OSError, json.JSONDecodeError, KeyError, TypeError):
+            raise ValueError(f"out: {out} holds a summary.json of an unknown run; use another --out") from None
+    else:
+        write_atomic(path, json.dumps(manifest, indent=1))
+        return
+    if existing != manifest:
+        differs = sorted(k for k in set(existing) | set(manifest) if existing.get(k) != manifest.get(k))
+        old = {k: existing.get(k) for k in differs}
+        raise ValueError(f"out: {out} holds another experiment ({str(old)[:160]}); refused, nothing was run: "
+                         f"use another --out, or the same arguments to resume it")
 
 
 def _profiles(trainer: Trainer, client: RolloutClient) -> tuple[list[dict], dict]:
@@ -60,9 +99,14 @@ def _profiles(trainer: Trainer, client: RolloutClient) -> tuple[list[dict], dict
 def run_experiment(task: str, algo: str, seeds: list[int], out: str | Path, workers: int | None = None,
                    client: RolloutClient | None = None, quiet: bool = False, **protocol) -> dict:
     """Train ``algo`` on ``task`` for each seed into ``out/seed_<n>``; write the summary and plots."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_writable_dir(out)
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds: expected distinct seeds, got {seeds!r:.60}")
     base = TrainConfig(task=task, algo=algo, seed=seeds[0], **protocol)
+    for seed in seeds:
+        replace(base, seed=seed)  # every seed's config is valid before anything runs
+    claim_run_dir(out, {"task": task, "algo": algo, "seeds": list(seeds),
+                        "protocol": {k: v for k, v in asdict(base).items() if k not in ("task", "algo", "seed")}})
     own_client = client is None
     client = client or InProcessClient(workers)
     trainers: list[Trainer] = []
@@ -108,8 +152,8 @@ def run_experiment(task: str, algo: str, seeds: list[int], out: str | Path, work
         "rollouts_per_s": rollouts / wall if wall > 0 else None,
         "workers": getattr(client, "workers", None),
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
-    (out / "profiles.json").write_text(json.dumps(profiles))
+    write_atomic(out / "summary.json", json.dumps(summary, indent=1))
+    write_atomic(out / "profiles.json", json.dumps(profiles))
     runs = {algo: summary}
     plot_learning_curves(runs, "eval_return", "evaluation return", out / "return.png", f"{task}: return")
     plot_learning_curves(runs, "eval_success", "evaluation success rate", out / "success.png", f"{task}: success")

@@ -10,6 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from learner.files import atomic_path  # noqa: E402
+
 COLORS = {"creps": "tab:blue", "ereps": "tab:orange"}
 
 
@@ -29,7 +31,8 @@ def plot_learning_curves(runs: dict[str, dict], key: str, ylabel: str, path: Pat
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
     return path
 
@@ -52,6 +55,7 @@ def plot_stiffness_profiles(profiles: list[dict], path: Path, title: str) -> Pat
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
     return path

@@ -4,13 +4,20 @@ stable transformation; a REPS update; then the policy's mean evaluated on ``eval
 fresh contexts (success rate, mean return).
 
 Every rollout is a line of ``rollouts.jsonl``; after every iteration a checkpoint holds the
-learner's state, the generator's state and the history, from which a killed run resumes
-exactly (the log is cut back to the checkpoint's length first).
+learner's state, the generator's state, the history, the number of log lines and the SHA-256 of
+those lines, written atomically (write then rename). A killed run resumes exactly: the log is
+cut back to the checkpoint's length first. The checkpoint is checked, not trusted: its fields
+and their types, its config against this run's, the history's length against its iteration,
+the log's line count and digest against it, and every iteration's train and eval means in the
+log against the history. A mismatch (a deleted or truncated log, an edited history) is a
+ValueError naming the file, never a silent resume.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import math
 import os
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -20,11 +27,16 @@ import numpy as np
 from gateway.protocol import RolloutReply, RolloutRequest
 from learner.clients import RolloutClient
 from learner.features import RBF
+from learner.files import write_atomic
 from learner.parameterization import ImpedanceFamily, family_for
 from learner.reps import CREPS, EREPS
+from safety import ParamsRejected, load_limits, validate_params
 from sim_backend.tasks import CONTEXT_RANGE, task_spec
 
 ALGOS = ("creps", "ereps")
+HISTORY_KEYS = ("eval_success", "eval_return", "train_return", "train_success", "kl", "ess")
+_CHECKPOINT_KEYS = {"config": dict, "iteration": int, "learner": dict, "rng": dict, "history": dict,
+                    "log_lines": int, "log_sha256": str}
 
 
 @dataclass(frozen=True)
@@ -54,13 +66,36 @@ class TrainConfig:
         task_spec(self.task)
         if self.algo not in ALGOS:
             raise ValueError(f"algo: expected one of {ALGOS}, got {self.algo!r}")
-        for name in ("iterations", "rollouts", "eval_contexts", "n_rbf"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name}: expected a positive integer, got {getattr(self, name)}")
-        if not self.epsilon > 0:
-            raise ValueError(f"epsilon: expected a positive number, got {self.epsilon}")
-        if self.k0_ref is not None and not self.k0_ref > 0:
-            raise ValueError(f"k0_ref: expected a positive stiffness (N/m), got {self.k0_ref}")
+        if not (isinstance(self.seed, int) and 0 <= self.seed < 2**63):
+            raise ValueError(f"seed: expected an integer in [0, 2**63), got {self.seed!r}")
+        for name, least in (("iterations", 1), ("rollouts", 1), ("eval_contexts", 1), ("reuse", 0),
+                            ("n_rbf", 1)):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < least:
+                raise ValueError(f"{name}: expected an integer of at least {least}, got {value!r}")
+        for name, positive in (("epsilon", True), ("prior_strength", False), ("rbf_overlap", True),
+                               ("init_std", True)):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and (value > 0 if positive else value >= 0)):
+                raise ValueError(f"{name}: expected a {'positive' if positive else 'non-negative'} finite number, "
+                                 f"got {value!r}")
+        if self.k0_ref is not None:
+            if not (isinstance(self.k0_ref, (int, float)) and math.isfinite(self.k0_ref) and self.k0_ref > 0):
+                raise ValueError(f"k0_ref: expected a positive stiffness (N/m), got {self.k0_ref!r}")
+            _check_initial_controller(self)
+
+
+def _check_initial_controller(config: TrainConfig) -> None:
+    """The initial mean's controller must pass the safety layer of the task's robot, or every
+    rollout would be refused (thesis 2.3.2 conditions and the robot's bounds)."""
+    from gateway.rollout import ROBOT_LIMITS
+
+    family = family_of(config)
+    try:
+        validate_params(family.to_theta(np.zeros(family.size)), load_limits(ROBOT_LIMITS[config.task]), family.dim)
+    except (ParamsRejected, ValueError, FloatingPointError) as err:
+        raise ValueError(f"k0_ref: {config.k0_ref!r} N/m makes an initial controller the safety layer refuses "
+                         f"({err})") from None
 
 
 def family_of(config: TrainConfig) -> ImpedanceFamily:
@@ -92,9 +127,9 @@ class Trainer:
         self.learner = make_learner(config)
         self.rng = np.random.default_rng(config.seed)
         self.iteration = 0
-        self.history: dict[str, list] = {"eval_success": [], "eval_return": [], "train_return": [],
-                                         "train_success": [], "kl": [], "ess": []}
+        self.history: dict[str, list] = {key: [] for key in HISTORY_KEYS}
         self.log_lines = 0
+        self._log_hash = hashlib.sha256()
         self._resume()
 
     @property
@@ -107,26 +142,91 @@ class Trainer:
 
     def _resume(self) -> None:
         if not self.checkpoint_path.exists():
-            self.log_path.write_text("")
+            write_atomic(self.log_path, "")  # a first iteration cut short: start over
             return
-        state = json.loads(self.checkpoint_path.read_text())
+        state = self._read_checkpoint()
         if state["config"] != asdict(self.config):
             raise ValueError(f"checkpoint {self.checkpoint_path}: written by config {state['config']}, "
                              f"expected {asdict(self.config)}; use another --out")
-        self.learner.load_state_dict(state["learner"])
-        self.rng.bit_generator.state = state["rng"]
+        prefix = self._verify_log(state)
+        try:
+            self.learner.load_state_dict(state["learner"])
+            self.rng.bit_generator.state = state["rng"]
+        except (KeyError, TypeError, ValueError) as err:
+            raise self._corrupt(f"learner or generator state unreadable ({type(err).__name__}: {err!s:.80})") from None
         self.iteration = state["iteration"]
         self.history = state["history"]
         self.log_lines = state["log_lines"]
-        lines = self.log_path.read_text().splitlines(keepends=True) if self.log_path.exists() else []
-        self.log_path.write_text("".join(lines[: self.log_lines]))
+        self._log_hash = hashlib.sha256(prefix)
+        with open(self.log_path, "rb+") as log:  # drop the half batch a kill left after the checkpoint
+            log.truncate(len(prefix))
+
+    def _corrupt(self, what: str) -> ValueError:
+        return ValueError(f"checkpoint {self.checkpoint_path}: {what}; the run directory is inconsistent, "
+                          f"resume from a copy you trust or use another --out")
+
+    def _read_checkpoint(self) -> dict:
+        try:
+            state = json.loads(self.checkpoint_path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise self._corrupt(f"unreadable ({type(err).__name__}: {err!s:.80})") from None
+        if not isinstance(state, dict):
+            raise self._corrupt("expected a JSON object")
+        for key, kind in _CHECKPOINT_KEYS.items():
+            if key not in state:
+                raise self._corrupt(f"missing {key!r}")
+            if not isinstance(state[key], kind) or isinstance(state[key], bool):
+                raise self._corrupt(f"{key}: expected {kind.__name__}, got {str(state[key])!r:.60}")
+        iteration, history = state["iteration"], state["history"]
+        if not 0 < iteration <= self.config.iterations:
+            raise self._corrupt(f"iteration: expected 1 to {self.config.iterations}, got {iteration}")
+        if sorted(history) != sorted(HISTORY_KEYS):
+            raise self._corrupt(f"history: expected keys {list(HISTORY_KEYS)}, got {sorted(history)}")
+        for key, values in history.items():
+            if not isinstance(values, list) or len(values) != iteration:
+                raise self._corrupt(f"history.{key}: expected {iteration} values (one per iteration), "
+                                    f"got {len(values) if isinstance(values, list) else values!r:.40}")
+            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+                raise self._corrupt(f"history.{key}: expected numbers, got {values!r:.60}")
+        per_iteration = self.config.rollouts + self.config.eval_contexts
+        if state["log_lines"] != iteration * per_iteration:
+            raise self._corrupt(f"log_lines: expected {iteration * per_iteration} for {iteration} iterations, "
+                                f"got {state['log_lines']}")
+        return state
+
+    def _verify_log(self, state: dict) -> bytes:
+        """The log's first ``log_lines`` lines, checked against the checkpoint (count, digest, means)."""
+        n = state["log_lines"]
+        try:
+            lines = self.log_path.read_bytes().splitlines(keepends=True)
+        except FileNotFoundError:
+            raise self._corrupt(f"{self.log_path} is missing; the checkpoint counts {n} rollouts") from None
+        complete = [line for line in lines[:n] if line.endswith(b"\n")]
+        if len(complete) < n:
+            raise self._corrupt(f"{self.log_path} holds {len(complete)} complete rollouts, the checkpoint counts {n}")
+        prefix = b"".join(complete)
+        if hashlib.sha256(prefix).hexdigest() != state["log_sha256"]:
+            raise self._corrupt(f"{self.log_path}: its first {n} lines differ from those the checkpoint recorded")
+        records = [json.loads(line) for line in complete]
+        for i in range(state["iteration"]):
+            for kind, r_key, s_key in (("train", "train_return", "train_success"), ("eval", "eval_return", "eval_success")):
+                batch = [r for r in records if r["iteration"] == i and r["kind"] == kind]
+                returns = float(np.mean([r["return"] for r in batch])) if batch else math.nan
+                success = float(np.mean([r["success"] for r in batch])) if batch else math.nan
+                if not (math.isclose(returns, state["history"][r_key][i], rel_tol=1e-12)
+                        and math.isclose(success, state["history"][s_key][i], rel_tol=1e-12)):
+                    raise self._corrupt(f"history of iteration {i} ({r_key} {state['history'][r_key][i]!r:.20}, "
+                                        f"{s_key} {state['history'][s_key][i]!r:.20}) does not match its "
+                                        f"{kind} rollouts in {self.log_path.name} ({returns:.6g}, {success:.3g})")
+        return prefix
 
     def _checkpoint(self) -> None:
+        with self.log_path.open("rb") as log:  # the lines the checkpoint counts are on disk before it
+            os.fsync(log.fileno())
         state = {"config": asdict(self.config), "iteration": self.iteration, "learner": self.learner.state_dict(),
-                 "rng": self.rng.bit_generator.state, "history": self.history, "log_lines": self.log_lines}
-        tmp = self.checkpoint_path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(state))
-        os.replace(tmp, self.checkpoint_path)
+                 "rng": self.rng.bit_generator.state, "history": self.history, "log_lines": self.log_lines,
+                 "log_sha256": self._log_hash.hexdigest()}
+        write_atomic(self.checkpoint_path, json.dumps(state))
 
     def _rollouts(self, kind: str, contexts: np.ndarray, z: np.ndarray) -> list[RolloutReply]:
         requests = [RolloutRequest(task=self.config.task, context=float(c), params=self.family.to_theta(zi).to_dict(),
@@ -139,11 +239,13 @@ class Trainer:
         with self.log_path.open("a") as log:
             for c, zi, reply in zip(contexts, z, replies):
                 k0, s1, l1 = self.family.gains(zi)
-                log.write(json.dumps({
+                line = json.dumps({
                     "iteration": self.iteration, "kind": kind, "context": float(c), "z": zi.tolist(),
                     "k0": k0, "s1": s1, "l1": l1, "return": reply.return_, "success": reply.success,
                     "insertion_time_s": reply.insertion_time_s, "aborted": reply.aborted,
-                    "peak_torque": reply.peak_torque}) + "\n")
+                    "peak_torque": reply.peak_torque}) + "\n"
+                log.write(line)
+                self._log_hash.update(line.encode())
                 self.log_lines += 1
         return replies
 

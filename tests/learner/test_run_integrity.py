@@ -1,0 +1,183 @@
+"""Runs on disk are checked, not trusted (issue 8): a checkpoint that disagrees with its log is a
+clear error naming the file, never a silent resume; writes are atomic; a run directory holds one
+experiment; pool workers end when the main process is killed."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from learner.clients import InProcessClient
+from dataclasses import asdict
+
+from learner.experiment import claim_run_dir, parse_seeds, run_experiment
+from learner.files import atomic_path
+from learner.trainer import TrainConfig, Trainer
+
+CONFIG = TrainConfig(task="insertion2d", algo="creps", seed=2, iterations=3, rollouts=2, eval_contexts=1)
+
+
+@pytest.fixture(scope="module")
+def client():
+    c = InProcessClient(workers=1)
+    yield c
+    c.close()
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, client):
+    """A run directory after two of three iterations."""
+    out = tmp_path_factory.mktemp("run") / "seed_2"
+    trainer = Trainer(CONFIG, client, out)
+    trainer.step()
+    trainer.step()
+    return out
+
+
+def copy(trained, tmp_path):
+    shutil.copytree(trained, tmp_path / "run")
+    return tmp_path / "run"
+
+
+def edit_checkpoint(run, change):
+    state = json.loads((run / "checkpoint.json").read_text())
+    change(state)
+    (run / "checkpoint.json").write_text(json.dumps(state))
+
+
+def test_an_untouched_run_resumes(trained, tmp_path, client):
+    resumed = Trainer(CONFIG, client, copy(trained, tmp_path))
+    assert resumed.iteration == 2 and resumed.log_lines == 6
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda s: s.pop("history"), "missing 'history'"),
+    (lambda s: s.pop("rng"), "missing 'rng'"),
+    (lambda s: s["learner"].clear(), "learner or generator state unreadable"),
+    (lambda s: s.update(iteration=1), "history.eval_success: expected 1 values"),
+    (lambda s: s.update(iteration="2"), "iteration: expected int"),
+    (lambda s: s["history"]["eval_return"].__setitem__(1, -1.0), "history of iteration 1"),
+    (lambda s: s["history"]["train_success"].__setitem__(0, 0.0), "history of iteration 0"),
+    (lambda s: s["history"]["kl"].append(0.1), "history.kl: expected 2 values"),
+    (lambda s: s.update(log_lines=5), "log_lines: expected 6"),
+])
+def test_an_edited_checkpoint_is_an_error_naming_the_file(trained, tmp_path, client, change, message):
+    run = copy(trained, tmp_path)
+    edit_checkpoint(run, change)
+    with pytest.raises(ValueError, match="checkpoint .*checkpoint.json") as err:
+        Trainer(CONFIG, client, run)
+    assert message in str(err.value)
+
+
+def test_an_unreadable_checkpoint_is_an_error(trained, tmp_path, client):
+    run = copy(trained, tmp_path)
+    (run / "checkpoint.json").write_text('{"config": ')
+    with pytest.raises(ValueError, match="checkpoint.json: unreadable"):
+        Trainer(CONFIG, client, run)
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda log: log.unlink(), "rollouts.jsonl is missing"),
+    (lambda log: log.write_text("".join(log.read_text().splitlines(keepends=True)[:4])), "holds 4 complete rollouts"),
+    (lambda log: log.write_text(log.read_text()[:-10]), "holds 5 complete rollouts"),
+    (lambda log: log.write_text(log.read_text().replace('"success": true', '"success": false', 1)
+                                if '"success": true' in log.read_text() else log.read_text().replace(
+                                    '"success": false', '"success": true', 1)), "differ from those the checkpoint"),
+])
+def test_a_damaged_log_is_an_error_not_a_silent_resume(trained, tmp_path, client, damage, message):
+    run = copy(trained, tmp_path)
+    damage(run / "rollouts.jsonl")
+    with pytest.raises(ValueError, match="rollouts.jsonl") as err:
+        Trainer(CONFIG, client, run)
+    assert message in str(err.value)
+
+
+def test_an_atomic_write_interrupted_leaves_the_old_file(tmp_path):
+    target = tmp_path / "checkpoint.json"
+    target.write_text("old")
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_path(target) as tmp:
+            tmp.write_text("half")
+            raise KeyboardInterrupt
+    assert target.read_text() == "old" and os.listdir(tmp_path) == ["checkpoint.json"]
+
+
+def test_a_run_directory_holds_one_experiment(tmp_path, client):
+    small = dict(iterations=1, rollouts=2, eval_contexts=1)
+    protocol = {k: v for k, v in asdict(TrainConfig("insertion2d", "ereps", 0, **small)).items()
+                if k not in ("task", "algo", "seed")}
+    manifest = {"task": "insertion2d", "algo": "ereps", "seeds": [0], "protocol": protocol}
+    claim_run_dir(tmp_path, manifest)
+    claim_run_dir(tmp_path, manifest)  # the same experiment again: resumes
+    with pytest.raises(ValueError, match=r"holds another experiment \({'seeds': \[0\]}\); refused, nothing was run"):
+        run_experiment("insertion2d", "ereps", [1], tmp_path, client=client, quiet=True, **small)
+    assert not (tmp_path / "seed_1").exists()
+    with pytest.raises(ValueError, match=r"holds another experiment \({'protocol'"):
+        run_experiment("insertion2d", "ereps", [0], tmp_path, client=client, quiet=True, **{**small, "rollouts": 3})
+
+
+@pytest.mark.parametrize("text, message", [("0,0", "each seed once, got [0]"), ("0-3,2", "each seed once, got [2]"),
+                                           ("-1", "non-negative"), ("3-1", "low <= high"), ("0-99999", "at most 1000"),
+                                           ("", "non-negative"), ("1e3", "non-negative")])
+def test_seeds_are_distinct_non_negative_integers(text, message):
+    with pytest.raises(ValueError, match="seeds") as err:
+        parse_seeds(text)
+    assert message in str(err.value)
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (dict(k0_ref=1e308), "k0_ref: 1e+308 N/m makes an initial controller the safety layer refuses"),
+    (dict(k0_ref=float("nan")), "k0_ref: expected a positive stiffness"),
+    (dict(prior_strength=float("nan")), "prior_strength: expected a non-negative finite number"),
+    (dict(epsilon=float("inf")), "epsilon: expected a positive finite number"),
+    (dict(rollouts=0), "rollouts: expected an integer of at least 1"),
+    (dict(reuse=-1), "reuse: expected an integer of at least 0"),
+])
+def test_training_options_are_checked_before_any_rollout(overrides, message):
+    with pytest.raises(ValueError) as err:
+        TrainConfig(task="insertion2d", algo="creps", seed=0, **overrides)
+    assert message in str(err.value)
+
+
+def test_pool_workers_end_when_the_main_process_is_killed(tmp_path):
+    script = textwrap.dedent("""
+        import sys
+        from learner.clients import InProcessClient
+        client = InProcessClient(workers=2)
+        import time
+        list(client._pool.map(time.sleep, [1.0, 1.0]))  # both workers are up
+        print(" ".join(str(pid) for pid in client._pool._processes), flush=True)
+        sys.stdin.read()
+    """)
+    main = subprocess.Popen([sys.executable, "-c", script], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONPATH": os.getcwd()})
+    try:
+        workers = [int(pid) for pid in main.stdout.readline().split()]
+        assert len(workers) == 2
+        os.kill(main.pid, signal.SIGKILL)
+        main.wait()
+        deadline = time.monotonic() + 30  # a condition wait, not a timing assertion
+        alive = workers
+        while alive and time.monotonic() < deadline:
+            time.sleep(0.2)
+            alive = [pid for pid in workers if _alive(pid)]
+        assert not alive, f"orphaned workers {alive}"
+    finally:
+        if main.poll() is None:
+            main.kill()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
