@@ -1,5 +1,7 @@
 """``python -m civic``: the command line."""
 
+import sys
+
 from civic.cli import main
 
-main()
+sys.exit(main())

@@ -1,18 +1,62 @@
-"""The ``civic`` command line: parses, wires, prints; the work lives in the packages."""
+"""The ``civic`` command line: parses, wires, prints; the work lives in the packages.
+
+Every option is checked when it is parsed (``civic.options``), before any work starts; a user
+error is one line, ``civic: error: ...``, naming the option and the value, exit status 2. No
+traceback reaches the user: a closed output pipe ends the command quietly (status 141), an
+interrupt says so (130), and an unexpected failure is one line too (status 1; ``CIVIC_DEBUG=1``
+shows the traceback).
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 from rich.console import Console
 from rich.table import Table
 
+from civic.options import from_checker, integer, integer_list, number, png_file, writable_dir
+
+SEED = integer(0, 2**63 - 1)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the one-line error of every civic command (no usage block)."""
+
+    def error(self, message: str):
+        self.exit(2, f"civic: error: {message}\n")
+
+
+def _context(text: str) -> float:
+    from sim_backend.tasks import check_context
+
+    try:
+        return check_context(float(text))
+    except ValueError:
+        return check_context(text)
+
+
+def _contexts(text: str) -> list[float]:
+    return [_context(part) for part in text.split(",")]
+
+
+def _seeds(text: str) -> list[int]:
+    from learner.experiment import parse_seeds
+
+    return parse_seeds(text)
+
+
+def _json_line(result: dict) -> str:
+    from gateway.protocol import to_standard
+
+    return json.dumps(to_standard(result), allow_nan=False)
+
 
 def _print_result(result: dict, as_json: bool, title: str) -> None:
     if as_json:
-        print(json.dumps(result))
+        print(_json_line(result))
         return
     table = Table(title=title)
     table.add_column("field")
@@ -30,8 +74,7 @@ def _print_result(result: dict, as_json: bool, title: str) -> None:
 def _bench_tick(args: argparse.Namespace) -> int:
     from rt_controller.benchmark import run_tick_benchmark
 
-    components = tuple(int(k) for k in args.components.split(","))
-    result = run_tick_benchmark(ticks=args.ticks, components=components, seed=args.seed)
+    result = run_tick_benchmark(ticks=args.ticks, components=args.components, seed=args.seed)
     _print_result(result, args.json, "civic bench tick")
     return 0
 
@@ -46,14 +89,18 @@ def _bench_sim(args: argparse.Namespace) -> int:
 def _rollout(args: argparse.Namespace) -> int:
     from gateway.rollout import EpisodeRunner
     from rt_controller.controllers import fixed_gain_params
-    from sim_backend.tasks import check_context, task_spec
+    from safety import ParamsRejected
+    from sim_backend.tasks import task_spec
 
     spec = task_spec(args.task)
-    context = check_context(args.context)
+    context = args.context
     runner = EpisodeRunner(args.task)
     stiffness = spec.baseline_stiffness(context) if args.fixed_stiffness is None else args.fixed_stiffness
     theta = fixed_gain_params(stiffness, spec.effective_mass, runner.dim)
-    result = runner.run(theta, context).to_dict()
+    try:
+        result = runner.run(theta, context).to_dict()
+    except ParamsRejected as err:
+        raise ValueError(f"argument --fixed-stiffness: {stiffness:g} N/m is refused by the safety layer ({err})") from None
     result = {"task": args.task, "fixed_stiffness": stiffness, "seed": args.seed, **result}
     if not args.json:
         result.pop("stiffness_trace")
@@ -67,24 +114,28 @@ def _landscape(args: argparse.Namespace) -> int:
     import numpy as np
     from rich.progress import Progress
 
-    from gateway.landscape import measure_landscape
+    from gateway.landscape import check_grid, measure_landscape
+    from gateway.protocol import to_standard
+    from learner.files import check_writable_dir, write_atomic
 
-    contexts = [float(c) for c in args.contexts.split(",")]
-    stiffnesses = list(args.k_min * args.k_step ** np.arange(args.k_count))
+    contexts = args.contexts
+    with np.errstate(over="ignore"):
+        stiffnesses = list(args.k_min * args.k_step ** np.arange(args.k_count))
+    try:
+        check_grid(args.task, stiffnesses)
+    except ValueError as err:
+        raise ValueError(f"arguments --k-min, --k-step, --k-count: {err}") from None
+    out = check_writable_dir(args.out) if args.out else None  # before the episodes, so none is lost
     with Progress(transient=True) as progress:
         bar = progress.add_task(f"landscape {args.task}", total=len(contexts) * len(stiffnesses))
         landscape = measure_landscape(args.task, contexts, stiffnesses, progress=lambda: progress.advance(bar))
     summary = landscape.summary()
-    if args.out:
-        from pathlib import Path
-
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / f"landscape_{args.task}.json").write_text(json.dumps({
+    if out is not None:
+        write_atomic(out / f"landscape_{args.task}.json", json.dumps(to_standard({
             **summary, "stiffnesses": landscape.stiffnesses, "returns": landscape.returns.tolist(),
-            "success": landscape.success.tolist()}, indent=1))
+            "success": landscape.success.tolist()}), indent=1, allow_nan=False))
     if args.json:
-        print(json.dumps(summary))
+        print(_json_line(summary))
         return 0
     table = Table(title=f"fixed-stiffness landscape, {args.task}")
     for column in ("mu", "least successful k (N/m)", "return-best k (N/m)", "seated at best"):
@@ -101,16 +152,20 @@ def _landscape(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from learner.experiment import parse_seeds, run_experiment
+    from learner.experiment import run_experiment
 
-    summary = run_experiment(args.task, args.algo, parse_seeds(args.seeds), args.out, workers=args.workers,
-                             iterations=args.iterations, rollouts=args.rollouts, epsilon=args.epsilon,
-                             eval_contexts=args.eval_contexts, reuse=args.reuse, prior_strength=args.prior_strength,
-                             k0_ref=args.init_k0)
+    try:
+        summary = run_experiment(args.task, args.algo, args.seeds, args.out, workers=args.workers,
+                                 iterations=args.iterations, rollouts=args.rollouts, epsilon=args.epsilon,
+                                 eval_contexts=args.eval_contexts, reuse=args.reuse,
+                                 prior_strength=args.prior_strength, k0_ref=args.init_k0)
+    except ValueError as err:
+        message = str(err)
+        raise ValueError(f"argument --init-k0: {message}" if message.startswith("k0_ref:") else message) from None
     brief = {k: summary[k] for k in ("task", "algo", "seeds", "final_eval_success", "final_eval_return",
                                      "insertion_time_s", "wall_time_s", "rollouts_per_s")}
     if args.json:
-        print(json.dumps(brief))
+        print(_json_line(brief))
     else:
         Console().print_json(json.dumps(brief))
         Console().print(f"summary, plots: {args.out}/summary.json, return.png, success.png, stiffness.png")
@@ -122,7 +177,7 @@ def _preflight(args: argparse.Namespace) -> int:
 
     result = run_preflight(args.backend, args.task, args.duration)
     if args.json:
-        print(json.dumps(result))
+        print(_json_line(result))
         return 0 if result["all_passed"] else 1
     console = Console()
     loop = result["loop"]
@@ -146,21 +201,21 @@ def _preflight(args: argparse.Namespace) -> int:
 def _compare(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from learner.experiment import read_summary
+    from learner.files import check_writable_dir
     from learner.plots import plot_learning_curves
 
     runs = {}
     for directory in args.runs:
-        path = Path(directory) / "summary.json"
-        if not path.is_file():
-            raise FileNotFoundError(f"runs: no summary.json in {directory}")
-        summary = json.loads(path.read_text())
+        summary = read_summary(Path(directory))
+        if summary["algo"] in runs:
+            raise ValueError(f"runs: two runs of {summary['algo']} ({directory}); expected one per algorithm")
         runs[summary["algo"]] = summary
     tasks = {s["task"] for s in runs.values()}
     if len(tasks) != 1:
         raise ValueError(f"runs: expected summaries of one task, got {sorted(tasks)}")
     task = tasks.pop()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_writable_dir(args.out)
     plot_learning_curves(runs, "eval_return", "evaluation return", out / f"{task}_return.png", f"{task}: return")
     plot_learning_curves(runs, "eval_success", "evaluation success rate", out / f"{task}_success.png", f"{task}: success")
     print(out / f"{task}_return.png", out / f"{task}_success.png")
@@ -168,10 +223,20 @@ def _compare(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from sim_backend.render import save_scene_picture
+    import subprocess
 
-    print(save_scene_picture(args.task, args.out))
-    return 0
+    # MuJoCo fixes its GL platform at import, so each try is a fresh interpreter (nothing here imports mujoco)
+    wanted = os.environ.get("MUJOCO_GL", "")
+    failures = []
+    for platform in dict.fromkeys(([wanted] if wanted in ("egl", "osmesa", "glfw") else []) + ["egl", "osmesa"]):
+        env = {k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"} | {"MUJOCO_GL": platform}
+        run = subprocess.run([sys.executable, "-m", "sim_backend.render", args.task, str(args.out), "0.9"],
+                             capture_output=True, text=True, env=env)
+        if run.returncode == 0:
+            print(args.out)
+            return 0
+        failures.append(f"{platform}: {(run.stderr.strip().splitlines() or ['no message'])[-1][:100]}")
+    raise RuntimeError(f"render: no OpenGL platform worked ({'; '.join(failures)}); install libosmesa6 or EGL")
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -185,78 +250,78 @@ TASK_NAMES = ("insertion2d", "insertion_panda")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="civic", description=__doc__)
+    parser = _Parser(prog="civic", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
     bench = sub.add_parser("bench", help="measure compute costs")
     bench_sub = bench.add_subparsers(dest="bench", required=True)
     tick = bench_sub.add_parser("tick", help="per-tick compute of the Panda torque law vs. a bare reference")
-    tick.add_argument("--ticks", type=int, default=20000)
-    tick.add_argument("--components", default="1,2,3,4", help="comma-separated K values")
-    tick.add_argument("--seed", type=int, default=0)
+    tick.add_argument("--ticks", type=integer(100, 10**7), default=20000)
+    tick.add_argument("--components", type=integer_list(0, 100), default=(1, 2, 3, 4), help="comma-separated K values")
+    tick.add_argument("--seed", type=SEED, default=0)
     tick.add_argument("--json", action="store_true", help="print one JSON object")
     tick.set_defaults(func=_bench_tick)
     sim = bench_sub.add_parser("sim", help="environment steps/s with the controller in the loop vs. raw mj_step")
     sim.add_argument("--task", choices=TASK_NAMES, default="insertion_panda")
-    sim.add_argument("--steps", type=int, default=3000)
-    sim.add_argument("--repeats", type=int, default=3)
+    sim.add_argument("--steps", type=integer(100, 10**7), default=3000)
+    sim.add_argument("--repeats", type=integer(1, 1000), default=3)
     sim.add_argument("--json", action="store_true")
     sim.set_defaults(func=_bench_sim)
 
     rollout = sub.add_parser("rollout", help="one episode with a fixed-gain controller through the loop")
     rollout.add_argument("--task", choices=TASK_NAMES, required=True)
-    rollout.add_argument("--context", type=float, required=True, help="friction coefficient in [0.3, 1.5]")
-    rollout.add_argument("--fixed-stiffness", type=float, help="N/m; default: the task's hand-tuned baseline")
-    rollout.add_argument("--seed", type=int, default=0, help="recorded; the episode is deterministic")
+    rollout.add_argument("--context", type=from_checker(_context), required=True, help="friction coefficient in [0.3, 1.5]")
+    rollout.add_argument("--fixed-stiffness", type=number(0.0, open_low=True), help="N/m; default: the task's hand-tuned baseline")
+    rollout.add_argument("--seed", type=SEED, default=0, help="recorded; the episode is deterministic")
     rollout.add_argument("--json", action="store_true")
     rollout.set_defaults(func=_rollout)
 
     landscape = sub.add_parser("landscape", help="fixed-stiffness returns over contexts (does friction matter?)")
     landscape.add_argument("--task", choices=TASK_NAMES, required=True)
-    landscape.add_argument("--contexts", default="0.3,0.6,0.9,1.2,1.5")
-    landscape.add_argument("--k-min", type=float, default=200.0)
-    landscape.add_argument("--k-step", type=float, default=1.25)
-    landscape.add_argument("--k-count", type=int, default=20)
-    landscape.add_argument("--out", help="directory for landscape_<task>.json")
+    landscape.add_argument("--contexts", type=from_checker(_contexts), default=[0.3, 0.6, 0.9, 1.2, 1.5])
+    landscape.add_argument("--k-min", type=number(0.0, open_low=True), default=200.0)
+    landscape.add_argument("--k-step", type=number(1.0, open_low=True), default=1.25)
+    landscape.add_argument("--k-count", type=integer(1, 1000), default=20)
+    landscape.add_argument("--out", type=writable_dir, help="directory for landscape_<task>.json")
     landscape.add_argument("--json", action="store_true")
     landscape.set_defaults(func=_landscape)
 
     train = sub.add_parser("train", help="EREPS or CREPS training with the thesis protocol")
     train.add_argument("--task", choices=TASK_NAMES, required=True)
     train.add_argument("--algo", choices=("creps", "ereps"), required=True)
-    train.add_argument("--seeds", default="0", help="e.g. 0-9 or 0,1,2")
-    train.add_argument("--iterations", type=int, default=25)
-    train.add_argument("--rollouts", type=int, default=10, help="per iteration")
-    train.add_argument("--eval-contexts", type=int, default=10)
-    train.add_argument("--epsilon", type=float, default=1.0, help="KL bound")
-    train.add_argument("--reuse", type=int, default=3, help="earlier batches reused with importance weights")
-    train.add_argument("--prior-strength", type=float, default=3.0, help="pull of each fit toward the previous policy")
-    train.add_argument("--init-k0", type=float, help="N/m: stiffness of the initial mean (default: the task's reference)")
-    train.add_argument("--workers", type=int, help="rollout processes (default: one per core)")
-    train.add_argument("--out", required=True)
+    train.add_argument("--seeds", type=from_checker(_seeds), default=[0], help="e.g. 0-9 or 0,1,2 (distinct)")
+    train.add_argument("--iterations", type=integer(1, 100_000), default=25)
+    train.add_argument("--rollouts", type=integer(1, 100_000), default=10, help="per iteration")
+    train.add_argument("--eval-contexts", type=integer(1, 100_000), default=10)
+    train.add_argument("--epsilon", type=number(0.0, open_low=True), default=1.0, help="KL bound")
+    train.add_argument("--reuse", type=integer(0, 1000), default=3, help="earlier batches reused with importance weights")
+    train.add_argument("--prior-strength", type=number(0.0), default=3.0, help="pull of each fit toward the previous policy")
+    train.add_argument("--init-k0", type=number(0.0, open_low=True), help="N/m: stiffness of the initial mean (default: the task's reference)")
+    train.add_argument("--workers", type=integer(1, 1024), help="rollout processes (default: one per core)")
+    train.add_argument("--out", type=writable_dir, required=True)
     train.add_argument("--json", action="store_true")
     train.set_defaults(func=_train)
 
     compare = sub.add_parser("compare", help="plot CREPS and EREPS runs of one task together (thesis Figs. 4.2, 4.3)")
     compare.add_argument("runs", nargs="+", help="directories written by civic train")
-    compare.add_argument("--out", required=True)
+    compare.add_argument("--out", type=writable_dir, required=True)
     compare.set_defaults(func=_compare)
 
     preflight = sub.add_parser("preflight", help="loop statistics and safety self-checks on a backend")
     preflight.add_argument("--backend", default="mujoco", help="mujoco")
     preflight.add_argument("--task", choices=TASK_NAMES, default="insertion_panda")
-    preflight.add_argument("--duration", type=float, default=3.0, help="seconds of real-time loop")
+    preflight.add_argument("--duration", type=number(0.01, 60.0), default=3.0, help="seconds of real-time loop")
     preflight.add_argument("--json", action="store_true")
     preflight.set_defaults(func=_preflight)
 
     render = sub.add_parser("render", help="a PNG of a scene at its start pose (MUJOCO_GL=osmesa without a GPU)")
     render.add_argument("--task", choices=TASK_NAMES, required=True)
-    render.add_argument("--out", required=True)
+    render.add_argument("--out", type=png_file, required=True)
     render.set_defaults(func=_render)
 
     demo = sub.add_parser("demo", help="one IMOGIC reach on the Panda (Pinocchio forward dynamics)")
-    demo.add_argument("--duration", type=float, default=2.0)
-    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--duration", type=number(0.0, 60.0, open_low=True), default=2.0)
+    demo.add_argument("--seed", type=SEED, default=0)
     demo.add_argument("--json", action="store_true")
     demo.set_defaults(func=_demo)
 
@@ -269,13 +334,36 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _quiet_stdout() -> None:
+    """After a closed pipe: point stdout at /dev/null so the interpreter's final flush is silent."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
     try:
+        args = build_parser().parse_args(argv)
         return args.func(args)
-    except (ValueError, FileNotFoundError) as err:
+    except SystemExit as done:  # argparse: --help, or a bad option (its one-line error is printed)
+        return done.code if isinstance(done.code, int) else 2
+    except BrokenPipeError:
+        _quiet_stdout()
+        return 141
+    except KeyboardInterrupt:
+        print("civic: interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, OSError) as err:  # user errors: bad values, paths, files
         print(f"civic: error: {err}", file=sys.stderr)
         return 2
+    except RuntimeError as err:  # the work could not be done (no GL platform, a gateway refusing)
+        print(f"civic: error: {str(err)[:300]}", file=sys.stderr)
+        return 1
+    except Exception as err:
+        if os.environ.get("CIVIC_DEBUG"):
+            raise
+        print(f"civic: error: unexpected {type(err).__name__}: {str(err)[:200]} (CIVIC_DEBUG=1 shows where)",
+              file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

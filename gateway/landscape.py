@@ -11,8 +11,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gateway.rollout import EpisodeRunner
+from gateway.rollout import ROBOT_LIMITS, EpisodeRunner
 from rt_controller.controllers import fixed_gain_params
+from safety import ParamsRejected, load_limits, validate_params
+from sim_backend.tasks import task_spec
 
 
 @dataclass(frozen=True)
@@ -57,9 +59,23 @@ class Landscape:
         }
 
 
+def check_grid(task: str, stiffnesses: list[float], mass: float | None = None) -> None:
+    """Every fixed-gain controller of the grid passes the safety layer of the task's robot (so no
+    episode is lost to a refusal after the others ran); a ValueError naming the first that fails."""
+    spec = task_spec(task)
+    limits = load_limits(ROBOT_LIMITS[task])
+    dim = 3 if task == "insertion_panda" else limits.n_joints
+    for k in stiffnesses:
+        try:
+            validate_params(fixed_gain_params(k, spec.effective_mass if mass is None else mass, dim), limits, dim)
+        except (ParamsRejected, ValueError) as err:
+            raise ValueError(f"stiffness {k:.6g} N/m of the grid is refused by the safety layer ({err})") from None
+
+
 def measure_landscape(task: str, contexts: list[float], stiffnesses: list[float], mass: float | None = None,
                       progress=None) -> Landscape:
-    """Run a fixed-gain episode for every (context, stiffness) pair."""
+    """Run a fixed-gain episode for every (context, stiffness) pair (the grid checked first)."""
+    check_grid(task, stiffnesses, mass)
     runner = EpisodeRunner(task)
     mass = runner.backend.env.spec.effective_mass if mass is None else mass
     shape = (len(contexts), len(stiffnesses))

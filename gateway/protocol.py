@@ -230,18 +230,18 @@ class RolloutRequest:
         return cls(**{k: v for k, v in data.items() if k != "schema"})
 
 
-def _standard(value: Any) -> Any:
+def to_standard(value: Any) -> Any:
     """``value`` with every non-finite float as None and numpy values as Python ones (standard JSON)."""
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, dict):
-        return {str(k): _standard(v) for k, v in value.items()}
+        return {str(k): to_standard(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_standard(v) for v in value]
+        return [to_standard(v) for v in value]
     if isinstance(value, np.ndarray):
-        return _standard(value.tolist())
+        return to_standard(value.tolist())
     if isinstance(value, np.generic):
-        return _standard(value.item())
+        return to_standard(value.item())
     if isinstance(value, _BadNumber):
         return None
     return value
@@ -282,7 +282,7 @@ class RolloutReply:
         """The message: standard JSON (non-finite numbers are null)."""
         data = asdict(self)
         data["return"] = data.pop("return_")
-        return json.dumps(_standard({"schema": SCHEMA, **data}), allow_nan=False)
+        return json.dumps(to_standard({"schema": SCHEMA, **data}), allow_nan=False)
 
     @classmethod
     def from_json(cls, text: str | bytes) -> "RolloutReply":
@@ -305,6 +305,6 @@ class RolloutReply:
                 raise ValueError(f"{where}.stiffness_trace[{i}]: expected a finite number or null, got {cut(value)}")
         if not all(isinstance(e, dict) for e in data.get("safety_events", [])):
             raise ValueError(f"{where}.safety_events: expected a list of objects")
-        data["safety_events"] = _standard(data.get("safety_events", []))
+        data["safety_events"] = to_standard(data.get("safety_events", []))
         data["return_"] = data.pop("return", None)
         return cls(**data)

@@ -51,6 +51,31 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
+SUMMARY_KEYS = {"task": str, "algo": str, "seeds": list, "eval_return": list, "eval_success": list}
+
+
+def read_summary(directory: Path) -> dict:
+    """``directory/summary.json`` of a finished experiment, with the fields plots need checked;
+    a ValueError naming the file and the field otherwise."""
+    path = directory / "summary.json"
+    if not path.is_file():
+        raise ValueError(f"runs: no summary.json in {str(directory)!r:.80}")
+    try:
+        summary = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"runs: {path} unreadable ({err!s:.80})") from None
+    if not isinstance(summary, dict):
+        raise ValueError(f"runs: {path}: expected a JSON object")
+    for key, kind in SUMMARY_KEYS.items():
+        if not isinstance(summary.get(key), kind):
+            raise ValueError(f"runs: {path}: {key}: expected a {kind.__name__}, got {summary.get(key)!r:.40}")
+    for key in ("eval_return", "eval_success"):
+        lengths = {len(v) if isinstance(v, list) else -1 for v in summary[key]}
+        if len(lengths) != 1 or -1 in lengths or 0 in lengths or len(summary[key]) != len(summary["seeds"]):
+            raise ValueError(f"runs: {path}: {key}: expected one list of values per seed, all of one length")
+    return summary
+
+
 def claim_run_dir(out: Path, manifest: dict) -> None:
     """Record the experiment ``manifest`` in ``out/experiment.json``, or check that the one there
     is the same; a different experiment in ``out`` is a ValueError naming what differs."""

@@ -1,9 +1,14 @@
 """Offscreen pictures of the scenes (MuJoCo's renderer; on a machine with no GPU set
-``MUJOCO_GL=osmesa``, which ``scripts/system-deps.sh`` makes available)."""
+``MUJOCO_GL=osmesa``, which ``scripts/system-deps.sh`` makes available, or ``egl``).
+
+MuJoCo fixes its OpenGL platform when it is imported, from ``MUJOCO_GL``; ``python -m
+sim_backend.render TASK PATH CONTEXT`` renders in a fresh interpreter, so a caller can try one
+platform after another (``civic render`` does: its ``MUJOCO_GL`` first, then ``egl`` and ``osmesa``).
+"""
 
 from __future__ import annotations
 
-import os
+import sys
 from pathlib import Path
 
 import mujoco
@@ -31,10 +36,13 @@ def save_scene_picture(task: str, path: str | Path, context: float = 0.9) -> Pat
 
     import sim_backend
 
-    os.environ.setdefault("MUJOCO_GL", "osmesa")
     env = sim_backend.make(task)
     env.reset(context)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     matplotlib.image.imsave(path, render_frame(env.model, env.data))
     return path
+
+
+if __name__ == "__main__":
+    save_scene_picture(sys.argv[1], sys.argv[2], float(sys.argv[3]))

@@ -32,8 +32,7 @@ def test_bench_tick_prints_the_promised_keys():
 
 
 def test_compare_needs_summaries(tmp_path):
-    with pytest.raises(SystemExit):
-        main(["compare"])
+    assert main(["compare"]) == 2
     assert main(["compare", str(tmp_path), "--out", str(tmp_path / "plots")]) == 2
 
 

@@ -1,0 +1,103 @@
+"""Option types for the command line: each turns one option's text into a checked value or
+raises ``argparse.ArgumentTypeError`` saying what was expected, so argparse's one-line error
+names the option and the value before any work starts."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+
+def _shown(text: str) -> str:
+    return f"{text!r:.60}"
+
+
+def integer(least: int, most: int | None = None) -> Callable[[str], int]:
+    """An integer in ``[least, most]``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text.strip(), 10)
+        except ValueError:
+            value = None
+        if value is None or value < least or (most is not None and value > most):
+            bound = f"from {least} to {most}" if most is not None else f"of at least {least}"
+            raise argparse.ArgumentTypeError(f"expected an integer {bound}, got {_shown(text)}")
+        return value
+    parse.__name__ = "integer"
+    return parse
+
+
+def number(least: float, most: float = math.inf, open_low: bool = False) -> Callable[[str], float]:
+    """A finite number in ``[least, most]`` (``(least, most]`` if ``open_low``)."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        low_ok = value > least if open_low else value >= least
+        if not (math.isfinite(value) and low_ok and value <= most):
+            low = f"above {least:g}" if open_low else f"at least {least:g}"
+            high = "" if math.isinf(most) else f" and at most {most:g}"
+            raise argparse.ArgumentTypeError(f"expected a finite number {low}{high}, got {_shown(text)}")
+        return value
+    parse.__name__ = "number"
+    return parse
+
+
+def from_checker(check: Callable[[str], object]) -> Callable[[str], object]:
+    """An option type from a function that raises ValueError with its own message."""
+    def parse(text: str):
+        try:
+            return check(text)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
+    parse.__name__ = getattr(check, "__name__", "value")
+    return parse
+
+
+def integer_list(least: int, most: int) -> Callable[[str], tuple[int, ...]]:
+    """Comma-separated distinct integers in ``[least, most]``."""
+    one = integer(least, most)
+
+    def parse(text: str) -> tuple[int, ...]:
+        values = tuple(one(part) for part in text.split(","))
+        if len(set(values)) != len(values):
+            raise argparse.ArgumentTypeError(f"expected distinct values, got {_shown(text)}")
+        return values
+    parse.__name__ = "integer list"
+    return parse
+
+
+def _writable(path: Path) -> bool:
+    return os.access(path, os.W_OK | os.X_OK)
+
+
+def writable_dir(text: str) -> Path:
+    """A directory that exists and can be written, or can be created (nothing is created here)."""
+    path = Path(text)
+    if path.exists():
+        if not path.is_dir():
+            raise argparse.ArgumentTypeError(f"expected a directory, got the file {_shown(text)}")
+        if not _writable(path):
+            raise argparse.ArgumentTypeError(f"cannot write into {_shown(text)}")
+        return path
+    parent = path.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not _writable(parent):
+        raise argparse.ArgumentTypeError(f"cannot create {_shown(text)}: {str(parent)!r:.60} is not a writable directory")
+    return path
+
+
+def png_file(text: str) -> Path:
+    """A ``.png`` file path whose directory exists and can be written, or can be created."""
+    path = Path(text)
+    if path.suffix.lower() != ".png":
+        raise argparse.ArgumentTypeError(f"expected a file name ending in .png, got {_shown(text)}")
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"expected a file, got the directory {_shown(text)}")
+    writable_dir(str(path.parent) if str(path.parent) else ".")
+    return path
