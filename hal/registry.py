@@ -22,6 +22,7 @@ BackendFactory = Callable[..., Backend]
 
 _FACTORIES: dict[str, str] = {
     "mujoco": "hal.mujoco_backend:from_robot",
+    "can": "hal.can_backend:from_robot",
 }
 
 

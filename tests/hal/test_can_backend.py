@@ -1,0 +1,187 @@
+"""The CAN backend against the simulated motor board on python-can's virtual buses."""
+
+import can
+import numpy as np
+import pytest
+
+from hal.backend import Lifecycle, LifecycleError
+from hal.can_backend import SimulatedCanBackend
+from hal.mit_protocol import EXIT_MOTOR_MODE, SPECIAL_FRAMES
+from hal.registry import create_backend
+from rt_controller.loop import ControlLoop
+from safety import SafetyFilter, SafetyMode
+from sim_backend.can_board import BoardMotor, _Firmware
+from tests.hal.can_tables import panda_can, panda_robot
+
+
+@pytest.fixture
+def backend():
+    b = create_backend("can", panda_robot(), "insertion_panda")
+    yield b
+    b.shutdown()
+
+
+def active(b: SimulatedCanBackend) -> SimulatedCanBackend:
+    b.configure()
+    b.activate()
+    b.reset(0.9)
+    return b
+
+
+class Recorder:
+    """Every frame on the buses, as a third node listening."""
+
+    def __init__(self, channels):
+        self.buses = [can.Bus(ch, interface="virtual", ignore_config=True) for ch in channels]
+
+    def frames(self, to_motor=True):
+        out = []
+        for bus in self.buses:
+            while (m := bus.recv(0.0)) is not None:
+                if (m.arbitration_id != 0) == to_motor:
+                    out.append((m.channel, m.arbitration_id, bytes(m.data)))
+        return out
+
+    def close(self):
+        for bus in self.buses:
+            bus.shutdown()
+
+
+def test_registry_builds_the_simulated_board_for_virtual_buses(backend):
+    assert isinstance(backend, SimulatedCanBackend) and backend.state is Lifecycle.UNCONFIGURED
+    assert backend.info.joint_names[0] == "panda_joint1" and backend.info.period == 0.001
+
+
+def test_motor_mode_follows_the_lifecycle(backend):
+    board = backend.board
+    backend.configure()
+    assert {board.mode(j) for j in range(7)} == {"rest"}
+    backend.activate()
+    assert {board.mode(j) for j in range(7)} == {"motor"}
+    backend.deactivate()
+    assert {board.mode(j) for j in range(7)} == {"rest"}
+    backend.configure()
+    backend.activate()
+    backend.error("test")
+    assert {board.mode(j) for j in range(7)} == {"rest"} and backend.state is Lifecycle.ERROR
+
+
+def test_state_is_the_scene_quantised_and_torque_reaches_the_motors(backend):
+    b = active(backend)
+    env = b.board.env
+    state = b.read()
+    steps = b.quantisation()
+    assert np.all(np.abs(state.q - env.q) <= np.array(steps["position_step_rad"]) + 1e-6)
+    tau = env.bias_forces() + np.array([1.0, -2.0, 0.5, 3.0, -0.2, 0.1, 0.3])
+    b.write(tau)
+    after = b.read()  # the replies: the board has the command
+    fws = [b.board.by_joint[j] for j in range(7)]
+    motor_tau = np.array([fw.spec.direction * t / fw.spec.gear_ratio for fw, t in zip(fws, tau)])
+    motor_step = np.array(steps["torque_step_nm"]) / np.array([fw.spec.gear_ratio for fw in fws])
+    err = motor_tau - np.array([fw.t_ff for fw in fws])  # truncation: the motor gets up to one step less
+    assert np.all(err >= -1e-4) and np.all(err <= motor_step + 1e-4)
+    assert after.seq == state.seq + 1
+    assert np.all(np.abs(after.q - env.q) <= np.array(steps["position_step_rad"]) + 1e-6)
+    assert steps["torque_step_nm"][0] == pytest.approx(288 / 4095) and steps["torque_step_nm"][6] == pytest.approx(72 / 4095)
+
+
+def test_commands_are_torque_only_and_the_safe_stop_is_firmware_damping(backend):
+    b = active(backend)
+    rec = Recorder(["can0", "can1", "can2"])
+    try:
+        b.read()
+        b.write(np.zeros(7))
+        commands = rec.frames()
+        assert len(commands) == 7
+        fw = _Firmware(BoardMotor(0, "can0", 1, *(getattr(b.settings.motors[0].ranges, f) for f in ("p", "v", "kp", "kd", "t"))))
+        fw.unpack_cmd(commands[0][2])
+        assert fw.kp == 0.0 and fw.kd == 0.0
+        b.error("test")
+        stop = [f for f in rec.frames() if f[1] == 1]
+        rounds = round(b.settings.stop_damping_s / b.info.period)
+        assert [f[2] for f in stop[rounds:]] == [EXIT_MOTOR_MODE] and len(stop) == rounds + 1
+        fw.unpack_cmd(stop[0][2])
+        assert fw.kp == 0.0 and fw.kd == pytest.approx(5.0, abs=0.002) and abs(fw.v_des) < 0.02  # 10 N m s/rad, capped at KD max
+        assert not any(f[2] == SPECIAL_FRAMES[2] for f in stop)
+    finally:
+        rec.close()
+
+
+def test_a_silent_motor_at_configure_is_named(backend):
+    backend.board.silence(3)
+    with pytest.raises(OSError, match=r"no reply from \['panda_joint4 \(bus can1, id 4\)'\]"):
+        backend.configure()
+    assert backend.state is Lifecycle.UNCONFIGURED
+    backend.board.restore(3)
+    backend.configure()
+
+
+def test_a_silenced_motor_freezes_seq_and_trips_the_watchdog_within_its_ticks(backend):
+    b = active(backend)
+    limits = b.limits
+    safety = SafetyFilter(limits)
+    safety.reset(b.board.env.bias_forces())
+    env = b.board.env
+
+    class Hold:
+        dim = 3
+
+        def torque(self, state):
+            return env.bias_forces()
+
+        def hold_torque(self):
+            return env.bias_forces()
+
+    loop = ControlLoop(b, Hold(), safety)
+    loop.run(20)
+    assert safety.mode is SafetyMode.NORMAL
+    b.board.silence(5)
+    seq = b.read().seq
+    stats = loop.run(100, until=lambda: safety.mode is not SafetyMode.NORMAL)
+    trip = next(e for e in safety.events if e.kind == "stale_state")
+    assert stats.ticks <= limits.watchdog_ticks + 1 and trip.values["stale_ticks"] == limits.watchdog_ticks
+    state = b.read()
+    assert state.seq == seq
+    b.error("stale_state")
+    b.board.restore(5)
+    b.configure()
+    b.activate()
+    assert b.read().seq > seq
+
+
+def test_a_motor_error_code_raises(backend):
+    b = active(backend)
+    b.board.set_error(2, 1)
+    b.write(np.zeros(7))
+    with pytest.raises(OSError, match=r"motor error \['panda_joint3 \(id 3\): over-temperature'\]"):
+        b.read()
+
+
+def test_the_firmware_goes_limp_without_commands_and_zeroing_is_explicit(backend):
+    b = active(backend)
+    board = b.board
+    b.read()
+    b.write(np.full(7, 0.5))
+    b.read()
+    assert board.by_joint[0].torque != 0.0
+    board.advance(30)  # 30 ms without a command: past the firmware's 25 ms watchdog
+    assert all(abs(board.by_joint[j].torque) < 1e-9 for j in range(7))  # limp: the feed-forward filter has decayed
+    assert all(board.by_joint[j].zero == b.settings.motors[j].zero_offset for j in range(7))
+    with pytest.raises(LifecycleError):
+        b.zero(["panda_joint1"])
+    b.deactivate()
+    b.zero(["panda_joint1"])
+    assert board.by_joint[0].zero == pytest.approx(float(board.env.q[0]))
+    assert board.by_joint[1].zero == 0.0
+
+
+def test_ranges_that_do_not_cover_the_limits_are_refused_at_configure():
+    table = panda_can()
+    table["ranges"]["ak80_9"]["t"] = [-10.0, 10.0]
+    b = create_backend("can", panda_robot(table), "insertion_panda")
+    try:
+        with pytest.raises(ValueError, match=r"motors\[4\] \(panda_joint5\): torque range x gear ratio covers \+-10 N m, "
+                                             r"expected at least the torque limit 12 N m"):
+            b.configure()
+    finally:
+        b.shutdown()
