@@ -158,6 +158,12 @@ class CanBackend(Backend):
         p50, p99, p100 = np.percentile(self._latency_ns[:n] / 1e3, [50, 99, 100])
         return {"median": float(p50), "p99": float(p99), "max": float(p100), "rounds": int(n)}
 
+    def statistics(self) -> dict[str, Any]:
+        """What the backend measured and implies: bus loads, quantisation, the command-to-reply round
+        trip, frames that matched no motor."""
+        return {"buses": self.bus_report(), "quantisation": self.quantisation(),
+                "reply_latency_us": self.reply_latency_us(), "foreign_frames": self._table.foreign}
+
     def _check_ranges(self) -> None:
         """Each motor's ranges must cover its joint's limits, else readings and torques saturate."""
         lim, src = self.limits, self.settings.source
