@@ -17,7 +17,9 @@ simulated board). The loop's own thread sends the commands and polls the buses f
   answered the last command: a motor that stops replying freezes ``seq``, so the safety filter's
   watchdog trips within its ticks; the sample still carries the fresh values of the others.
   After one missed reply the backend no longer waits for that motor (it keeps sending to it).
-  A reply answers the latest command sent before it arrived (the protocol has no sequence number).
+  The protocol has no sequence number: a reply answers the latest command sent before it was
+  received; replies queued when a command goes out are taken first, so one that comes later
+  than a whole period lags by one tick, once, instead of for good.
   A motor reporting an error code (8-byte replies) makes ``read`` raise ``OSError``.
 - ``zero(joints)``, only while inactive, sets the motors' present positions as their zeros (never
   done implicitly; update ``zero_offset`` in the robot file afterwards).
@@ -208,11 +210,16 @@ class CanBackend(Backend):
         except can.CanError as err:
             raise OSError(f"{self.info.name}: receive failed: {err}") from err
 
-    def _send(self, frames: NDArray[np.uint8] | Sequence[bytes]) -> None:
-        """One frame per motor (row ``i`` to motor ``i``), a new round."""
+    def _new_round(self) -> None:
+        """Take the replies already queued (they answer the previous round), then expect new ones."""
+        self._collect(np.zeros(len(self.settings.motors), dtype=bool), 0.0)
         self._table.answered[:] = False
         self._round += 1
         self._sent_ns = time.perf_counter_ns()
+
+    def _send(self, frames: NDArray[np.uint8] | Sequence[bytes]) -> None:
+        """One frame per motor (row ``i`` to motor ``i``), a new round."""
+        self._new_round()
         try:
             for m, frame in zip(self.settings.motors, frames):
                 self._buses[m.bus].send(can.Message(arbitration_id=m.motor_id, data=bytes(frame), is_extended_id=False))
@@ -278,8 +285,7 @@ class CanBackend(Backend):
         if unknown:
             raise ValueError(f"joints: expected some of {list(self.info.joint_names)}, got {unknown}")
         which = np.isin(np.array(self.info.joint_names), list(joints))
-        self._table.answered[:] = False
-        self._round += 1
+        self._new_round()
         for m, chosen in zip(self.settings.motors, which):
             if chosen:
                 self._buses[m.bus].send(can.Message(arbitration_id=m.motor_id, data=SET_ZERO, is_extended_id=False))

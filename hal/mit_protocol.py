@@ -121,7 +121,10 @@ class Replies:
 
 def unpack_replies(data: NDArray[np.uint8], lengths: ArrayLike, lo: ArrayLike, hi: ArrayLike) -> Replies:
     """Replies from ``data`` ``(n, 8)`` (rows zero-padded beyond each frame's ``lengths``), scaled
-    over the per-motor bounds ``lo``, ``hi`` ``(n, 5)``. Raises ``ValueError`` for a length that is
+    over the per-motor bounds ``lo``, ``hi`` ``(n, 5)``. The firmware encodes by truncation, so a
+    code ``u`` stands for a value in ``[u, u + 1)`` steps: each is read as the middle of its
+    interval (``u + 1/2``), unbiased and within half a step, where ``uint_to_float(u)`` would
+    read every value low by half a step on average. Raises ``ValueError`` for a length that is
     not 6, 7 or 8."""
     d = np.asarray(data, dtype=np.int64)
     n = np.asarray(lengths, dtype=np.int64)
@@ -133,8 +136,8 @@ def unpack_replies(data: NDArray[np.uint8], lengths: ArrayLike, lo: ArrayLike, h
     vi = (d[:, 3] << 4) | (d[:, 4] >> 4)
     ti = ((d[:, 4] & 0xF) << 8) | d[:, 5]
     return Replies(
-        motor_id=d[:, 0], p=uint_to_float(pi, lo[:, 0], hi[:, 0], 0xFFFF),
-        v=uint_to_float(vi, lo[:, 1], hi[:, 1], 0xFFF), t=uint_to_float(ti, lo[:, 4], hi[:, 4], 0xFFF),
+        motor_id=d[:, 0], p=uint_to_float(pi + 0.5, lo[:, 0], hi[:, 0], 0xFFFF),
+        v=uint_to_float(vi + 0.5, lo[:, 1], hi[:, 1], 0xFFF), t=uint_to_float(ti + 0.5, lo[:, 4], hi[:, 4], 0xFFF),
         vbus=np.where(n == 7, d[:, 6] * VBUS_MAX / 255.0, np.nan),
         temperature=np.where(n == 8, d[:, 6].astype(float), np.nan),
         error_code=np.where(n == 8, d[:, 7], -1),

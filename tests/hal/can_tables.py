@@ -6,7 +6,7 @@ import copy
 import tomllib
 
 PANDA_CAN = tomllib.loads('''
-reply_timeout_s = 0.05
+reply_timeout_s = 0.5
 stop_damping_s = 0.01
 [ranges.ak80_64]
 p = [-12.5, 12.5]

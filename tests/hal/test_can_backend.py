@@ -71,7 +71,7 @@ def test_state_is_the_scene_quantised_and_torque_reaches_the_motors(backend):
     env = b.board.env
     state = b.read()
     steps = b.quantisation()
-    assert np.all(np.abs(state.q - env.q) <= np.array(steps["position_step_rad"]) + 1e-6)
+    assert np.all(np.abs(state.q - env.q) <= np.array(steps["position_step_rad"]) / 2 + 1e-6)
     tau = env.bias_forces() + np.array([1.0, -2.0, 0.5, 3.0, -0.2, 0.1, 0.3])
     b.write(tau)
     after = b.read()  # the replies: the board has the command
@@ -81,7 +81,7 @@ def test_state_is_the_scene_quantised_and_torque_reaches_the_motors(backend):
     err = motor_tau - np.array([fw.t_ff for fw in fws])  # truncation: the motor gets up to one step less
     assert np.all(err >= -1e-4) and np.all(err <= motor_step + 1e-4)
     assert after.seq == state.seq + 1
-    assert np.all(np.abs(after.q - env.q) <= np.array(steps["position_step_rad"]) + 1e-6)
+    assert np.all(np.abs(after.q - env.q) <= np.array(steps["position_step_rad"]) / 2 + 1e-6)
     assert steps["torque_step_nm"][0] == pytest.approx(288 / 4095) and steps["torque_step_nm"][6] == pytest.approx(72 / 4095)
 
 

@@ -79,9 +79,9 @@ def test_replies_parsed_by_length(length):
     r = unpack_replies(data, [length], lo, hi)
     step = BGKATZ.resolution()
     assert r.motor_id[0] == 9
-    assert 0 <= 0.7 - r.p[0] <= step["p"] + 1e-6
-    assert 0 <= -3.0 - r.v[0] <= step["v"] + 1e-5
-    assert 0 <= -4.2 - r.t[0] <= step["t"] + 1e-5
+    assert abs(0.7 - r.p[0]) <= step["p"] / 2 + 1e-6  # read as the middle of the truncation interval
+    assert abs(-3.0 - r.v[0]) <= step["v"] / 2 + 1e-5
+    assert abs(-4.2 - r.t[0]) <= step["t"] / 2 + 1e-5
     assert (abs(r.vbus[0] - 24.0) < 40 / 255) if length == 7 else np.isnan(r.vbus[0])
     if length == 8:
         assert (r.temperature[0], r.error_code[0]) == (41.0, 2)
