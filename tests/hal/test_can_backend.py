@@ -185,3 +185,32 @@ def test_ranges_that_do_not_cover_the_limits_are_refused_at_configure():
             b.configure()
     finally:
         b.shutdown()
+
+
+def test_a_layout_beyond_the_bus_budget_is_refused_at_configure():
+    table = panda_can()
+    table["motors"][2]["bus"] = "can0"
+    b = create_backend("can", panda_robot(table), "insertion_panda")
+    try:
+        with pytest.raises(ValueError, match=r"bus can0: 3 motors.* = 810 us of every 1000 us period \(1000 Hz\) = 81.0 % load"):
+            b.configure()
+        assert b.state is Lifecycle.UNCONFIGURED
+    finally:
+        b.shutdown()
+
+
+def test_replies_are_matched_by_bus_and_id(backend):
+    b = active(backend)
+    rogue = can.Bus("can1", interface="virtual", ignore_config=True)
+    try:
+        before = b.read()
+        b.write(np.zeros(7))
+        # a reply-shaped frame naming motor 1 on the wrong bus, and one from a non-master id
+        rogue.send(can.Message(arbitration_id=0, data=bytes([1, 0, 0, 0, 0, 0]), is_extended_id=False))
+        rogue.send(can.Message(arbitration_id=0x55, data=bytes([3, 0, 0, 0, 0, 0]), is_extended_id=False))
+        state = b.read()
+        assert state.seq == before.seq + 1
+        assert np.all(np.abs(state.q - b.board.env.q) < 1e-3)  # neither frame was taken for a motor
+        assert b.statistics()["foreign_frames"] >= 2
+    finally:
+        rogue.shutdown()
