@@ -54,6 +54,7 @@ if TYPE_CHECKING:
     from sim_backend.can_board import MotorBoard
 
 LATENCY_WINDOW = 1 << 16
+SPECIAL_REPLY_TIMEOUT_S = 0.05  # at least this long for the replies to lifecycle frames
 
 
 class _ReplyTable:
@@ -103,7 +104,10 @@ class _ReplyTable:
 
 
 class CanBackend(Backend):
-    """MIT-protocol motors per ``settings``, for a robot with ``limits``."""
+    """MIT-protocol motors per ``settings``, for a robot with ``limits``. A sample's time ``t`` is
+    when its last reply was received (s, monotonic, from ``configure``)."""
+
+    lockstep = False
 
     def __init__(self, settings: CanSettings, limits: RobotLimits, joint_names: Sequence[str], name: str = "can") -> None:
         super().__init__(BackendInfo(
@@ -132,7 +136,8 @@ class CanBackend(Backend):
         self._sent_ns = 0
         self._latency_ns = np.zeros(LATENCY_WINDOW, dtype=np.int64)
         self._latencies = 0
-        self._last: JointState | None = None
+        self._t0_ns = 0
+        self._patient_s = max(settings.reply_timeout_s, SPECIAL_REPLY_TIMEOUT_S)  # lifecycle frames
 
     # -- what the configuration implies ----------------------------------------------------
     def quantisation(self) -> dict[str, Any]:
@@ -238,19 +243,19 @@ class CanBackend(Backend):
         self.settings.check_bus_load(1.0 / self.info.period)
         self._check_ranges()
         self._open()
+        self._t0_ns = time.perf_counter_ns()
         self._alive[:] = True
-        answered = self._special_round(EXIT_MOTOR_MODE, max(10 * self.settings.reply_timeout_s, 0.05))
+        answered = self._special_round(EXIT_MOTOR_MODE, self._patient_s)
         if not answered.all():
             self.close()
             raise OSError(f"{self.info.name}: no reply from {self._missing(answered)}: check power, wiring, "
                           f"ids and bitrate (backends.can in {self.settings.source})")
 
     def _on_activate(self) -> None:
-        answered = self._special_round(ENTER_MOTOR_MODE, max(10 * self.settings.reply_timeout_s, 0.05))
+        answered = self._special_round(ENTER_MOTOR_MODE, self._patient_s)
         if not answered.all():
             self._special_round(EXIT_MOTOR_MODE, self.settings.reply_timeout_s)
             raise OSError(f"{self.info.name}: no reply to enter-motor-mode from {self._missing(answered)}")
-        self._last = None
 
     def _stop_motors(self) -> None:
         """Firmware damping for ``stop_damping_s`` at the loop period, then leave motor mode."""
@@ -289,7 +294,7 @@ class CanBackend(Backend):
         for m, chosen in zip(self.settings.motors, which):
             if chosen:
                 self._buses[m.bus].send(can.Message(arbitration_id=m.motor_id, data=SET_ZERO, is_extended_id=False))
-        answered = self._collect(which, max(10 * self.settings.reply_timeout_s, 0.05))
+        answered = self._collect(which, self._patient_s)
         if not answered[which].all():
             raise OSError(f"{self.info.name}: no reply to set-zero from {self._missing(answered | ~which)}")
 
@@ -314,9 +319,9 @@ class CanBackend(Backend):
             self._latency_ns[self._latencies % LATENCY_WINDOW] = int(reply_ns.max()) - self._sent_ns
             self._latencies += 1
         q = self._zero + self._dir * r.p / self._gear
-        state = JointState(t=self._seq * self.info.period, q=q, dq=self._dir * r.v / self._gear,
+        t = self._seq * self.info.period if self.lockstep else (int(reply_ns.max()) - self._t0_ns) / 1e9
+        state = JointState(t=t, q=q, dq=self._dir * r.v / self._gear,
                            tau_measured=self._dir * r.t * self._gear, seq=self._seq, contact=None)
-        self._last = state
         return state
 
     def _write(self, tau: NDArray[np.float64]) -> None:
@@ -328,7 +333,11 @@ class CanBackend(Backend):
 
 class SimulatedCanBackend(CanBackend):
     """A ``CanBackend`` on virtual buses with the simulated motor board ``board`` answering
-    (``sim_backend.can_board``); ``reset(context)`` puts the board's scene at the task's start."""
+    (``sim_backend.can_board``); ``reset(context)`` puts the board's scene at the task's start.
+    ``lockstep``: the board steps its physics once per command round, so time is the count of
+    fresh samples times the period."""
+
+    lockstep = True
 
     def __init__(self, settings: CanSettings, limits: RobotLimits, joint_names: Sequence[str], board: "MotorBoard",
                  name: str = "can:sim") -> None:
@@ -340,7 +349,7 @@ class SimulatedCanBackend(CanBackend):
         frame they all answer) so the next read is the new scene."""
         self.board.reset(context)
         if self.state is Lifecycle.ACTIVE:
-            self._special_round(ENTER_MOTOR_MODE, max(self.settings.reply_timeout_s, 0.05))
+            self._special_round(ENTER_MOTOR_MODE, self._patient_s)
 
     def shutdown(self) -> None:
         """Close the buses and stop the board."""
