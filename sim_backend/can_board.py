@@ -20,7 +20,8 @@ has received a command since the last step (or when a motor receives its second 
 round: the round is then closed first), and the replies to that round's commands carry the state
 after the step, the state the motor measures when it answers. ``advance(steps)`` lets time pass
 with no commands at all (the firmware watchdog's test). ``silence(joint)`` takes a motor off
-the bus (it neither hears nor answers; its watchdog runs on); ``restore(joint)`` puts it back.
+the bus (it neither hears nor answers; its watchdog runs on), now or, with ``after_steps``, once
+that many more physics steps have run (a fault at a known tick); ``restore(joint)`` puts it back.
 
 The mechanism between motor and joint: ``q = zero_angle + direction * theta / gear_ratio``,
 ``tau_joint = direction * gear_ratio * tau_motor``, ``theta`` the motor's output angle relative
@@ -175,6 +176,7 @@ class MotorBoard:
         self.ticks_per_step = int(round(env.dt * PWM_HZ))
         self.steps = 0
         self.frames_received = 0
+        self._silence_at: dict[int, int] = {}
         self._lock = threading.RLock()
         self._buses: dict[str, can.BusABC] = {}
         self._notifier: can.Notifier | None = None
@@ -210,9 +212,12 @@ class MotorBoard:
         with self._lock:
             self.env.reset(context)
 
-    def silence(self, joint: int) -> None:
-        """Take joint ``joint``'s motor off the bus."""
+    def silence(self, joint: int, after_steps: int = 0) -> None:
+        """Take joint ``joint``'s motor off the bus, after ``after_steps`` more physics steps."""
         with self._lock:
+            if after_steps > 0:
+                self._silence_at[joint] = self.steps + after_steps
+                return
             fw = self.by_joint[joint]
             fw.silent = True
             fw.pending.clear()
@@ -259,6 +264,9 @@ class MotorBoard:
         env.data.ctrl[:] = tau
         mujoco.mj_step(env.model, env.data)
         self.steps += 1
+        for joint in [j for j, at in self._silence_at.items() if at <= self.steps]:
+            del self._silence_at[joint]
+            self.silence(joint)
 
     def _close_round(self) -> None:
         self._step()
