@@ -159,7 +159,9 @@ def _number(table: Mapping, key: str, where: str, default: Any = ..., positive: 
     return value
 
 
-def _ranges(table: Mapping, where: str) -> MitRanges:
+def _ranges(table: Any, where: str) -> MitRanges:
+    if not isinstance(table, Mapping):
+        raise CanSettingsError(f"{where}: expected a table of {list(FIELDS)}, got {_cut(table)}")
     unknown = sorted(set(table) - set(FIELDS))
     if unknown:
         raise CanSettingsError(f"{where}: unknown fields {unknown}, expected {list(FIELDS)}")
@@ -194,8 +196,8 @@ def parse_can_settings(table: Mapping, joint_names: Sequence[str], source: str) 
     if load_limit > 1:
         raise CanSettingsError(f"{where}.load_limit: expected a fraction in (0, 1], got {load_limit}")
 
-    ranges_table = _field(table, "ranges", where, dict)
-    ranges = {name: _ranges(r if isinstance(r, Mapping) else {}, f"{where}.ranges.{name}")
+    ranges_table = _field(table, "ranges", where, Mapping)
+    ranges = {name: _ranges(r, f"{where}.ranges.{name}")
               for name, r in ranges_table.items()}
 
     buses: list[CanBus] = []
