@@ -195,16 +195,15 @@ class CanBackend(Backend):
 
     # -- buses --------------------------------------------------------------------------------
     def _open(self) -> None:
-        self.close()
+        self._close_buses()
         try:
             self._buses = {b.channel: can.Bus(b.channel, interface=b.interface, bitrate=b.bitrate, ignore_config=True)
                            for b in self.settings.buses}
         except (can.CanError, OSError, ValueError, ImportError) as err:
-            self.close()
+            self._close_buses()
             raise OSError(f"{self.info.name}: cannot open the CAN buses {[b.channel for b in self.settings.buses]}: {err}") from err
 
-    def close(self) -> None:
-        """Shut the buses (the backend can be configured again)."""
+    def _close_buses(self) -> None:
         for bus in self._buses.values():
             bus.shutdown()
         self._buses = {}
@@ -214,6 +213,10 @@ class CanBackend(Backend):
             return self._table.collect(self._buses, which, timeout_s)
         except can.CanError as err:
             raise OSError(f"{self.info.name}: receive failed: {err}") from err
+
+    def close(self) -> None:
+        """Shut the buses (``configure`` opens them again)."""
+        self._close_buses()
 
     def _new_round(self) -> None:
         """Take the replies already queued (they answer the previous round), then expect new ones."""
@@ -247,7 +250,7 @@ class CanBackend(Backend):
         self._alive[:] = True
         answered = self._special_round(EXIT_MOTOR_MODE, self._patient_s)
         if not answered.all():
-            self.close()
+            self._close_buses()
             raise OSError(f"{self.info.name}: no reply from {self._missing(answered)}: check power, wiring, "
                           f"ids and bitrate (backends.can in {self.settings.source})")
 
@@ -351,9 +354,9 @@ class SimulatedCanBackend(CanBackend):
         if self.state is Lifecycle.ACTIVE:
             self._special_round(ENTER_MOTOR_MODE, self._patient_s)
 
-    def shutdown(self) -> None:
-        """Close the buses and stop the board."""
-        self.close()
+    def close(self) -> None:
+        """Shut the buses and stop the board."""
+        super().close()
         self.board.stop()
 
 

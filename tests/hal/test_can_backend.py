@@ -18,7 +18,7 @@ from tests.hal.can_tables import panda_can, panda_robot
 def backend():
     b = create_backend("can", panda_robot(), "insertion_panda")
     yield b
-    b.shutdown()
+    b.close()
 
 
 def active(b: SimulatedCanBackend) -> SimulatedCanBackend:
@@ -184,7 +184,7 @@ def test_ranges_that_do_not_cover_the_limits_are_refused_at_configure():
                                              r"expected at least the torque limit 12 N m"):
             b.configure()
     finally:
-        b.shutdown()
+        b.close()
 
 
 def test_a_layout_beyond_the_bus_budget_is_refused_at_configure():
@@ -196,7 +196,7 @@ def test_a_layout_beyond_the_bus_budget_is_refused_at_configure():
             b.configure()
         assert b.state is Lifecycle.UNCONFIGURED
     finally:
-        b.shutdown()
+        b.close()
 
 
 def test_replies_are_matched_by_bus_and_id(backend):
