@@ -30,6 +30,7 @@ to its zero.
 
 from __future__ import annotations
 
+import ctypes
 import threading
 from dataclasses import dataclass, field
 
@@ -42,19 +43,27 @@ from sim_backend.env import InsertionEnv
 PWM_HZ = 40_000
 CAN_TIMEOUT = 1000  # PWM ticks (fsm.c), 25 ms
 REST, MOTOR = "rest", "motor"
-F32 = np.float32
+
+
+def _f32(x: float) -> float:
+    """``x`` rounded to single precision. One IEEE operation on single-precision operands done in
+    double precision and rounded once gives exactly the single-precision result (53 >= 2 * 24 + 2),
+    so this reproduces the STM32's float arithmetic operation by operation."""
+    return ctypes.c_float(x).value
 
 
 def _float_to_uint(x: float, lo: float, hi: float, bits: int) -> int:
     """``math_ops.c float_to_uint``: ``(int)((x - offset) * ((1 << bits) - 1) / span)`` in float."""
-    span = F32(hi) - F32(lo)
-    return int(((F32(x) - F32(lo)) * F32((1 << bits) - 1)) / span)
+    lo, hi = _f32(lo), _f32(hi)
+    span = _f32(hi - lo)
+    return int(_f32(_f32(_f32(_f32(x) - lo) * float((1 << bits) - 1)) / span))
 
 
 def _uint_to_float(u: int, lo: float, hi: float, bits: int) -> float:
-    """``math_ops.c uint_to_float``."""
-    span = F32(hi) - F32(lo)
-    return float(F32(u) * span / F32((1 << bits) - 1) + F32(lo))
+    """``math_ops.c uint_to_float``: ``((float)x_int) * span / ((1 << bits) - 1) + offset``."""
+    lo, hi = _f32(lo), _f32(hi)
+    span = _f32(hi - lo)
+    return _f32(_f32(_f32(float(u) * span) / float((1 << bits) - 1)) + lo)
 
 
 def _clamp(x: float, lo: float, hi: float) -> float:
