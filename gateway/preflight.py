@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gateway.rollout import GOAL_ROTATION_PEG_DOWN, EpisodeRunner
+from gateway.rollout import EpisodeRunner
 from hal.backend import JointState
 from rt_controller.controllers import CartesianImogicController, JointImogicController, fixed_gain_params
 from rt_controller.loop import ControlLoop, RealtimeClock
@@ -82,7 +82,8 @@ def run_preflight(backend: str = "mujoco", task: str = "insertion_panda", durati
     runner.backend.reset(1.0)
     if task == "insertion_panda":
         pose = runner.controller.model.tool_pose(env.q)
-        controller = CartesianImogicController(fixed_gain_params(500.0, 2.0, 3), Goal(pose.translation, GOAL_ROTATION_PEG_DOWN),
+        rotation = runner.robot.task(task).goal_rotation
+        controller = CartesianImogicController(fixed_gain_params(500.0, 2.0, 3), Goal(pose.translation, rotation),
                                                runner.controller.model)
     else:
         controller = JointImogicController(fixed_gain_params(500.0, 1.0, 2), env.q)

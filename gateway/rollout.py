@@ -14,18 +14,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hal.mujoco_backend import MujocoBackend
 from hal.backend import Lifecycle
+from hal.registry import create_backend
+from robots import RobotConfig, load_robot
 from rt_controller.controllers import CartesianImogicController, Controller, JointImogicController, fixed_gain_params
 from rt_controller.loop import ControlLoop, TickRecord
 from rt_controller.panda_model import PandaModel
 from rt_controller.params import ImogicParams
 from rt_controller.torque_law import Goal
-from safety import SafetyFilter, SafetyMode, StabilityMonitor, load_limits, validate_params
-from sim_backend.env import InsertionPandaEnv
-
-GOAL_ROTATION_PEG_DOWN = np.diag([1.0, -1.0, -1.0])
-ROBOT_LIMITS = {"insertion2d": "insertion2d", "insertion_panda": "panda"}
+from safety import SafetyFilter, SafetyMode, StabilityMonitor, validate_params
+from sim_backend.tasks import task_spec
 
 
 @dataclass(frozen=True)
@@ -45,26 +43,32 @@ class RolloutResult:
                 "safety_events": self.safety_events, "loop": self.loop}
 
 
-class EpisodeRunner:
-    """Runs episodes of ``task`` on a MuJoCo backend; ``dim`` is the IMOGIC state dimension
-    (2 joints or 3-D translation)."""
+def task_controller(robot: RobotConfig, task: str) -> Controller:
+    """The controller of ``task`` on ``robot``, its goal the robot file's seated pose: operational-space
+    IMOGIC on the tool's translation for a URDF robot, joint-space IMOGIC for a 'point' robot.
+    Its parameter set is a placeholder, replaced by every run's theta."""
+    poses = robot.task(task)
+    dim = poses.goal_position.shape[0]
+    placeholder = fixed_gain_params(1.0, 1.0, dim)
+    if robot.model.kind == "urdf":
+        return CartesianImogicController(placeholder, Goal(poses.goal_position, poses.goal_rotation),
+                                         PandaModel(robot.model))
+    return JointImogicController(placeholder, poses.goal_position, mass=robot.model.tool.mass)
 
-    def __init__(self, task: str, **options) -> None:
-        self.backend = MujocoBackend.for_task(task, **options)
-        env = self.backend.env
+
+class EpisodeRunner:
+    """Runs episodes of ``task`` on ``robot`` (default the task's robot) on a MuJoCo backend;
+    ``dim`` is the IMOGIC state dimension (2 joints or 3-D translation)."""
+
+    def __init__(self, task: str, robot: RobotConfig | str | None = None, **options) -> None:
+        spec = task_spec(task)
+        self.robot = robot if isinstance(robot, RobotConfig) else load_robot(robot or spec.robot)
+        self.backend = create_backend("mujoco", self.robot, task, **options)
         self.task = task
-        self.limits = load_limits(ROBOT_LIMITS[task])
-        panda = isinstance(env, InsertionPandaEnv)
-        self.dim = 3 if panda else env.n_joints  # IMOGIC state: 3-D translation, or the joints
-        placeholder = fixed_gain_params(1.0, 1.0, self.dim)  # replaced by every run's theta
-        tool_position = None
-        if panda:
-            cartesian = CartesianImogicController(placeholder, Goal(env.goal, GOAL_ROTATION_PEG_DOWN),
-                                                  PandaModel(env.design.peg))
-            tool_position = cartesian.tool_position
-            self.controller: Controller = cartesian
-        else:
-            self.controller = JointImogicController(placeholder, env.goal, mass=env.design.peg_mass)
+        self.limits = self.robot.limits
+        self.controller = task_controller(self.robot, task)
+        self.dim = self.controller.dim
+        tool_position = getattr(self.controller, "tool_position", None)
         self.safety = SafetyFilter(self.limits, tool_position)
         self.monitor = StabilityMonitor(self.limits.lyapunov_tolerance)
         self.backend.configure()

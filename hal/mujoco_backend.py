@@ -9,11 +9,14 @@ The measured torque is MuJoCo's actuator force on the robot joints.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
 import sim_backend
 from hal.backend import Backend, BackendInfo, JointState
+from robots import RobotConfig
 from sim_backend import InsertionEnv
 
 
@@ -34,11 +37,6 @@ class MujocoBackend(Backend):
         self.env = env
         self._seq = 0
         self.commanded: NDArray[np.float64] | None = None
-
-    @classmethod
-    def for_task(cls, task: str, **options) -> "MujocoBackend":
-        """A backend on a new environment of ``task``."""
-        return cls(sim_backend.make(task, **options))
 
     def reset(self, context: float) -> None:
         """Start an episode with friction ``context`` (allowed in any state but ``ERROR``)."""
@@ -62,3 +60,14 @@ class MujocoBackend(Backend):
 
     def _on_deactivate(self) -> None:
         self.env.data.ctrl[:] = 0.0
+
+
+def from_robot(robot: RobotConfig, task: str, **options: Any) -> MujocoBackend:
+    """A MuJoCo backend (``hal.registry`` kind ``mujoco``) on a new scene of ``task`` built from
+    ``robot``'s file (model, start and goal pose, ``[backends.mujoco]``); ``options`` override
+    fields of the scene's design (``sim_backend.make``)."""
+    env = sim_backend.make(task, robot, **options)
+    if tuple(env.joint_names) != robot.joint_names:
+        raise ValueError(f"{robot.path}: joint_names: expected the scene's joints {list(env.joint_names)}, "
+                         f"got {list(robot.joint_names)}")
+    return MujocoBackend(env, effort_limit=robot.limits.torque_limit)

@@ -27,7 +27,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from robots import load_robot
 from rt_controller.params import ImogicParams, ParamSpace
+from sim_backend.tasks import TASKS
 
 NAMES = ("log_k0", "log_s1", "log_l1")
 
@@ -74,11 +76,16 @@ class ImpedanceFamily:
         return self.space.to_theta(self.to_phi(z))
 
 
-# Per task: references chosen so that z = 0 is a mid-range controller of the task's landscape.
-FAMILIES = {
-    "insertion2d": ImpedanceFamily(dim=2, k0_ref=3000.0, s1_ref=1000.0, l1_ref=4e-4, mass=1.0),
-    "insertion_panda": ImpedanceFamily(dim=3, k0_ref=1500.0, s1_ref=500.0, l1_ref=2.0, mass=2.0),
-}
+def _family(task: str) -> ImpedanceFamily:
+    """The family of ``task`` on its robot: references from the robot file's
+    ``[tasks.<task>.family]``, chosen so that z = 0 is a mid-range controller of the task's landscape."""
+    poses = load_robot(TASKS[task].robot).task(task)
+    ref = poses.family
+    return ImpedanceFamily(dim=poses.goal_position.shape[0], k0_ref=ref.k0_ref, s1_ref=ref.s1_ref, l1_ref=ref.l1_ref,
+                           mass=ref.mass)
+
+
+FAMILIES = {task: _family(task) for task in TASKS}
 
 
 def family_for(task: str) -> ImpedanceFamily:

@@ -1,8 +1,9 @@
 """The Franka Panda's rigid-body model (Pinocchio), with the peg's tip as tool frame.
 
-Built from example-robot-data's ``panda.urdf``; the two finger joints are locked (their
-links stay as payload), the peg of ``sim_backend.robot_assets.PegSpec`` is appended to joint 7
-at the flange, and the frame ``civic_tool`` marks the peg's tip. ``PandaModel.update`` computes,
+Built from the robot file's model (``robots/panda.toml``: example-robot-data's ``panda.urdf``);
+its locked joints (the fingers) are fixed at zero (their links stay as payload), the peg is
+appended to the flange's joint at the flange, and the frame ``civic_tool`` marks the peg's tip.
+``PandaModel.update`` computes,
 once per tick, everything the torque law needs (thesis eq. 2.5 terms and the Jacobian).
 """
 
@@ -14,13 +15,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
-from sim_backend.robot_assets import (
-    PANDA_ARM_JOINTS,
-    PANDA_FINGER_JOINTS,
-    PANDA_FLANGE_FRAME,
-    PegSpec,
-    panda_urdf_path,
-)
+from robots import ModelSpec, load_robot
 
 TOOL_FRAME = "civic_tool"
 PANDA_READY_Q = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785398163])
@@ -46,19 +41,24 @@ class TickKinematics:
 
 
 class PandaModel:
-    """Pinocchio model of the Panda arm (7 joints) carrying ``peg``."""
+    """Pinocchio model of a URDF robot carrying its peg (``spec``: the robot file's ``[model]``;
+    default the Panda's)."""
 
-    def __init__(self, peg: PegSpec = PegSpec()) -> None:
-        full = pin.buildModelFromUrdf(str(panda_urdf_path()))
-        locked = [full.getJointId(name) for name in PANDA_FINGER_JOINTS]
+    def __init__(self, spec: ModelSpec | None = None) -> None:
+        spec = spec or load_robot("panda").model
+        peg = spec.tool
+        full = pin.buildModelFromUrdf(str(spec.urdf_path()))
+        locked = [full.getJointId(name) for name in spec.locked_joints]
         model = pin.buildReducedModel(full, locked, pin.neutral(full))
-        flange = model.frames[model.getFrameId(PANDA_FLANGE_FRAME)]
-        joint7 = model.getJointId(PANDA_ARM_JOINTS[-1])
+        if not model.existFrame(spec.flange_frame):
+            raise ValueError(f"model.flange_frame: expected a frame of {spec.urdf_file}, got {spec.flange_frame!r}")
+        flange = model.frames[model.getFrameId(spec.flange_frame)]
+        joint = flange.parentJoint
         peg_placement = flange.placement * pin.SE3(np.eye(3), np.array([0.0, 0.0, peg.center_offset]))
         inertia = pin.Inertia(peg.mass, np.zeros(3), np.diag(peg.inertia_diagonal()))
-        model.appendBodyToJoint(joint7, inertia, peg_placement)
+        model.appendBodyToJoint(joint, inertia, peg_placement)
         tip = flange.placement * pin.SE3(np.eye(3), np.array([0.0, 0.0, peg.tip_offset]))
-        self.tool_frame_id = model.addFrame(pin.Frame(TOOL_FRAME, joint7, flange.parentFrame, tip, pin.FrameType.OP_FRAME))
+        self.tool_frame_id = model.addFrame(pin.Frame(TOOL_FRAME, joint, flange.parentFrame, tip, pin.FrameType.OP_FRAME))
         self.model = model
         self.data = model.createData()
         self.peg = peg

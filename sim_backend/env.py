@@ -17,7 +17,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from sim_backend.insertion2d import PEG_JOINTS, Insertion2DDesign, build_insertion2d_spec
 from sim_backend.insertion_panda import PEG_GEOM, InsertionPandaDesign, build_insertion_panda_spec
-from sim_backend.robot_assets import PANDA_ARM_JOINTS
 from sim_backend.slot import CONTEXT_GEOMS
 from sim_backend.tasks import TaskSpec, check_context, task_spec
 
@@ -221,7 +220,7 @@ class InsertionEnv(ABC):
 class Insertion2DEnv(InsertionEnv):
     """Insertion2D: the goal frame is the joint space; the peg's centre must reach ``q = 0``."""
 
-    def __init__(self, design: Insertion2DDesign = Insertion2DDesign()) -> None:
+    def __init__(self, design: Insertion2DDesign) -> None:
         self.design = design
         slot = design.slot
         super().__init__(task_spec("insertion2d"), build_insertion2d_spec(design).compile(), PEG_JOINTS,
@@ -237,12 +236,12 @@ class Insertion2DEnv(InsertionEnv):
 class InsertionPandaEnv(InsertionEnv):
     """InsertionPanda: the peg's tip (site ``tool``) must reach the slot's floor."""
 
-    def __init__(self, design: InsertionPandaDesign = InsertionPandaDesign()) -> None:
+    def __init__(self, design: InsertionPandaDesign) -> None:
         self.design = design
         model = build_insertion_panda_spec(design).compile()
         self._tool_site = model.site("tool").id
         slot = design.slot_design
-        super().__init__(task_spec("insertion_panda"), model, PANDA_ARM_JOINTS, goal=design.goal_position,
+        super().__init__(task_spec("insertion_panda"), model, design.joint_names, goal=np.asarray(design.goal_position),
                          mouth_height=design.slot_position[2] + slot.floor_y + slot.depth)
 
     def peg_point(self) -> NDArray[np.float64]:

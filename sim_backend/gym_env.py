@@ -1,6 +1,7 @@
 """A gymnasium ``Env`` around an insertion task: observations ``[q, dq]``, actions joint
-torques, the friction context from ``options={"context": mu}`` or drawn from U[0.3, 1.5]
-with the env's seeded generator; ``info`` carries the context and the episode summary."""
+torques within the robot file's torque limits, the friction context from
+``options={"context": mu}`` or drawn from U[0.3, 1.5] with the env's seeded generator;
+``info`` carries the context and the episode summary."""
 
 from __future__ import annotations
 
@@ -8,7 +9,8 @@ import gymnasium as gym
 import numpy as np
 
 import sim_backend
-from sim_backend.tasks import CONTEXT_RANGE
+from robots import load_robot
+from sim_backend.tasks import CONTEXT_RANGE, task_spec
 
 
 class InsertionGymEnv(gym.Env):
@@ -17,12 +19,11 @@ class InsertionGymEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
 
     def __init__(self, task: str = "insertion2d", max_action: float | None = None, render_mode: str | None = None,
-                 **options) -> None:
-        self.env = sim_backend.make(task, **options)
+                 robot: str | None = None, **options) -> None:
+        robot_config = load_robot(robot or task_spec(task).robot)
+        self.env = sim_backend.make(task, robot_config, **options)
         n = self.env.n_joints
-        limit = np.full(n, 2000.0 if task == "insertion2d" else 87.0) if max_action is None else np.full(n, max_action)
-        if task == "insertion_panda" and max_action is None:
-            limit = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
+        limit = robot_config.limits.torque_limit if max_action is None else np.full(n, max_action)
         self.action_space = gym.spaces.Box(-limit, limit, dtype=np.float64)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(2 * n,), dtype=np.float64)
         self.render_mode = render_mode

@@ -12,6 +12,9 @@ from dataclasses import dataclass, field
 
 import mujoco
 
+import numpy as np
+
+from robots import RobotConfig
 from sim_backend.slot import LOW_FRICTION, SlotDesign, add_slot
 
 PEG_JOINTS = ("peg_x", "peg_y")
@@ -20,15 +23,32 @@ PEG_GEOM = "peg"
 
 @dataclass(frozen=True)
 class Insertion2DDesign:
-    """The planar task: the slot, the peg's mass (kg), the start (m, goal frame) and the step (s)."""
+    """The planar task: the start (m, goal frame), the peg's mass (kg), the slot (sized to the
+    peg) and the step (s). ``from_robot`` reads the planar robot's file."""
 
+    start: tuple[float, float]
+    peg_mass: float
     slot: SlotDesign = field(default_factory=SlotDesign)
-    peg_mass: float = 1.0
-    start: tuple[float, float] = (0.08, 0.25)
     timestep: float = 1e-3
 
+    @classmethod
+    def from_robot(cls, robot: RobotConfig, task: str = "insertion2d", **options) -> "Insertion2DDesign":
+        """The design of ``task`` on ``robot`` (a 'point' robot of two joints whose goal is ``q = 0``,
+        where this scene's slot seats the peg); ``options`` override fields."""
+        where = f"{robot.path}"
+        if robot.model.kind != "point" or robot.n_joints != 2:
+            raise ValueError(f"{where}: model.kind: the planar scene needs a 'point' robot of 2 joints, "
+                             f"got {robot.model.kind!r} with {robot.n_joints}")
+        poses = robot.task(task)
+        if np.any(poses.goal_position != 0.0):
+            raise ValueError(f"{where}: tasks.{task}.goal_position: the planar scene seats the peg at [0, 0], "
+                             f"got {poses.goal_position.tolist()}")
+        peg = robot.model.tool
+        fields = dict(start=tuple(poses.start_q.tolist()), peg_mass=peg.mass, slot=SlotDesign(peg_half=peg.half_size[0]))
+        return cls(**{**fields, **options})
 
-def build_insertion2d_spec(design: Insertion2DDesign = Insertion2DDesign()) -> mujoco.MjSpec:
+
+def build_insertion2d_spec(design: Insertion2DDesign) -> mujoco.MjSpec:
     """The Insertion2D scene as an ``MjSpec``; compile it with ``.compile()``."""
     spec = mujoco.MjSpec()
     spec.modelname = "insertion2d"

@@ -3,7 +3,7 @@
 The Panda is example-robot-data's URDF and collision meshes, the same file Pinocchio loads,
 so masses and inertias agree; the finger joints are removed (the fingers stay as payload, as
 in ``rt_controller.panda_model``), the seven arm joints get torque actuators, and the peg of
-``sim_backend.robot_assets.PegSpec`` is fixed at the flange. On a table in front of the robot
+the robot file (``robots/panda.toml``) is fixed at the flange. On a table in front of the robot
 sits a 3-D version of the friction-sensitive slot of ``sim_backend.slot``, its insertion axis
 vertical. The tool frame's goal is the peg's tip on the slot's floor.
 """
@@ -15,34 +15,67 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from sim_backend.robot_assets import (
-    PANDA_ARM_JOINTS,
-    PANDA_FINGER_JOINTS,
-    PegSpec,
-    example_robot_data_root,
-    panda_urdf_path,
-)
+from robots import ModelSpec, PegSpec, RobotConfig
 from sim_backend.slot import LOW_FRICTION, SlotDesign, add_slot
 
 PEG_GEOM = "peg"
-FLANGE_OFFSET = 0.107  # panda_joint8: link7 -> flange (panda_link8), m
-# Tool 20 mm beside and 40 mm above the goal, peg pointing down with its faces aligned to the
-# slot walls (damped least-squares IK on the Pinocchio model; tests check the offset).
-START_Q = (0.0, -0.211, 0.0, -2.5303, 0.0, 2.3193, 0.0)
-START_OFFSET = (0.02, 0.0, 0.04)
+
+
+@dataclass(frozen=True)
+class MujocoRobotSettings:
+    """The ``[backends.mujoco]`` table of a URDF robot's file: the body MuJoCo attaches the peg
+    to (``flange_body``: MuJoCo fuses the URDF's fixed flange link into its parent) and the
+    flange's offset (m) along that body's z axis (``flange_offset``)."""
+
+    flange_body: str
+    flange_offset: float
+
+    @classmethod
+    def from_robot(cls, robot: RobotConfig) -> "MujocoRobotSettings":
+        """Parsed and validated; a bad field is a ValueError naming ``<file>: backends.mujoco.<field>``."""
+        table = dict(robot.backend_table("mujoco"))
+        where = f"{robot.path}: backends.mujoco"
+        unknown = sorted(set(table) - {"flange_body", "flange_offset"})
+        if unknown:
+            raise ValueError(f"{where}: unknown fields {unknown}, expected flange_body, flange_offset")
+        body, offset = table.get("flange_body"), table.get("flange_offset")
+        if not isinstance(body, str) or not body:
+            raise ValueError(f"{where}.flange_body: expected a body name of the URDF, got {body!r:.60}")
+        if isinstance(offset, bool) or not isinstance(offset, (int, float)) or not np.isfinite(offset):
+            raise ValueError(f"{where}.flange_offset: expected a finite number (m), got {offset!r:.60}")
+        return cls(body, float(offset))
 
 
 @dataclass(frozen=True)
 class InsertionPandaDesign:
-    """The Panda task: peg, slot (sized to the peg), the slot's position on the table (m) and
-    the step (s). ``start_q`` is the joint configuration an episode starts from, above the
-    table and laterally away from the slot."""
+    """The Panda task: the robot's ``model`` (URDF and peg) and arm ``joint_names``, where MuJoCo
+    attaches the peg (``mujoco``), the joint configuration an episode starts from (``start_q``,
+    above the table and laterally away from the slot), the seated peg tip's position
+    (``goal_position``, m, world: the centre of the slot's floor, which places the slot), the
+    slot (sized to the peg unless given) and the step (s). ``from_robot`` reads the robot file."""
 
-    peg: PegSpec = field(default_factory=PegSpec)
+    model: ModelSpec
+    joint_names: tuple[str, ...]
+    mujoco: MujocoRobotSettings
+    start_q: tuple[float, ...]
+    goal_position: tuple[float, float, float]
     slot: SlotDesign | None = None
-    slot_position: tuple[float, float, float] = (0.42, 0.0, 0.16)
-    start_q: tuple[float, ...] = START_Q
     timestep: float = 1e-3
+
+    @classmethod
+    def from_robot(cls, robot: RobotConfig, task: str = "insertion_panda", **options) -> "InsertionPandaDesign":
+        """The design of ``task`` on ``robot``; ``options`` override fields (``slot``, ``timestep``, ...)."""
+        if robot.model.kind != "urdf":
+            raise ValueError(f"{robot.path}: model.kind: the Panda scene needs a 'urdf' robot, got {robot.model.kind!r}")
+        poses = robot.task(task)
+        fields = dict(model=robot.model, joint_names=robot.joint_names, mujoco=MujocoRobotSettings.from_robot(robot),
+                      start_q=tuple(poses.start_q.tolist()), goal_position=tuple(poses.goal_position.tolist()))
+        return cls(**{**fields, **options})
+
+    @property
+    def peg(self) -> PegSpec:
+        """The peg the robot carries."""
+        return self.model.tool
 
     @property
     def slot_design(self) -> SlotDesign:
@@ -51,30 +84,32 @@ class InsertionPandaDesign:
                                        wall_stiffness=1000.0, wall_preload=0.003)
 
     @property
-    def goal_position(self) -> np.ndarray:
-        """World position of the seated peg's tip: the centre of the slot's floor."""
-        return np.asarray(self.slot_position) + np.array([0.0, 0.0, self.slot_design.floor_y])
+    def slot_position(self) -> np.ndarray:
+        """World position of the slot's frame: its floor's centre is the goal."""
+        return np.asarray(self.goal_position) - np.array([0.0, 0.0, self.slot_design.floor_y])
 
 
-def _panda_spec() -> mujoco.MjSpec:
-    urdf = panda_urdf_path().read_text().replace("package://example-robot-data/robots/panda_description/meshes/", "")
+def _robot_spec(model: ModelSpec) -> mujoco.MjSpec:
+    """The URDF as an ``MjSpec``, its meshes found under the distribution, locked joints removed."""
+    path = model.urdf_path()
+    package = f"package://{model.urdf_distribution}/"
+    urdf = path.read_text().replace(package, str(model.package_root()) + "/")
     spec = mujoco.MjSpec.from_string(urdf)
-    spec.meshdir = str(example_robot_data_root() / "robots" / "panda_description" / "meshes")
     for equality in list(spec.equalities):  # the URDF's finger mimic joint
         spec.delete(equality)
-    for name in PANDA_FINGER_JOINTS:
+    for name in model.locked_joints:
         spec.delete(spec.joint(name))
     return spec
 
 
-def build_insertion_panda_spec(design: InsertionPandaDesign = InsertionPandaDesign()) -> mujoco.MjSpec:
+def build_insertion_panda_spec(design: InsertionPandaDesign) -> mujoco.MjSpec:
     """The InsertionPanda scene as an ``MjSpec``; compile it with ``.compile()``."""
-    spec = _panda_spec()
+    spec = _robot_spec(design.model)
     spec.modelname = "insertion_panda"
     spec.option.timestep = design.timestep
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    for name in PANDA_ARM_JOINTS:
+    for name in design.joint_names:
         joint = spec.joint(name)
         joint.damping = [0.0, 0.0, 0.0]  # Pinocchio models no joint damping; keep the two models identical
         joint.frictionloss = 0.0
@@ -83,8 +118,8 @@ def build_insertion_panda_spec(design: InsertionPandaDesign = InsertionPandaDesi
                           gainprm=[1.0] + [0.0] * 9, ctrllimited=mujoco.mjtLimited.mjLIMITED_FALSE)
 
     peg = design.peg
-    link7 = spec.body("panda_link7")
-    peg_body = link7.add_body(name="peg_body", pos=[0, 0, FLANGE_OFFSET + peg.center_offset])
+    flange = spec.body(design.mujoco.flange_body)
+    peg_body = flange.add_body(name="peg_body", pos=[0, 0, design.mujoco.flange_offset + peg.center_offset])
     peg_body.add_geom(name=PEG_GEOM, type=mujoco.mjtGeom.mjGEOM_BOX, size=list(peg.half_size),
                       rgba=[0.85, 0.45, 0.1, 1], mass=0.0, density=0.0,
                       friction=LOW_FRICTION)
@@ -105,7 +140,7 @@ def build_insertion_panda_spec(design: InsertionPandaDesign = InsertionPandaDesi
     world.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.3, 0.4, table_top / 2],
                    pos=[design.slot_position[0], 0, table_top / 2], rgba=[0.7, 0.6, 0.45, 1])
     # slot frame: insertion axis +y -> world +z (a quarter turn about x)
-    fixture = world.add_body(name="slot_fixture", pos=list(design.slot_position),
+    fixture = world.add_body(name="slot_fixture", pos=design.slot_position.tolist(),
                              quat=[np.cos(np.pi / 4), np.sin(np.pi / 4), 0, 0])
     add_slot(spec, fixture, slot, closed=True)
     spec.add_exclude(bodyname1="world", bodyname2="slot_fixture")

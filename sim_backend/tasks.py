@@ -38,10 +38,12 @@ class RewardSpec:
 @dataclass(frozen=True)
 class TaskSpec:
     """One insertion task: its name, the episode limit, the success tolerance (m), the reward,
-    the effective mass (kg) that fixed-gain baselines use for critical damping, and the
-    hand-tuned fixed stiffness (N/m) per context (``baseline_stiffness``)."""
+    the effective mass (kg) that fixed-gain baselines use for critical damping, the
+    hand-tuned fixed stiffness (N/m) per context (``baseline_stiffness``) and the robot it runs
+    on unless told otherwise (``robot``: a file ``robots/<robot>.toml``, which holds its poses)."""
 
     name: str
+    robot: str
     max_steps: int
     success_tolerance: float
     reward: RewardSpec
@@ -61,6 +63,7 @@ class TaskSpec:
 TASKS: dict[str, TaskSpec] = {
     "insertion2d": TaskSpec(
         name="insertion2d",
+        robot="insertion2d",
         max_steps=3000,
         success_tolerance=0.003,
         reward=RewardSpec(alpha=1.0, beta=0.05, eps=0.02),
@@ -70,6 +73,7 @@ TASKS: dict[str, TaskSpec] = {
     ),
     "insertion_panda": TaskSpec(
         name="insertion_panda",
+        robot="panda",
         max_steps=5000,
         success_tolerance=0.003,
         reward=RewardSpec(alpha=1.0, beta=0.05, eps=0.05),

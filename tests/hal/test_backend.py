@@ -7,7 +7,8 @@ import pytest
 
 from hal import Lifecycle, LifecycleError
 from hal.fake_backend import Fault, FakeBackend
-from hal.mujoco_backend import MujocoBackend
+from hal.registry import create_backend
+from robots import load_robot
 
 
 def test_lifecycle_transitions_and_refusals():
@@ -28,7 +29,7 @@ def test_lifecycle_transitions_and_refusals():
 
 
 def test_mujoco_backend_steps_in_lockstep():
-    backend = MujocoBackend.for_task("insertion2d")
+    backend = create_backend("mujoco", load_robot("insertion2d"), "insertion2d")
     backend.configure()
     backend.activate()
     backend.reset(0.7)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rt_controller.panda_model import PANDA_READY_Q, PandaModel
-from sim_backend.robot_assets import panda_urdf_path
+from robots import load_robot
 
 
 @pytest.fixture(scope="module")
@@ -19,7 +19,7 @@ def random_q(model: PandaModel, rng: np.random.Generator) -> np.ndarray:
 
 
 def test_urdf_is_found_through_the_installed_distribution():
-    path = panda_urdf_path()
+    path = load_robot("panda").model.urdf_path()
     assert path.is_file() and path.name == "panda.urdf" and "example-robot-data" in str(path)
 
 

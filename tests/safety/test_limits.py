@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from robots import ROBOTS_DIR
 from safety import RobotLimits, load_limits
 
 
@@ -20,9 +21,9 @@ def test_unknown_robot_and_bad_fields_are_named(tmp_path):
     with pytest.raises(FileNotFoundError, match="shipped robots"):
         load_limits("kuka")
     bad = tmp_path / "bad.toml"
-    bad.write_text((load_limits.__globals__["ROBOTS_DIR"] / "panda.toml").read_text().replace(
+    bad.write_text((ROBOTS_DIR / "panda.toml").read_text().replace(
         "torque_limit = [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0]", "torque_limit = [87.0, -1.0, 87.0, 87.0, 12.0, 12.0, 12.0]"))
-    with pytest.raises(ValueError, match="torque_limit: expected positive"):
+    with pytest.raises(ValueError, match=r"bad.toml: limits.torque_limit: expected positive"):
         load_limits(bad)
     with pytest.raises(ValueError, match="missing fields"):
         RobotLimits.from_dict({"name": "x"})

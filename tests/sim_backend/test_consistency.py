@@ -7,15 +7,18 @@ import mujoco
 import numpy as np
 import pytest
 
+from robots import load_robot
 from rt_controller.panda_model import PandaModel
-from sim_backend.insertion_panda import START_OFFSET, START_Q, InsertionPandaDesign, build_insertion_panda_spec
+from sim_backend.insertion_panda import InsertionPandaDesign, build_insertion_panda_spec
+
+START_OFFSET = (0.02, 0.0, 0.04)  # robots/panda.toml: the start is 20 mm beside and 40 mm above the goal
 
 
 @pytest.fixture(scope="module")
 def models():
-    design = InsertionPandaDesign()
+    design = InsertionPandaDesign.from_robot(load_robot("panda"))
     model = build_insertion_panda_spec(design).compile()
-    return PandaModel(design.peg), model, mujoco.MjData(model), design
+    return PandaModel(design.model), model, mujoco.MjData(model), design
 
 
 @pytest.mark.parametrize("seed", range(10))
@@ -34,7 +37,7 @@ def test_gravity_and_mass_matrix_agree(models, seed):
 
 def test_tool_site_is_the_pinocchio_tool_frame_and_the_start_is_lateral(models):
     pin_model, mj_model, mj_data, design = models
-    mj_data.qpos[:7] = START_Q
+    mj_data.qpos[:7] = design.start_q
     mujoco.mj_forward(mj_model, mj_data)
-    np.testing.assert_allclose(mj_data.site("tool").xpos, pin_model.tool_pose(np.array(START_Q)).translation, atol=1e-9)
+    np.testing.assert_allclose(mj_data.site("tool").xpos, pin_model.tool_pose(np.array(design.start_q)).translation, atol=1e-9)
     np.testing.assert_allclose(mj_data.site("tool").xpos - design.goal_position, START_OFFSET, atol=2e-4)
