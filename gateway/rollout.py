@@ -1,20 +1,27 @@
-"""Run one episode through the loop on a MuJoCo backend: the gateway's unit of work.
+"""Run one episode through the loop on any backend: the gateway's unit of work.
 
-``EpisodeRunner`` wires, once per task, the backend, the task's controller (joint-space IMOGIC
-for Insertion2D, operational-space IMOGIC for InsertionPanda, goal at the seated peg), the
-safety filter with the robot's limits and the stability monitor; ``run`` validates a parameter
-set, resets the backend with a friction context and runs the loop until the episode ends,
-recording the stiffness trace of thesis Fig. 4.4 and every safety event. A safety trip (the
-filter leaving its normal mode) ends the episode at once, charged as a failure.
+``EpisodeRunner`` wires, once per robot and task, the backend (default: MuJoCo, from
+``hal.registry``), the task's controller (joint-space IMOGIC for a 'point' robot,
+operational-space IMOGIC for a URDF robot, goal at the robot file's seated pose), the safety
+filter with the robot's limits, the stability monitor and the episode's bookkeeping
+(``gateway.episode``: distance, success, thesis 4.1 reward, abort, insertion time, from the
+``JointState`` through the robot model). ``run`` validates a parameter set, starts the episode
+(on a ``SimulatedScene`` with a scene reset to the task's start and friction context, unless
+``reset_scene`` is false: then from where the robot is, after homing) and runs the loop until
+the episode ends, recording the stiffness trace of thesis Fig. 4.4 and every safety event. A
+safety trip (the filter leaving its normal mode) ends the episode at once, charged as a failure.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from hal.backend import Lifecycle
+from gateway.episode import Episode, measure_for
+from hal.backend import Backend, Lifecycle, SimulatedScene
 from hal.registry import create_backend
 from robots import RobotConfig, load_robot
 from rt_controller.controllers import CartesianImogicController, Controller, JointImogicController, fixed_gain_params
@@ -26,10 +33,20 @@ from safety import SafetyFilter, SafetyMode, StabilityMonitor, validate_params
 from sim_backend.tasks import task_spec
 
 
+@runtime_checkable
+class ContextScene(Protocol):
+    """A simulated backend that sets an episode's friction context without moving the robot
+    (``MujocoBackend.set_context``), for episodes that start from a homed pose."""
+
+    def set_context(self, context: float) -> None:
+        """Friction ``context`` from now on; the robot stays where it is."""
+
+
 @dataclass(frozen=True)
 class RolloutResult:
-    """One episode: the environment's summary, the stiffness-norm trace (one value every
-    ``trace_period_s``), safety events and the loop's statistics."""
+    """One episode: its summary (``gateway.episode.EpisodeSummary.to_dict``, plus what only a
+    simulator measures, ``depth`` and ``peak_contact_force``, where the backend has them), the
+    stiffness-norm trace (one value every ``trace_period_s``), safety events and the loop's statistics."""
 
     info: dict
     stiffness_trace: list[float]
@@ -43,7 +60,7 @@ class RolloutResult:
                 "safety_events": self.safety_events, "loop": self.loop}
 
 
-def task_controller(robot: RobotConfig, task: str) -> Controller:
+def task_controller(robot: RobotConfig, task: str, model: PandaModel | None = None) -> Controller:
     """The controller of ``task`` on ``robot``, its goal the robot file's seated pose: operational-space
     IMOGIC on the tool's translation for a URDF robot, joint-space IMOGIC for a 'point' robot.
     Its parameter set is a placeholder, replaced by every run's theta."""
@@ -52,68 +69,108 @@ def task_controller(robot: RobotConfig, task: str) -> Controller:
     placeholder = fixed_gain_params(1.0, 1.0, dim)
     if robot.model.kind == "urdf":
         return CartesianImogicController(placeholder, Goal(poses.goal_position, poses.goal_rotation),
-                                         PandaModel(robot.model))
+                                         model or PandaModel(robot.model))
     return JointImogicController(placeholder, poses.goal_position, mass=robot.model.tool.mass)
 
 
 class EpisodeRunner:
-    """Runs episodes of ``task`` on ``robot`` (default the task's robot) on a MuJoCo backend;
-    ``dim`` is the IMOGIC state dimension (2 joints or 3-D translation)."""
+    """Runs episodes of ``task`` on ``robot`` (default the task's robot) through ``backend``
+    (default a new MuJoCo backend, built with ``options``); ``dim`` is the IMOGIC state dimension
+    (2 joints or 3-D translation). ``safety`` and ``model`` may be shared with a caller (the
+    gateway's homing uses the same filter)."""
 
-    def __init__(self, task: str, robot: RobotConfig | str | None = None, **options) -> None:
-        spec = task_spec(task)
-        self.robot = robot if isinstance(robot, RobotConfig) else load_robot(robot or spec.robot)
-        self.backend = create_backend("mujoco", self.robot, task, **options)
+    def __init__(self, task: str, robot: RobotConfig | str | None = None, backend: Backend | None = None,
+                 safety: SafetyFilter | None = None, model: PandaModel | None = None, **options) -> None:
+        self.spec = task_spec(task)
+        self.robot = robot if isinstance(robot, RobotConfig) else load_robot(robot or self.spec.robot)
+        self.robot.task(task)
+        self.backend = backend if backend is not None else create_backend("mujoco", self.robot, task, **options)
         self.task = task
         self.limits = self.robot.limits
-        self.controller = task_controller(self.robot, task)
+        self.controller = task_controller(self.robot, task, model)
         self.dim = self.controller.dim
-        tool_position = getattr(self.controller, "tool_position", None)
-        self.safety = SafetyFilter(self.limits, tool_position)
+        self.model = getattr(self.controller, "model", None)
+        self.measure = measure_for(self.robot, self.model)
+        self.episode = Episode(self.spec, self.robot, task, self.measure)
+        self.safety = safety or SafetyFilter(self.limits, getattr(self.controller, "tool_position", None))
         self.monitor = StabilityMonitor(self.limits.lyapunov_tolerance)
-        self.backend.configure()
-        self.backend.activate()
+        if self.backend.state is not Lifecycle.ACTIVE:
+            self.backend.configure()
+            self.backend.activate()
+
+    def _result(self, trace: list[float], trace_every: int, events: list[dict], loop: dict) -> RolloutResult:
+        info = self.episode.summary().to_dict()
+        scene_info = getattr(self.backend, "scene_info", None)
+        info.update(scene_info() if scene_info is not None else {"depth": None, "peak_contact_force": None})
+        return RolloutResult(info=info, stiffness_trace=trace, trace_period_s=trace_every * self.limits.period_s,
+                             safety_events=events, loop=loop)
 
     def refuse(self, context: float, reason: str) -> RolloutResult:
-        """An episode aborted before its first step (a refused parameter set), charged as such."""
-        self.backend.reset(context)
-        self.backend.env.abort(reason)
-        return RolloutResult(info=self.backend.env.info().to_dict(), stiffness_trace=[], trace_period_s=0.0,
-                             safety_events=[], loop={})
+        """An episode aborted before its first step (a refused parameter set), charged as such
+        from the task's start pose; nothing moves."""
+        self.episode.start(context)
+        self.episode.abort(reason)
+        return RolloutResult(info={**self.episode.summary().to_dict(), "depth": None, "peak_contact_force": None},
+                             stiffness_trace=[], trace_period_s=0.0, safety_events=[], loop={})
 
-    def run(self, theta: ImogicParams, context: float, trace_every: int = 10) -> RolloutResult:
-        """Validate ``theta``, reset with friction ``context`` and run until success or the step limit."""
+    def run(self, theta: ImogicParams, context: float, trace_every: int = 10, reset_scene: bool = True,
+            stop: Callable[[], str | None] | None = None,
+            on_tick: Callable[[TickRecord], None] | None = None) -> RolloutResult:
+        """Validate ``theta``, start an episode with friction ``context`` and run until it ends.
+        ``stop()``, asked before every tick, returns a reason to end the episode now (an operator's
+        stop: charged as an abort with that reason); ``on_tick`` sees every tick."""
         validate_params(theta, self.limits, self.dim)
         backend = self.backend
         if backend.state is not Lifecycle.ACTIVE:
             backend.configure()
             backend.activate()
-        backend.reset(context)
+        if reset_scene and isinstance(backend, SimulatedScene):
+            backend.reset(context)
+        elif isinstance(backend, ContextScene):
+            backend.set_context(context)
+        state = backend.read()
         self.controller.set_params(theta)
-        self.safety.events.clear()
-        self.safety.counts.clear()
-        self.safety.reset(backend.env.bias_forces())
+        safety, episode, controller = self.safety, self.episode, self.controller
+        safety.events.clear()
+        safety.counts.clear()
+        safety.reset(self.measure.bias(state.q, np.zeros_like(state.dq)))
         self.monitor.events.clear()
         self.monitor.reset()
+        episode.start(context, state)
         trace: list[float] = []
-        controller = self.controller
+        records_command = hasattr(backend, "commanded")  # MuJoCo's own measurement charges the controller's command
 
         def record(tick: TickRecord) -> None:
+            episode.charge(tick.state, tick.tau_law, tick.tau)
             if tick.tick % trace_every == 0:
                 trace.append(float(np.linalg.norm(controller.stiffness(tick.state), 2)))
-
-        safety = self.safety
-        loop = ControlLoop(backend, controller, safety, monitor=self.monitor)
+            if on_tick is not None:
+                on_tick(tick)
 
         def command(tau_law, _tau_safe) -> None:
-            backend.commanded = tau_law
+            if records_command:
+                backend.commanded = tau_law
 
-        stats = loop.run(backend.env.spec.max_steps, on_tick=record, on_command=command,
-                         until=lambda: backend.episode_done or safety.mode is not SafetyMode.NORMAL)
-        if safety.mode is not SafetyMode.NORMAL:
+        stopped: list[str] = []
+
+        def until() -> bool:
+            if safety.mode is not SafetyMode.NORMAL:
+                return True
+            reason = stop() if stop is not None else None
+            if reason:
+                stopped.append(reason)
+            return bool(reason)
+
+        loop = ControlLoop(backend, controller, safety, monitor=self.monitor)
+        stats = loop.run(self.spec.max_steps + 1, until=until, on_tick=record, on_command=command, on_state=episode.observe)
+        if safety.mode is not SafetyMode.NORMAL or stopped:
             cause = next((e.values.get("cause") for e in safety.events if e.kind.startswith("mode_")), safety.fault)
-            backend.env.abort(f"safety: {cause}")
+            reason = f"safety: {cause}" if safety.mode is not SafetyMode.NORMAL else stopped[0]
+            try:
+                last = backend.read()
+            except (OSError, RuntimeError, TimeoutError):
+                last = None
+            episode.abort(reason, last)
         loop_dict = stats.to_dict()
         events = loop_dict.pop("events")
-        return RolloutResult(info=backend.env.info().to_dict(), stiffness_trace=trace,
-                             trace_period_s=trace_every * backend.env.dt, safety_events=events, loop=loop_dict)
+        return self._result(trace, trace_every, events, loop_dict)

@@ -1,10 +1,11 @@
 """The MuJoCo backend: a ``sim_backend`` insertion environment behind ``hal.Backend``.
 
 Lockstep with the simulated clock: each ``write`` applies the torques and steps the physics
-by one period, and the next ``read`` returns the new state with a new sequence number. A caller
-that filters commands may set ``commanded`` (the controller's own action) before a write, for the
-episode's reward.
-The measured torque is MuJoCo's actuator force on the robot joints.
+by one period, and the next ``read`` returns the new state with a new sequence number. While an
+episode runs, MuJoCo measures it itself too (``env.info()``: the cross-check of the gateway's
+episode, which is computed above hal); a caller that filters commands may set ``commanded`` (the
+controller's own action) before a write, for that measurement's reward. Outside an episode a
+write only steps the physics. The measured torque is MuJoCo's actuator force on the robot joints.
 """
 
 from __future__ import annotations
@@ -21,7 +22,11 @@ from sim_backend import InsertionEnv
 
 
 class MujocoBackend(Backend):
-    """Drives ``env`` (from ``sim_backend.make``); ``reset(context)`` starts an episode."""
+    """Drives ``env`` (from ``sim_backend.make``); ``reset(context)`` puts the scene back at the
+    start with friction ``context`` (``hal.SimulatedScene``), ``set_context(context)`` sets the
+    friction of an episode starting where the robot is. ``lockstep``: time advances only by writes."""
+
+    lockstep = True
 
     def __init__(self, env: InsertionEnv, effort_limit: NDArray[np.float64] | None = None) -> None:
         model = env.model
@@ -39,9 +44,19 @@ class MujocoBackend(Backend):
         self.commanded: NDArray[np.float64] | None = None
 
     def reset(self, context: float) -> None:
-        """Start an episode with friction ``context`` (allowed in any state but ``ERROR``)."""
+        """Start an episode with friction ``context`` from the scene's start (allowed in any state but ``ERROR``)."""
         self.env.reset(context)
         self._seq += 1
+
+    def set_context(self, context: float) -> None:
+        """Start an episode with friction ``context`` from the current state (after homing)."""
+        self.env.begin(context)
+
+    def scene_info(self) -> dict:
+        """What only the simulator measures of the running episode: the peg's depth below the
+        slot's mouth (m) and its peak contact normal force (N)."""
+        info = self.env.info()
+        return {"depth": info.depth, "peak_contact_force": info.peak_contact_force}
 
     @property
     def episode_done(self) -> bool:
@@ -54,7 +69,11 @@ class MujocoBackend(Backend):
         return JointState(t=env.time, q=env.q, dq=env.dq, tau_measured=tau, seq=self._seq, contact=env.data.ncon > 0)
 
     def _write(self, tau: NDArray[np.float64]) -> None:
-        self.env.step(tau, commanded=self.commanded)
+        env = self.env
+        if env.context is not None and not env.done:
+            env.step(tau, commanded=self.commanded)
+        else:
+            env.advance(tau)
         self.commanded = None
         self._seq += 1
 

@@ -182,9 +182,11 @@ class ControlLoop:
 
     def run(self, max_ticks: int, until: Callable[[], bool] | None = None,
             on_tick: Callable[[TickRecord], None] | None = None,
-            on_command: Callable[[NDArray, NDArray], None] | None = None) -> LoopStats:
-        """Tick until ``until()`` is true or ``max_ticks`` ticks have run. ``on_command(tau_law,
-        tau_safe)`` runs before each write, ``on_tick`` after it."""
+            on_command: Callable[[NDArray, NDArray], None] | None = None,
+            on_state: Callable[[JointState], bool] | None = None) -> LoopStats:
+        """Tick until ``until()`` (asked before each read) or ``on_state(state)`` (asked after each
+        read; true stops before anything is commanded for that state) is true, or ``max_ticks``
+        ticks have run. ``on_command(tau_law, tau_safe)`` runs before each write, ``on_tick`` after it."""
         if max_ticks < 1:
             raise ValueError(f"max_ticks: expected a positive integer, got {max_ticks}")
         phases = np.zeros((4, max_ticks), dtype=np.int64)  # wait, read, compute, write
@@ -214,6 +216,9 @@ class ControlLoop:
                 except (OSError, RuntimeError, TimeoutError):
                     state = None
                 t1 = clock_ns()
+                if on_state is not None and state is not None and on_state(state):
+                    stopped_by = "on_state"
+                    break
                 if state is not None:
                     self._tick_t = state.t
                     try:

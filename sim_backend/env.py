@@ -79,6 +79,7 @@ class InsertionEnv(ABC):
         self._friction_geoms = np.array([model.geom(g).id for g in CONTEXT_GEOMS])
         self._peg_geom = model.geom(PEG_GEOM).id
         self.context: float | None = None
+        self._t0 = 0.0
         self._reset_episode()
 
     # -- scene-specific pieces ------------------------------------------------------------
@@ -113,13 +114,30 @@ class InsertionEnv(ABC):
         gymnasium convention (the episode itself is deterministic).
         """
         del seed
-        self.context = check_context(context)
-        self.model.geom_friction[self._friction_geoms, 0] = self.context
+        check_context(context)
         mujoco.mj_resetDataKeyframe(self.model, self.data, 0)
         mujoco.mj_forward(self.model, self.data)
+        return self.begin(context)
+
+    def begin(self, context: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Start an episode with friction coefficient ``context`` from wherever the robot is now
+        (after homing: the scene is not put back); returns ``(q, dq)``."""
+        self.context = check_context(context)
+        self.model.geom_friction[self._friction_geoms, 0] = self.context
+        mujoco.mj_forward(self.model, self.data)
         self._reset_episode()
+        self._t0 = self.time
         self.start_distance = self.distance()
         return self.q, self.dq
+
+    def advance(self, tau: ArrayLike) -> None:
+        """Step the physics one period under joint forces ``tau``, outside an episode (nothing is
+        measured: homing, holding, stopping)."""
+        tau = np.asarray(tau, dtype=float)
+        if tau.shape != (self.n_joints,) or not np.all(np.isfinite(tau)):
+            raise ValueError(f"tau: expected {self.n_joints} finite values, got {tau.tolist()}")
+        self.data.ctrl[:] = tau
+        mujoco.mj_step(self.model, self.data)
 
     @property
     def q(self) -> NDArray[np.float64]:
@@ -160,7 +178,8 @@ class InsertionEnv(ABC):
         return float(np.abs(d.efc_force[contact.efc_address[:n][on_peg]]).sum())
 
     def step(self, tau: ArrayLike, commanded: ArrayLike | None = None) -> StepResult:
-        """Apply joint forces/torques ``tau`` for one step (thesis 4.1 reward on the pre-step state).
+        """Apply joint forces/torques ``tau`` for one step (thesis 4.1 reward on the pre-step state,
+        the one the controller saw; the seating check on the state after it).
 
         ``commanded`` is the controller's own action when a safety filter changed it into ``tau``;
         the reward's effort term charges what the controller asked for (the policy's action),
@@ -180,12 +199,16 @@ class InsertionEnv(ABC):
             commanded = np.asarray(commanded, dtype=float)
             if commanded.shape == tau.shape and np.isfinite(commanded).all():
                 action = commanded
+        # mj_step1 brings the derived quantities (site positions, bias forces) to this state; after a
+        # plain mj_step they would still be those of the state before it
+        mujoco.mj_step1(self.model, self.data)
         effort = float(np.linalg.norm(action - self.bias_forces()))
         dist = self.distance()
         r = self.spec.reward
         reward = -(r.alpha * dist + (r.beta * effort if dist <= r.eps else 0.0))
         self.data.ctrl[:] = tau
-        mujoco.mj_step(self.model, self.data)
+        mujoco.mj_step2(self.model, self.data)
+        mujoco.mj_kinematics(self.model, self.data)  # the new state's positions, for the seating check
         self.steps += 1
         self.return_ += reward
         self.peak_torque = max(self.peak_torque, effort)
@@ -193,7 +216,7 @@ class InsertionEnv(ABC):
         axial, lateral = self.seating_error()
         if axial <= self.spec.success_tolerance and lateral <= self.spec.success_tolerance:
             self.success = True
-            self.insertion_time = self.time
+            self.insertion_time = self.time - self._t0
         return StepResult(self.q, self.dq, reward, self.success, not self.success and self.steps >= self.spec.max_steps)
 
     def abort(self, reason: str) -> None:

@@ -1,0 +1,195 @@
+"""One episode, measured above ``hal`` from the ``JointState`` through the robot model, so the
+same episode runs on any backend (MuJoCo, a Zenoh driver, CAN motors).
+
+Per tick, from the state a backend returns and the command the controller asked for (thesis 4.1):
+
+    r_t = -(alpha * dist + beta * ||a_t - b(q, dq)|| * [dist <= eps])
+
+``dist`` is the distance of the tool point (the Panda: its peg's tip by Pinocchio forward
+kinematics; a 'point' robot: its joint positions) from the seated pose of the robot file;
+``a_t`` the controller's command before the safety filter (the policy's action, so commands
+the filter had to cut are charged) and ``b`` the bias torques ``C(q, dq) dq + g(q)`` from
+Pinocchio's RNEA (zero for the planar peg, whose plane is level), so the effort term counts
+what a controller adds to holding the arm up. The peg is seated when it is within the task's
+``success_tolerance`` of the seated pose both along the insertion axis (the goal frame's z; the
+last coordinate of a point robot) and across it; the episode ends then, at the step limit, or
+by ``abort`` (a safety trip, a stop), which charges the start's distance for every remaining
+step, so a controller cannot save effort by tripping the safety layer. The constants are
+``sim_backend.tasks``'s; MuJoCo measures the same episode itself, and a test shows they agree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from hal.backend import JointState
+from robots import RobotConfig
+from rt_controller.panda_model import PandaModel
+from sim_backend.tasks import TaskSpec
+
+
+class ToolMeasure(Protocol):
+    """What an episode needs of the robot model at a joint state."""
+
+    def tool_point(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The tool point whose distance from the goal decides the episode (goal's frame of reference)."""
+
+    def bias(self, q: NDArray[np.float64], dq: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Bias torques ``C(q, dq) dq + g(q)`` at ``(q, dq)``."""
+
+
+class PinocchioMeasure:
+    """A URDF robot's tool point and bias torques from Pinocchio (its own data, so a controller
+    sharing the model is not disturbed)."""
+
+    def __init__(self, model: PandaModel) -> None:
+        self.model = model.model
+        self.data = self.model.createData()
+        self.frame = model.tool_frame_id
+        self._zero = np.zeros(self.model.nv)
+
+    def tool_point(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        pin.forwardKinematics(self.model, self.data, q)
+        return pin.updateFramePlacement(self.model, self.data, self.frame).translation.copy()
+
+    def bias(self, q: NDArray[np.float64], dq: NDArray[np.float64]) -> NDArray[np.float64]:
+        return pin.rnea(self.model, self.data, q, dq, self._zero).copy()
+
+
+class PointMeasure:
+    """A 'point' robot (the planar peg): the joints are the tool point; no gravity in its plane."""
+
+    def __init__(self, n_joints: int) -> None:
+        self._zero = np.zeros(n_joints)
+
+    def tool_point(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.array(q, dtype=float)
+
+    def bias(self, q: NDArray[np.float64], dq: NDArray[np.float64]) -> NDArray[np.float64]:
+        return self._zero
+
+
+def measure_for(robot: RobotConfig, model: PandaModel | None = None) -> ToolMeasure:
+    """The episode's measure of ``robot`` (``model``: a Pinocchio model of it to share)."""
+    if robot.model.kind == "urdf":
+        return PinocchioMeasure(model or PandaModel(robot.model))
+    return PointMeasure(robot.n_joints)
+
+
+@dataclass(frozen=True)
+class EpisodeSummary:
+    """An episode so far: ``success``; ``aborted`` (why it was cut short, else None);
+    ``insertion_time_s`` (None until seated); ``return_``; ``steps``; ``distance`` (m) of the last
+    state from the seated pose; ``peak_torque``, the largest commanded effort beyond the bias."""
+
+    context: float
+    success: bool
+    aborted: str | None
+    insertion_time_s: float | None
+    return_: float
+    steps: int
+    distance: float
+    peak_torque: float
+
+    def to_dict(self) -> dict:
+        """JSON-ready, with ``return`` for ``return_``."""
+        return {"context": self.context, "success": self.success, "aborted": self.aborted,
+                "insertion_time_s": self.insertion_time_s, "return": self.return_, "steps": self.steps,
+                "distance": self.distance, "peak_torque": self.peak_torque}
+
+
+class Episode:
+    """The bookkeeping of one episode of ``spec`` on ``robot``: ``start(context, state)``, then per
+    tick ``observe(state)`` (True: the episode has ended, command nothing more) and, for a state
+    that did not end it, ``charge(state, commanded, sent)``; ``abort(reason)``; ``summary()``."""
+
+    def __init__(self, spec: TaskSpec, robot: RobotConfig, task: str, measure: ToolMeasure) -> None:
+        self.spec = spec
+        poses = robot.task(task)
+        self.goal = poses.goal_position
+        self._to_goal = np.eye(self.goal.shape[0]) if poses.goal_rotation is None else poses.goal_rotation.T
+        self.measure = measure
+        self.start_q = poses.start_q
+        self._reward = spec.reward
+        self.context = float("nan")
+        self._reset()
+
+    def _reset(self) -> None:
+        self.steps = 0
+        self.return_ = 0.0
+        self.success = False
+        self.aborted: str | None = None
+        self.insertion_time: float | None = None
+        self.peak_torque = 0.0
+        self.distance = float("nan")
+        self._t0 = 0.0
+        self._ended = False
+
+    def distance_at(self, q: NDArray[np.float64]) -> float:
+        """Distance (m) of the tool point at ``q`` from the seated pose."""
+        return float(np.linalg.norm(self.measure.tool_point(q) - self.goal))
+
+    def start(self, context: float, state: JointState | None = None) -> None:
+        """Begin with friction ``context`` from ``state`` (None: from the task's start pose,
+        for an episode refused before it moved)."""
+        self._reset()
+        self.context = float(context)
+        q = self.start_q if state is None else state.q
+        self._t0 = 0.0 if state is None else float(state.t)
+        self.start_distance = self.distance_at(q)
+        self.distance = self.start_distance
+
+    @property
+    def done(self) -> bool:
+        """Whether the episode has ended (seated, step limit or aborted)."""
+        return self._ended or self.success or self.steps >= self.spec.max_steps
+
+    def observe(self, state: JointState) -> bool:
+        """Take the state read this tick (after the last command: also the final state at the
+        step limit): seated ends the episode; True when it has ended."""
+        if self.success or self._ended:
+            return True
+        err = self._to_goal @ (self.measure.tool_point(state.q) - self.goal)
+        tol = self.spec.success_tolerance
+        if self.steps > 0 and abs(float(err[-1])) <= tol and float(np.linalg.norm(err[:-1])) <= tol:
+            self.success = True
+            self.insertion_time = float(state.t) - self._t0
+        self.distance = float(np.linalg.norm(err))
+        return self.done
+
+    def charge(self, state: JointState, commanded: NDArray[np.float64], sent: NDArray[np.float64]) -> float:
+        """The reward of this tick's command at ``state`` (the state ``observe`` saw): thesis 4.1 on
+        ``commanded`` (``sent``, the filtered torque, where the controller produced no finite command)."""
+        action = commanded if np.isfinite(commanded).all() else sent
+        effort = float(np.linalg.norm(action - self.measure.bias(state.q, state.dq)))
+        r = self._reward
+        dist = self.distance
+        reward = -(r.alpha * dist + (r.beta * effort if dist <= r.eps else 0.0))
+        self.steps += 1
+        self.return_ += reward
+        self.peak_torque = max(self.peak_torque, effort)
+        return reward
+
+    def abort(self, reason: str, state: JointState | None = None) -> None:
+        """End the episode now, charged as a failure that never moved: the start's distance cost
+        for every remaining step. ``state``: the last state, for the reported distance."""
+        if self.done:
+            return
+        if state is not None:
+            self.distance = self.distance_at(state.q)
+        remaining = self.spec.max_steps - self.steps
+        self.return_ -= self._reward.alpha * self.start_distance * remaining
+        self.steps = self.spec.max_steps
+        self.aborted = reason
+        self._ended = True
+
+    def summary(self) -> EpisodeSummary:
+        """The episode's figures so far."""
+        return EpisodeSummary(context=self.context, success=self.success, aborted=self.aborted,
+                              insertion_time_s=self.insertion_time, return_=self.return_, steps=self.steps,
+                              distance=self.distance, peak_torque=float(self.peak_torque))
