@@ -2,18 +2,28 @@
 
 ``InProcessClient`` is the embedded default: a ``gateway.service.Gateway`` in this process
 (``workers=1``) or one in each worker of a process pool (one worker per core by default), so
-the rollouts of a batch run in parallel. Replies come back in request order.
+the rollouts of a batch run in parallel. ``ZenohClient`` reaches robot gateways (``civic gateway``)
+over Zenoh. Replies come back in request order.
 """
 
 from __future__ import annotations
 
+import logging
 import os
+import queue
+import threading
+import time
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from typing import Protocol
 
+import zenoh
+
 from gateway.protocol import RolloutReply, RolloutRequest
 from gateway.service import Gateway
+
+_log = logging.getLogger("civic.learner")
 
 
 class RolloutClient(Protocol):
@@ -59,3 +69,154 @@ class InProcessClient:
         if self._pool is not None:
             self._pool.shutdown()
             self._pool = None
+
+
+class ZenohClient:
+    """Rollouts through robot gateways over Zenoh (``civic gateway``), named ``gateways``.
+
+    Each gateway is kept busy with one rollout at a time (its ``civic/<name>/rollout``
+    queryable); Zenoh does the routing, and the only scheduling is handing the next request to a
+    free gateway. A gateway whose liveliness token (``civic/<name>/alive``) goes away, whose
+    session closes, or that does not answer within ``timeout`` seconds has its rollout run again
+    on another, and ``log`` says so; ``reruns`` counts them. A reply the gateway refused because it
+    was busy, homing or stopped (``error`` starting ``busy``/``state``) is retried the same way. Replies
+    come back in request order, each request answered exactly once.
+    """
+
+    def __init__(self, gateways: Sequence[str], session: "zenoh.Session", *, timeout: float = 120.0,
+                 discover_timeout: float = 15.0) -> None:
+        from gateway.zenoh_server import check_name
+
+        if not gateways:
+            raise ValueError("gateway: expected at least one gateway name")
+        self.gateways = tuple(check_name(g) for g in gateways)
+        if len(set(self.gateways)) != len(self.gateways):
+            raise ValueError(f"gateway: expected distinct names, got {','.join(self.gateways)}")
+        if not timeout > 0:
+            raise ValueError(f"timeout: expected a positive number of seconds, got {timeout}")
+        self.session = session
+        self.timeout = timeout
+        self.discover_timeout = discover_timeout
+        self.workers = len(self.gateways)
+        self.reruns = 0
+        self._alive = {g: threading.Event() for g in self.gateways}
+        self._liveliness = session.liveliness().declare_subscriber("civic/*/alive", self._on_liveliness, history=True)
+
+    @classmethod
+    def open(cls, gateways: Sequence[str], config_file: str | None = None, connect: Sequence[str] = (),
+             **options) -> "ZenohClient":
+        """A client on its own session (``hal.zenoh_session``: the config file, ``ZENOH_CONFIG``, or
+        the loopback default; ``connect`` endpoints replace the file's). The session listens
+        nowhere when ``connect`` is given: a learner reaches gateways, none reach it."""
+        from hal.zenoh_session import open_session
+
+        session = open_session(config_file, listen=[] if connect else None, connect=connect)
+        client = cls(gateways, session, **options)
+        client._own_session = True
+        return client
+
+    _own_session = False
+
+    def _on_liveliness(self, sample) -> None:  # a Zenoh callback: only sets events
+        name = str(sample.key_expr).split("/")[1]
+        if name in self._alive:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive[name].set()
+            else:
+                self._alive[name].clear()
+
+    def _wait_alive(self) -> None:
+        deadline = time.monotonic() + self.discover_timeout
+        while not any(e.is_set() for e in self._alive.values()):
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"gateway: none of {','.join(self.gateways)} is alive (no liveliness token "
+                                   f"civic/<name>/alive within {self.discover_timeout} s; check the names, "
+                                   f"--connect and the Zenoh credentials)")
+            time.sleep(0.01)
+
+    def _ask(self, gateway: str, request: RolloutRequest) -> tuple[RolloutReply | None, str]:
+        """One attempt on ``gateway``: its reply, or None and why it is to be run again elsewhere."""
+        replies = self.session.get(f"civic/{gateway}/rollout", zenoh.handlers.FifoChannel(4),
+                                   payload=request.to_json(), timeout=self.timeout)
+        while True:
+            try:
+                reply = replies.try_recv()
+            except zenoh.ZError:
+                return None, "its session closed before it answered"
+            if reply is None:
+                if not self._alive[gateway].is_set():
+                    return None, "its liveliness token went away"
+                time.sleep(0.002)
+                continue
+            if reply.ok is None:
+                return None, f"no answer ({reply.err.payload.to_string()[:80]}) within {self.timeout} s"
+            answer = RolloutReply.from_json(reply.ok.payload.to_bytes())
+            if answer.error and answer.error.startswith(("busy", "state")):
+                return None, f"it refused: {answer.error[:120]}"
+            return answer, ""
+
+    def run(self, requests: list[RolloutRequest]) -> list[RolloutReply]:
+        pending: queue.SimpleQueue[int] = queue.SimpleQueue()
+        for i in range(len(requests)):
+            pending.put(i)
+        results: list[RolloutReply | None] = [None] * len(requests)
+        done = threading.Semaphore(0)
+        lock = threading.Lock()
+        failure: list[BaseException] = []
+
+        def serve(gateway: str) -> None:
+            while len(failure) == 0:
+                if not self._alive[gateway].wait(0.05):
+                    if all(r is not None for r in results):
+                        return
+                    continue
+                try:
+                    i = pending.get(timeout=0.05)
+                except queue.Empty:
+                    if all(r is not None for r in results):
+                        return
+                    continue
+                try:
+                    reply, why = self._ask(gateway, requests[i])
+                except BaseException as err:  # a reply that does not parse: stop the batch, say which
+                    failure.append(err)
+                    done.release()
+                    return
+                if reply is None:
+                    with lock:
+                        self.reruns += 1
+                    _log.warning("gateway %s: rollout %s (%d) to be run again on another gateway: %s",
+                                 gateway, requests[i].request_id, i, why)
+                    pending.put(i)
+                    if "refused" in why:
+                        time.sleep(0.05)
+                    elif "timeout" in why or "no answer" in why:
+                        return  # this gateway sits out the rest of the batch
+                    continue
+                with lock:
+                    if results[i] is None:
+                        results[i] = reply
+                        done.release()
+
+        self._wait_alive()
+        threads = [threading.Thread(target=serve, args=(g,), daemon=True, name=f"zenoh-client-{g}")
+                   for g in self.gateways]
+        for thread in threads:
+            thread.start()
+        for _ in requests:
+            while not done.acquire(timeout=0.5):
+                if not any(t.is_alive() for t in threads):
+                    raise RuntimeError(f"gateway: every gateway of {','.join(self.gateways)} failed or went away "
+                                       f"with {sum(r is None for r in results)} rollouts still to run")
+                if not any(e.is_set() for e in self._alive.values()):
+                    self._wait_alive()
+            if failure:
+                raise RuntimeError(f"gateway: {failure[0]}") from failure[0]
+        for thread in threads:
+            thread.join()
+        return results  # type: ignore[return-value]
+
+    def close(self) -> None:
+        self._liveliness.undeclare()
+        if self._own_session:
+            self.session.close()

@@ -1,0 +1,132 @@
+"""Each episode's telemetry and safety events as an MCAP file with ROS 2 message schemas (CDR),
+so Foxglove or PlotJuggler opens it (``civic gateway --record DIR``).
+
+One file per episode, ``DIR/<gateway>_<nnnn>_<request_id>.mcap``, with the channels
+
+- ``/civic/<gateway>/joint_states`` (``sensor_msgs/msg/JointState``): q, dq and the safe torque
+  the backend was sent, per joint;
+- ``/civic/<gateway>/commanded_effort`` (``sensor_msgs/msg/JointState``, effort only): the
+  controller's own command before the safety filter (the thesis 4.1 reward's action);
+- ``/civic/<gateway>/stiffness_norm`` (``std_msgs/msg/Float64``): the spectral norm of the
+  IMOGIC stiffness (thesis Fig. 4.4);
+- ``/civic/<gateway>/safety_mode`` (``std_msgs/msg/String``): normal, damping or zero_torque;
+- ``/diagnostics`` (``diagnostic_msgs/msg/DiagnosticArray``): one status per safety event, its
+  kind as the name and its values as key/value pairs, stamped with the event's time;
+- ``/civic/<gateway>/episode`` (``std_msgs/msg/String``): the episode's reply as JSON.
+
+Stamps are the robot's clock (the backend's ``t``), so a simulated episode reads as it ran.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+from typing import Any, BinaryIO
+
+from mcap_ros2.writer import Writer
+from rosbags.typesys import Stores, get_typestore
+
+from gateway.protocol import RolloutReply, RolloutRequest
+
+_TYPES = ("sensor_msgs/msg/JointState", "std_msgs/msg/Float64", "std_msgs/msg/String",
+          "diagnostic_msgs/msg/DiagnosticArray")
+_SAFE = re.compile(r"[^A-Za-z0-9_.-]+")
+_LEVEL_WARN, _LEVEL_ERROR = 1, 2  # diagnostic_msgs/DiagnosticStatus WARN, ERROR
+
+
+def _stamp(t: float) -> dict:
+    ns = max(0, int(round(t * 1e9)))
+    return {"sec": ns // 1_000_000_000, "nanosec": ns % 1_000_000_000}
+
+
+def _ns(t: float) -> int:
+    return max(0, int(round(t * 1e9)))
+
+
+class McapRecorder:
+    """Writes the episodes of gateway ``name`` into ``directory``; ``joint_names`` label the arrays.
+
+    ``start`` opens an episode's file, ``telemetry`` appends a sample (a dict with ``t``, ``q``,
+    ``dq``, ``tau_cmd``, ``tau_safe``, ``stiffness_norm``, ``safety_mode``), ``finish`` writes the
+    reply's safety events and summary and closes the file. ``files`` lists what was written.
+    """
+
+    def __init__(self, directory: str | Path, name: str, joint_names: tuple[str, ...]) -> None:
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.name = name
+        self.joint_names = list(joint_names)
+        typestore = get_typestore(Stores.ROS2_JAZZY)
+        self._msgdefs = {t: typestore.generate_msgdef(t, ros_version=2)[0] for t in _TYPES}
+        self.files: list[Path] = []
+        self._stream: BinaryIO | None = None
+        self._writer: Writer | None = None
+        self._schemas: dict[str, Any] = {}
+        self._seq = 0
+        self._last_t = 0.0
+
+    def start(self, request: RolloutRequest) -> None:
+        """Open the episode's file (closing a previous one left open)."""
+        if self._writer is not None:
+            self._close()
+        rid = _SAFE.sub("_", request.request_id)[:80] or "episode"
+        path = self.directory / f"{self.name}_{len(self.files):04d}_{rid}.mcap"
+        self._stream = path.open("wb")
+        self._writer = Writer(self._stream)
+        self._schemas = {t: self._writer.register_msgdef(t, d) for t, d in self._msgdefs.items()}
+        self._seq = 0
+        self._last_t = 0.0
+        self.files.append(path)
+
+    def _write(self, topic: str, datatype: str, message: dict, t: float) -> None:
+        assert self._writer is not None
+        self._writer.write_message(topic, self._schemas[datatype], message, log_time=_ns(t), publish_time=_ns(t),
+                                   sequence=self._seq)
+        self._seq += 1
+
+    def telemetry(self, sample: dict) -> None:
+        """Append one telemetry sample (ignored outside an episode)."""
+        if self._writer is None:
+            return
+        t = float(sample["t"])
+        self._last_t = max(self._last_t, t)
+        header = {"stamp": _stamp(t), "frame_id": ""}
+        prefix = f"/civic/{self.name}"
+        self._write(f"{prefix}/joint_states", "sensor_msgs/msg/JointState",
+                    {"header": header, "name": self.joint_names, "position": list(map(float, sample["q"])),
+                     "velocity": list(map(float, sample["dq"])), "effort": list(map(float, sample["tau_safe"]))}, t)
+        self._write(f"{prefix}/commanded_effort", "sensor_msgs/msg/JointState",
+                    {"header": header, "name": self.joint_names, "position": [], "velocity": [],
+                     "effort": list(map(float, sample["tau_cmd"]))}, t)
+        self._write(f"{prefix}/stiffness_norm", "std_msgs/msg/Float64", {"data": float(sample["stiffness_norm"])}, t)
+        self._write(f"{prefix}/safety_mode", "std_msgs/msg/String", {"data": str(sample["safety_mode"])}, t)
+
+    def finish(self, reply: RolloutReply) -> None:
+        """Write the episode's safety events and its reply, and close the file."""
+        if self._writer is None:
+            return
+        for event in reply.safety_events:
+            t = float(event.get("t", self._last_t))
+            kind = str(event.get("kind", "event"))
+            level = _LEVEL_ERROR if kind.startswith("mode_") or "fault" in kind else _LEVEL_WARN
+            values = [{"key": str(k), "value": json.dumps(v)[:200]} for k, v in dict(event.get("values", {})).items()]
+            self._write("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray",
+                        {"header": {"stamp": _stamp(t), "frame_id": ""},
+                         "status": [{"level": level, "name": f"civic/{self.name}/safety/{kind}",
+                                     "message": kind, "hardware_id": self.name, "values": values}]}, t)
+        summary = reply.to_json()
+        self._write(f"/civic/{self.name}/episode", "std_msgs/msg/String", {"data": summary}, self._last_t)
+        self._close()
+
+    def _close(self) -> None:
+        assert self._writer is not None and self._stream is not None
+        self._writer.finish()
+        self._stream.close()
+        self._writer = None
+        self._stream = None
+
+    def close(self) -> None:
+        """Close an episode's file left open (the gateway stopped mid-episode)."""
+        if self._writer is not None:
+            self._close()
