@@ -81,11 +81,15 @@ class EpisodeSink(Protocol):
 
 
 def parse_request(payload: bytes) -> RolloutRequest:
-    """A ``RolloutRequest`` from a query payload, or a ValueError naming the bad field."""
+    """A ``RolloutRequest`` from a query payload (UTF-8 JSON), or a ValueError naming the bad field."""
     if len(payload) > _MAX_PAYLOAD:
         raise ValueError(f"rollout request: expected at most {_MAX_PAYLOAD} bytes, got {len(payload)}")
     try:
-        return RolloutRequest.from_json(payload)
+        text = payload.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ValueError(f"rollout request: expected UTF-8 JSON, {err.reason} at byte {err.start}") from None
+    try:
+        return RolloutRequest.from_json(text)
     except ValueError:
         raise
     except Exception as err:  # a payload the parser did not anticipate: still an error reply, never a crash
@@ -96,7 +100,7 @@ class GatewayServer:
     """Serves ``gateway`` on ``session`` as ``name``; ``start`` declares, ``close`` undeclares.
 
     ``recorder`` (optional) receives each episode's telemetry and its reply, on the service
-    thread. ``counts`` tallies queries: ``rollout_queries``, ``malformed``, ``busy``, ``episodes``
+    thread. ``status()`` adds the request being run (``server.running``); ``counts`` tallies queries: ``rollout_queries``, ``malformed``, ``busy``, ``episodes``
     (requests handed to the gateway), ``estops``, ``recovers``.
     """
 
@@ -116,6 +120,7 @@ class GatewayServer:
         self._threads: list[threading.Thread] = []
         self._entities: list[Any] = []
         self._last_telemetry_t = -float("inf")
+        self._current: str | None = None
 
     # -- gateway callbacks (any thread but the tick: they only enqueue) --
     def _on_status(self, status: dict) -> None:
@@ -147,8 +152,8 @@ class GatewayServer:
         return self
 
     def status(self) -> dict:
-        """The gateway's status with this server's name and query counts."""
-        return {**self.gateway.status(), "name": self.name, "server": dict(self.counts)}
+        """The gateway's status with this server's name, query counts and the request it is running."""
+        return {**self.gateway.status(), "name": self.name, "server": {**self.counts, "running": self._current}}
 
     # -- the service thread: every Zenoh reply and publication happens here --
     def _serve(self) -> None:
@@ -189,6 +194,7 @@ class GatewayServer:
                                              error=f"busy: {self.name} is running another episode"))
             return True
         self._busy.set()
+        self._current = request.request_id
         self._jobs.put((request, query))  # the worker replies and finalises it
         return True
 
@@ -235,6 +241,7 @@ class GatewayServer:
                     self._telemetry_pub.put(json.dumps(item))
             elif kind == "reply":
                 self._finish(*item)
+                self._current = None
                 self._busy.clear()
             elif kind == "start" and self.recorder is not None:
                 self.recorder.start(item)

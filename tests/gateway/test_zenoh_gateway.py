@@ -1,0 +1,144 @@
+"""The gateway over Zenoh on loopback, in processes of its own: authentication and access control,
+malformed payloads, training through two gateways, a gateway killed mid-rollout, clean shutdown."""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import threading
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from gateway.protocol import RolloutReply, RolloutRequest
+from gateway.service import Gateway
+from learner.clients import ZenohClient
+from rt_controller.controllers import fixed_gain_params
+from tests.gateway.zenoh_helpers import client_session, get_one, start_gateways, wait_until
+
+THETA = fixed_gain_params(5000.0, 1.0, 2).to_dict()
+VALID = {"schema": 1, "task": "insertion2d", "context": 0.7, "params": THETA, "request_id": "ok", "seed": 0}
+
+
+def _status(session, name: str) -> dict:
+    replies = get_one(session, f"civic/{name}/status")
+    return json.loads(replies[0]) if replies else {}
+
+
+@pytest.fixture(scope="module")
+def gateway():
+    (process,) = start_gateways(["gwt"])
+    yield process
+    code, log = process.stop()
+    assert code == 0, log
+
+
+@pytest.fixture(scope="module")
+def learner(gateway):
+    with client_session("learner.json5", [gateway.endpoint]) as session:
+        assert wait_until(lambda: _status(session, "gwt"), timeout=20)
+        yield session
+
+
+def test_wrong_password_and_viewer_cannot_run_a_rollout(gateway, learner):
+    before = _status(learner, "gwt")["server"]
+    with client_session("learner.json5", [gateway.endpoint], **{"transport/auth/usrpwd/password": "wrong"}) as s:
+        assert get_one(s, "civic/gwt/rollout", json.dumps(VALID), timeout=2.0) == []
+        assert get_one(s, "civic/gwt/status", timeout=1.0) == []  # not even a peer
+        assert s.info.peers_zid() == []
+    with client_session("viewer.json5", [gateway.endpoint]) as viewer:
+        assert wait_until(lambda: _status(viewer, "gwt"), timeout=20)  # a viewer reads the status...
+        assert get_one(viewer, "civic/gwt/rollout", json.dumps(VALID), timeout=2.0) == []  # ...but runs nothing
+    after = _status(learner, "gwt")["server"]
+    assert after["rollout_queries"] == before["rollout_queries"]  # neither query reached the gateway
+    (raw,) = get_one(learner, "civic/gwt/rollout", json.dumps(VALID), timeout=30.0)
+    reply = RolloutReply.from_json(raw)
+    assert reply.error is None and reply.request_id == "ok" and reply.steps > 0  # the gateway is unharmed
+    assert gateway.proc.poll() is None
+
+
+_json = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
+                     lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner, max_size=3),
+                     max_leaves=6)
+_FIELDS = ("schema", "task", "context", "params")
+
+
+@st.composite
+def _malformed(draw):
+    """A payload broken in one named field (``where``), or not a request object at all."""
+    kind = draw(st.sampled_from(("bytes", "not-object", "drop", "retype", "params-key")))
+    if kind == "bytes":
+        return draw(st.binary(max_size=64).filter(lambda b: not b.strip().startswith(b"{"))), "rollout request"
+    if kind == "not-object":
+        return json.dumps(draw(_json.filter(lambda v: not isinstance(v, dict)))).encode(), "rollout request"
+    data = dict(VALID)
+    field = draw(st.sampled_from(_FIELDS))
+    if kind == "drop":
+        del data[field]
+    elif kind == "retype":
+        wrong = {"schema": _json.filter(lambda v: v != 1), "task": _json.filter(lambda v: not isinstance(v, str)),
+                 "context": _json.filter(lambda v: not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                        and abs(v) < 1e300)),
+                 "params": _json.filter(lambda v: not isinstance(v, dict))}[field]
+        data[field] = draw(wrong)
+    else:
+        field, missing = "params", draw(st.sampled_from(("S", "D", "x", "l")))
+        data["params"] = {k: v for k, v in THETA.items() if k != missing}
+    return json.dumps(data).encode(), f"rollout request.{field}"
+
+
+@settings(max_examples=2000, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
+                                                                 HealthCheck.too_slow])
+@given(case=_malformed())
+def test_malformed_payloads_get_an_error_naming_the_field(learner, case):
+    payload, where = case
+    (raw,) = get_one(learner, "civic/gwt/rollout", payload, timeout=10.0)
+    reply = RolloutReply.from_json(raw)
+    assert reply.error is not None and reply.error.startswith(where), (payload[:200], reply.error)
+    assert reply.steps == 0
+
+
+def test_malformed_payloads_ran_no_episode_and_left_the_gateway_serving(gateway, learner):
+    status = _status(learner, "gwt")
+    assert status["server"]["malformed"] >= 1000
+    assert status["server"]["episodes"] == 1  # only the valid request of the auth test
+    assert gateway.proc.poll() is None
+
+
+def _requests(n: int, prefix: str) -> list[RolloutRequest]:
+    return [RolloutRequest("insertion2d", 0.3 + 1.2 * i / max(n - 1, 1), fixed_gain_params(1500.0 + 400 * i, 1.0, 2).to_dict(),
+                           f"{prefix}-{i}") for i in range(n)]
+
+
+def test_gateway_killed_mid_rollout_has_its_rollouts_run_on_the_other(caplog):
+    gateways = start_gateways(["gwk0", "gwk1"])
+    endpoints = [g.endpoint for g in gateways]
+    requests = _requests(12, "kill")
+    try:
+        client = ZenohClient.open(["gwk0", "gwk1"], "examples/zenoh/learner.json5", connect=endpoints)
+        replies: list = []
+        worker = threading.Thread(target=lambda: replies.extend(client.run(requests)))
+        with caplog.at_level(logging.WARNING, logger="civic.learner"):
+            worker.start()
+            assert wait_until(lambda: (_status(client.session, "gwk1").get("server") or {}).get("running"), 30, 0.002)
+            gateways[1].kill()
+            worker.join(120)
+        assert not worker.is_alive()
+        client.close()
+    finally:
+        for g in gateways:
+            if g.proc.poll() is None:
+                g.stop()
+    assert [r.request_id for r in replies] == [r.request_id for r in requests]  # every rollout once, in order
+    assert client.reruns >= 1
+    assert any("gwk1" in rec.message and "run again" in rec.message for rec in caplog.records)
+    direct = Gateway()
+    assert [r.return_ for r in replies] == [direct.handle(q).return_ for q in requests]
+
+
+def test_sigint_stops_the_gateway_with_status_zero():
+    (process,) = start_gateways(["gws"])
+    code, log = process.stop(signal.SIGINT)
+    assert code == 0, log

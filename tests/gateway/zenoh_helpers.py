@@ -1,0 +1,94 @@
+"""Gateway processes for the loopback tests: each on a free 127.0.0.1 port, started and ended by the test."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import zenoh
+
+from hal.zenoh_session import session_config
+
+ROOT = Path(__file__).resolve().parents[2]
+EXAMPLES = ROOT / "examples" / "zenoh"
+
+
+def free_endpoint() -> str:
+    """A loopback TCP endpoint on a port free right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+class GatewayProcess:
+    """``civic gateway`` in a process of its own, serving ``name`` on ``endpoint``."""
+
+    def __init__(self, name: str, endpoint: str, *, config: str | None = "gateway.json5", extra: tuple[str, ...] = ()):
+        self.name = name
+        self.endpoint = endpoint
+        command = [sys.executable, str(ROOT / "tests" / "gateway" / "serve_service.py"), "--name", name,
+                   "--listen", endpoint, *extra]
+        if config is not None:
+            command += ["--zenoh-config", str(EXAMPLES / config)]
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        env.pop("ZENOH_CONFIG", None)
+        self.proc = subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True)
+
+    def ready(self) -> "GatewayProcess":
+        """Wait for the process's ``ready`` line (it prints it once it serves)."""
+        line = self.proc.stdout.readline()
+        if not line.startswith("ready"):
+            self.proc.kill()
+            raise RuntimeError(f"gateway {self.name} did not start: {line!r} {self.proc.stderr.read()[-2000:]}")
+        return self
+
+    def stop(self, signum: int = signal.SIGTERM, timeout: float = 30.0) -> tuple[int, str]:
+        """Send ``signum``; the exit status and the process's log."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signum)
+        try:
+            _, err = self.proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            _, err = self.proc.communicate()
+        return self.proc.returncode, err
+
+    def kill(self) -> None:
+        self.proc.kill()
+        self.proc.communicate()
+
+
+def start_gateways(names: list[str], **options) -> list[GatewayProcess]:
+    """Gateways ``names`` on free endpoints, started side by side, each serving when this returns."""
+    processes = [GatewayProcess(name, free_endpoint(), **options) for name in names]
+    return [p.ready() for p in processes]
+
+
+def client_session(config: str | None, connect: list[str], **overrides) -> zenoh.Session:
+    """A learner/operator/viewer session from an example config, connecting to ``connect``."""
+    cfg = session_config(None if config is None else EXAMPLES / config, listen=[], connect=connect)
+    for key, value in overrides.items():
+        cfg.insert_json5(key, json.dumps(value))
+    return zenoh.open(cfg)
+
+
+def get_one(session: zenoh.Session, key: str, payload: bytes | str | None = None, timeout: float = 5.0):
+    """The ok payloads of a get (a list: empty when nobody answered)."""
+    kwargs = {} if payload is None else {"payload": payload}
+    return [r.ok.payload.to_bytes() for r in session.get(key, timeout=timeout, **kwargs) if r.ok is not None]
+
+
+def wait_until(predicate, timeout: float = 15.0, period: float = 0.05) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(period)
+    return predicate()
