@@ -100,13 +100,35 @@ def _landscape(args: argparse.Namespace) -> int:
     return 0
 
 
+def _gateway_client(args: argparse.Namespace):
+    """A ``ZenohClient`` for ``--gateway``, its re-runs logged to stderr and ``OUT/train.log``."""
+    import logging
+    from pathlib import Path
+
+    from learner.clients import ZenohClient
+
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    handlers = [logging.StreamHandler(sys.stderr), logging.FileHandler(Path(args.out) / "train.log")]
+    logging.basicConfig(level=logging.INFO, handlers=handlers, format="%(asctime)s %(name)s: %(levelname)s %(message)s")
+    connect = [e for group in args.connect or [] for e in group.split(",") if e]
+    return ZenohClient.open([g for g in args.gateway.split(",") if g], args.zenoh_config, connect=connect)
+
+
 def _train(args: argparse.Namespace) -> int:
     from learner.experiment import parse_seeds, run_experiment
 
-    summary = run_experiment(args.task, args.algo, parse_seeds(args.seeds), args.out, workers=args.workers,
-                             iterations=args.iterations, rollouts=args.rollouts, epsilon=args.epsilon,
-                             eval_contexts=args.eval_contexts, reuse=args.reuse, prior_strength=args.prior_strength,
-                             k0_ref=args.init_k0)
+    seeds = parse_seeds(args.seeds)
+    if (args.zenoh_config or args.connect) and not args.gateway:
+        raise ValueError("--zenoh-config/--connect: expected together with --gateway NAME[,NAME...]")
+    client = _gateway_client(args) if args.gateway else None
+    try:
+        summary = run_experiment(args.task, args.algo, seeds, args.out, workers=args.workers, client=client,
+                                 iterations=args.iterations, rollouts=args.rollouts, epsilon=args.epsilon,
+                                 eval_contexts=args.eval_contexts, reuse=args.reuse,
+                                 prior_strength=args.prior_strength, k0_ref=args.init_k0)
+    finally:
+        if client is not None:
+            client.close()
     brief = {k: summary[k] for k in ("task", "algo", "seeds", "final_eval_success", "final_eval_return",
                                      "insertion_time_s", "wall_time_s", "rollouts_per_s")}
     if args.json:
@@ -233,6 +255,13 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--prior-strength", type=float, default=3.0, help="pull of each fit toward the previous policy")
     train.add_argument("--init-k0", type=float, help="N/m: stiffness of the initial mean (default: the task's reference)")
     train.add_argument("--workers", type=int, help="rollout processes (default: one per core)")
+    train.add_argument("--gateway", metavar="NAME[,NAME...]",
+                       help="train through these robot gateways over Zenoh (civic gateway) instead of in-process")
+    train.add_argument("--zenoh-config", help="with --gateway: Zenoh's JSON5 configuration (default: $ZENOH_CONFIG, "
+                                              "else a loopback peer)")
+    train.add_argument("--connect", action="append", metavar="ENDPOINT",
+                       help="with --gateway: Zenoh endpoint(s) of the gateways, e.g. tcp/127.0.0.1:7447 (repeatable or "
+                            "comma-separated; replace the configuration's)")
     train.add_argument("--out", required=True)
     train.add_argument("--json", action="store_true")
     train.set_defaults(func=_train)

@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import signal
+import subprocess
+import sys
 import threading
 
 import pytest
@@ -16,7 +19,7 @@ from gateway.protocol import RolloutReply, RolloutRequest
 from gateway.service import Gateway
 from learner.clients import ZenohClient
 from rt_controller.controllers import fixed_gain_params
-from tests.gateway.zenoh_helpers import client_session, get_one, start_gateways, wait_until
+from tests.gateway.zenoh_helpers import ROOT, client_session, get_one, start_gateways, wait_until
 
 THETA = fixed_gain_params(5000.0, 1.0, 2).to_dict()
 VALID = {"schema": 1, "task": "insertion2d", "context": 0.7, "params": THETA, "request_id": "ok", "seed": 0}
@@ -142,3 +145,36 @@ def test_sigint_stops_the_gateway_with_status_zero():
     (process,) = start_gateways(["gws"])
     code, log = process.stop(signal.SIGINT)
     assert code == 0, log
+
+
+def test_training_through_two_gateways_gives_the_in_process_summary(tmp_path):
+    gateways = start_gateways(["gwa", "gwb"])
+    common = ["--task", "insertion2d", "--algo", "creps", "--seeds", "0", "--iterations", "1", "--rollouts", "4",
+              "--eval-contexts", "2", "--json"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env.pop("ZENOH_CONFIG", None)
+    try:
+        remote = subprocess.run([sys.executable, "-m", "civic", "train", *common, "--out", str(tmp_path / "zenoh"),
+                                 "--gateway", "gwa,gwb", "--zenoh-config", "examples/zenoh/learner.json5",
+                                 "--connect", gateways[0].endpoint, "--connect", gateways[1].endpoint],
+                                cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+        assert remote.returncode == 0, remote.stderr[-3000:]
+        served = [_status_of(g) for g in gateways]
+    finally:
+        for g in gateways:
+            assert g.stop()[0] == 0
+    local = subprocess.run([sys.executable, "-m", "civic", "train", *common, "--out", str(tmp_path / "local"),
+                            "--workers", "1"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert local.returncode == 0, local.stderr[-3000:]
+    timing = ("wall_time_s", "rollouts_per_s", "workers")
+    summaries = [{k: v for k, v in json.loads((tmp_path / d / "summary.json").read_text()).items() if k not in timing}
+                 for d in ("zenoh", "local")]
+    assert summaries[0] == summaries[1]  # to the last digit
+    assert all(s["server"]["episodes"] > 0 for s in served)  # both gateways took rollouts
+    assert sum(s["server"]["episodes"] for s in served) == summaries[0]["rollouts_run"] + 6  # + the profile rollouts
+
+
+def _status_of(process) -> dict:
+    with client_session("viewer.json5", [process.endpoint]) as viewer:
+        assert wait_until(lambda: _status(viewer, process.name), timeout=20)
+        return _status(viewer, process.name)
