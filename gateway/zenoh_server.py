@@ -12,10 +12,11 @@
 - ``civic/<name>/alive``: a liveliness token while the server is up (learners watch it).
 
 Who may do what is Zenoh's access control (``examples/zenoh/gateway.json5``), not this module.
-No Zenoh call ever runs on the gateway's 1 kHz loop thread: entities use channel handlers that
-the server's own service thread polls; the gateway's status and telemetry callbacks, and the
-worker thread that runs episodes, only append to an outbox that the service thread drains, so
-every reply and publication happens there.
+No Zenoh call ever runs on the gateway's 1 kHz loop thread. Each entity has a channel handler
+(a ring channel for the e-stop: the newest stops count, a FIFO for queries) that a thread of the
+server blocks on (``recv`` releases the GIL, so an idle server costs the loop nothing); the
+gateway's status and telemetry callbacks only append to an outbox that the publishing thread
+drains; episodes run on a worker thread, which replies when its episode is over.
 """
 
 from __future__ import annotations
@@ -97,185 +98,198 @@ def parse_request(payload: bytes) -> RolloutRequest:
 
 
 class GatewayServer:
-    """Serves ``gateway`` on ``session`` as ``name``; ``start`` declares, ``close`` undeclares.
+    """Serves ``gateway`` as ``name`` on ``session``, which it owns from ``start`` on: ``close``
+    closes it (the one way to end the threads blocked on its channels).
 
-    ``recorder`` (optional) receives each episode's telemetry and its reply, on the service
-    thread. ``status()`` adds the request being run (``server.running``); ``counts`` tallies queries: ``rollout_queries``, ``malformed``, ``busy``, ``episodes``
-    (requests handed to the gateway), ``estops``, ``recovers``.
+    ``recorder`` (optional) receives each episode's telemetry and its reply on the publishing
+    thread. ``status()`` is the gateway's status plus this server's: the request being run
+    (``server.running``) and ``counts`` of ``rollout_queries``, ``malformed``, ``busy``,
+    ``episodes`` (requests handed to the gateway), ``estops`` and ``recovers``.
     """
 
     def __init__(self, gateway: ServedGateway, session: zenoh.Session, name: str, *,
-                 recorder: EpisodeSink | None = None, telemetry_period: float = 0.01, poll_s: float = 0.001) -> None:
+                 recorder: EpisodeSink | None = None, telemetry_period: float = 0.01) -> None:
         self.gateway = gateway
         self.session = session
         self.name = check_name(name)
         self.recorder = recorder
         self.telemetry_period = telemetry_period
-        self.poll_s = poll_s
         self.counts = dict.fromkeys(("rollout_queries", "malformed", "busy", "episodes", "estops", "recovers"), 0)
         self._outbox: deque[tuple[str, Any]] = deque()
+        self._wake = threading.Event()
         self._jobs: queue.Queue = queue.Queue()
-        self._busy = threading.Event()
+        self._busy = threading.Lock()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._entities: list[Any] = []
         self._last_telemetry_t = -float("inf")
         self._current: str | None = None
 
+    def _post(self, kind: str, item: Any) -> None:
+        """Hand ``item`` to the publishing thread (thread-safe; wakes it)."""
+        self._outbox.append((kind, item))
+        self._wake.set()
+
     # -- gateway callbacks (any thread but the tick: they only enqueue) --
     def _on_status(self, status: dict) -> None:
-        self._outbox.append(("status", status))
+        self._post("status", status)
 
     def _on_telemetry(self, sample: dict) -> None:
-        self._outbox.append(("telemetry", sample))
+        self._post("telemetry", sample)
 
     def start(self) -> "GatewayServer":
         """Declare the queryables, subscriber, publishers and liveliness token; start serving."""
         s = self.session
-        self._rollout_q = s.declare_queryable(key(self.name, "rollout"), zenoh.handlers.FifoChannel(256))
-        self._status_q = s.declare_queryable(key(self.name, "status"), zenoh.handlers.FifoChannel(64))
-        self._recover_q = s.declare_queryable(key(self.name, "recover"), zenoh.handlers.FifoChannel(16))
-        self._estop_sub = s.declare_subscriber(key(self.name, "estop"), zenoh.handlers.RingChannel(16))
+        rollout = s.declare_queryable(key(self.name, "rollout"), zenoh.handlers.FifoChannel(256))
+        status = s.declare_queryable(key(self.name, "status"), zenoh.handlers.FifoChannel(64))
+        recover = s.declare_queryable(key(self.name, "recover"), zenoh.handlers.FifoChannel(16))
+        estop = s.declare_subscriber(key(self.name, "estop"), zenoh.handlers.RingChannel(16))
         self._status_pub = s.declare_publisher(key(self.name, "status"), congestion_control=zenoh.CongestionControl.BLOCK)
         self._telemetry_pub = s.declare_publisher(key(self.name, "telemetry"), express=True)
         self._token = s.liveliness().declare_token(key(self.name, "alive"))
-        self._entities = [self._rollout_q, self._status_q, self._recover_q, self._estop_sub, self._status_pub,
-                          self._telemetry_pub, self._token]
         self.gateway.on_status = self._on_status
         self.gateway.on_telemetry = self._on_telemetry
-        for target, label in ((self._serve, "zenoh-service"), (self._work, "rollout-worker")):
-            thread = threading.Thread(target=target, name=f"{label}-{self.name}", daemon=True)
+        for label, target in (("estop", lambda: self._receive(estop, self._estop)),
+                              ("rollout", lambda: self._receive(rollout, self._rollout)),
+                              ("status", lambda: self._receive(status, self._status)),
+                              ("recover", lambda: self._receive(recover, self._recover)),
+                              ("publish", self._publish), ("worker", self._work)):
+            thread = threading.Thread(target=target, name=f"civic-{self.name}-{label}", daemon=True)
             thread.start()
             self._threads.append(thread)
         log.info("serving civic/%s/{%s}", self.name, ",".join(KINDS))
-        self._outbox.append(("status", self.gateway.status()))
+        self._post("status", self.gateway.status())
         return self
 
     def status(self) -> dict:
         """The gateway's status with this server's name, query counts and the request it is running."""
         return {**self.gateway.status(), "name": self.name, "server": {**self.counts, "running": self._current}}
 
-    # -- the service thread: every Zenoh reply and publication happens here --
-    def _serve(self) -> None:
-        while not self._stop.is_set():
-            did = self._poll_estop()
-            did |= self._poll_rollout()
-            did |= self._poll_queries()
-            did |= self._drain_outbox()
-            if not did:
-                time.sleep(self.poll_s)
-        self._drain_outbox()
+    def _receive(self, channel, handle: Callable[[Any], None]) -> None:
+        """Block on ``channel`` and ``handle`` each item until the session closes."""
+        while True:
+            try:
+                item = channel.recv()
+            except zenoh.ZError:  # the channel closed with the session
+                return
+            try:
+                handle(item)
+            except Exception:  # one bad message must not end the thread that serves the next
+                log.exception("serving %s", getattr(item, "key_expr", item))
 
-    def _poll_estop(self) -> bool:
-        sample = self._estop_sub.try_recv()
-        if sample is None:
-            return False
+    def _estop(self, sample: zenoh.Sample) -> None:
         source = sample.payload.to_bytes()[:80].decode("utf-8", "replace") or "zenoh"
+        self.gateway.estop(f"zenoh estop: {source}")
         self.counts["estops"] += 1
         log.warning("e-stop from %s", source)
-        self.gateway.estop(f"zenoh estop: {source}")
-        return True
 
-    def _poll_rollout(self) -> bool:
-        query = self._rollout_q.try_recv()
-        if query is None:
-            return False
+    def _rollout(self, query: zenoh.Query) -> None:
         self.counts["rollout_queries"] += 1
         payload = query.payload.to_bytes() if query.payload is not None else b""
         try:
             request = parse_request(payload)
         except ValueError as err:
             self.counts["malformed"] += 1
-            self._finish(query, RolloutReply(request_id="", error=str(err)))
-            return True
-        if self._busy.is_set():
+            self._answer(query, RolloutReply(request_id="", error=str(err)))
+            return
+        if self._stop.is_set() or not self._busy.acquire(blocking=False):
             self.counts["busy"] += 1
-            self._finish(query, RolloutReply(request_id=request.request_id,
-                                             error=f"busy: {self.name} is running another episode"))
-            return True
-        self._busy.set()
+            why = "stopping" if self._stop.is_set() else "is running another episode"
+            self._answer(query, RolloutReply(request_id=request.request_id, error=f"busy: {self.name} {why}"))
+            return
         self._current = request.request_id
-        self._jobs.put((request, query))  # the worker replies and finalises it
-        return True
+        self._jobs.put((request, query))  # the worker replies and finalises it, then releases _busy
 
-    def _finish(self, query: zenoh.Query, reply: RolloutReply) -> None:
-        """Reply to a rollout query and finalise it (a query not dropped hangs on the querier's side)."""
+    def _answer(self, query: zenoh.Query, reply: RolloutReply, served_s: float = 0.0) -> None:
+        """Reply to a rollout query and finalise it (a query not dropped hangs on the querier's side).
+        The attachment carries ``served_s``, the wall time the gateway spent on the request, so a
+        learner can tell the episode from the transport."""
         try:
-            query.reply(key(self.name, "rollout"), reply.to_json())
+            query.reply(key(self.name, "rollout"), reply.to_json(), attachment=json.dumps({"served_s": served_s}))
         finally:
             query.drop()
 
-    def _poll_queries(self) -> bool:
-        did = False
-        query = self._status_q.try_recv()
-        if query is not None:
-            with query:
-                query.reply(key(self.name, "status"), json.dumps(self.status()))
-            did = True
-        query = self._recover_q.try_recv()
-        if query is not None:
-            with query:
-                self.counts["recovers"] += 1
-                source = (query.payload.to_bytes()[:80].decode("utf-8", "replace") if query.payload else "") or "zenoh"
-                try:
-                    self.gateway.recover(f"zenoh recover: {source}")
-                    query.reply(key(self.name, "recover"), json.dumps(self.status()))
-                except Exception as err:  # recover refused (e.g. not estopped): say why
-                    query.reply_err(f"recover: {err}"[:300])
-            did = True
-        return did
+    def _status(self, query: zenoh.Query) -> None:
+        with query:
+            query.reply(key(self.name, "status"), json.dumps(self.status()))
 
-    def _drain_outbox(self) -> bool:
-        did = False
-        while self._outbox:
-            kind, item = self._outbox.popleft()
-            did = True
-            if kind == "status":
-                self._status_pub.put(json.dumps({**item, "name": self.name}))
-            elif kind == "telemetry":
-                if self.recorder is not None:
-                    self.recorder.telemetry(item)
-                t = float(item.get("t", 0.0))
-                if t < self._last_telemetry_t or t - self._last_telemetry_t >= self.telemetry_period - 1e-9:
-                    self._last_telemetry_t = t
-                    self._telemetry_pub.put(json.dumps(item))
-            elif kind == "reply":
-                self._finish(*item)
-                self._current = None
-                self._busy.clear()
-            elif kind == "start" and self.recorder is not None:
-                self.recorder.start(item)
-            elif kind == "finish" and self.recorder is not None:
-                self.recorder.finish(item)
-        return did
-
-    # -- the worker thread: one episode at a time, off the service thread --
-    def _work(self) -> None:
-        while not self._stop.is_set():
+    def _recover(self, query: zenoh.Query) -> None:
+        with query:
+            self.counts["recovers"] += 1
+            source = (query.payload.to_bytes()[:80].decode("utf-8", "replace") if query.payload else "") or "zenoh"
             try:
-                request, query = self._jobs.get(timeout=0.1)
-            except queue.Empty:
+                self.gateway.recover(f"zenoh recover: {source}")
+            except Exception as err:  # recover refused (e.g. the fault is still there): say why
+                query.reply_err(f"recover: {err}"[:300])
+                return
+            query.reply(key(self.name, "recover"), json.dumps(self.status()))
+
+    def _publish(self) -> None:
+        """Publish the outbox (status, telemetry at most every ``telemetry_period`` of robot time)
+        and feed the recorder, until stopped and drained."""
+        while not (self._stop.is_set() and not self._outbox):
+            if not self._outbox:
+                self._wake.wait(0.1)
+                self._wake.clear()
                 continue
-            self.counts["episodes"] += 1
+            kind, item = self._outbox.popleft()
             try:
-                self._outbox.append(("start", request))
+                self._publish_one(kind, item)
+            except Exception:  # a closed session or a full disk: log, keep serving
+                log.exception("publishing %s", kind)
+
+    def _publish_one(self, kind: str, item: Any) -> None:
+        if kind == "status":
+            self._status_pub.put(json.dumps({**item, "name": self.name}))
+        elif kind == "telemetry":
+            if self.recorder is not None:
+                self.recorder.telemetry(item)
+            t = float(item.get("t", 0.0))
+            if t < self._last_telemetry_t or t - self._last_telemetry_t >= self.telemetry_period - 1e-9:
+                self._last_telemetry_t = t
+                self._telemetry_pub.put(json.dumps(item))
+        elif self.recorder is not None:
+            (self.recorder.start if kind == "start" else self.recorder.finish)(item)
+
+    def _work(self) -> None:
+        """Run one episode at a time, off every Zenoh thread; reply when it is over."""
+        while True:
+            job = self._jobs.get()
+            if job is None:
+                return
+            request, query = job
+            self.counts["episodes"] += 1
+            if self.recorder is not None:
+                self._post("start", request)
+            t0 = time.perf_counter()
+            try:
                 reply = self.gateway.rollout(request)
             except Exception as err:  # the gateway's contract is to reply, but the server never dies
                 log.exception("rollout %s failed", request.request_id)
                 reply = RolloutReply(request_id=request.request_id, error=f"gateway: {type(err).__name__}: {err}"[:500])
-            self._outbox.append(("finish", reply))
-            self._outbox.append(("reply", (query, reply)))
+            served = time.perf_counter() - t0
+            if self.recorder is not None:
+                self._post("finish", reply)
+            try:
+                self._answer(query, reply, served)
+            except Exception:
+                log.exception("replying to %s", request.request_id)
+            self._current = None
+            self._busy.release()
 
     def close(self, timeout: float = 10.0) -> None:
-        """Stop serving (a running episode finishes first, bounded by ``timeout``) and undeclare."""
+        """Stop serving: the running episode's reply goes out, the outbox is published, the
+        liveliness token goes, the session closes, the threads end (each within ``timeout``)."""
         self._stop.set()
+        self._jobs.put(None)
+        self._wake.set()
         for thread in self._threads:
-            thread.join(timeout)
+            if thread.name.endswith(("worker", "publish")):
+                thread.join(timeout)
         self.gateway.on_status = None
         self.gateway.on_telemetry = None
-        for entity in reversed(self._entities):
-            try:
-                entity.undeclare()
-            except Exception as err:  # a session already closed by the caller
-                log.debug("undeclare: %s", err)
-        self._entities = []
+        try:
+            self._token.undeclare()
+        finally:
+            self.session.close()
+        for thread in self._threads:
+            thread.join(timeout)

@@ -8,6 +8,7 @@ over Zenoh. Replies come back in request order.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import queue
@@ -78,7 +79,8 @@ class ZenohClient:
     queryable); Zenoh does the routing, and the only scheduling is handing the next request to a
     free gateway. A gateway whose liveliness token (``civic/<name>/alive``) goes away, whose
     session closes, or that does not answer within ``timeout`` seconds has its rollout run again
-    on another, and ``log`` says so; ``reruns`` counts them. A reply the gateway refused because it
+    on another, and the ``civic.learner`` log says so; ``reruns`` counts them. ``timings`` holds, per answered
+    request, its round trip and the wall time the gateway spent serving it (the reply's attachment). A reply the gateway refused because it
     was busy, homing or stopped (``error`` starting ``busy``/``state``) is retried the same way. Replies
     come back in request order, each request answered exactly once.
     """
@@ -99,6 +101,7 @@ class ZenohClient:
         self.discover_timeout = discover_timeout
         self.workers = len(self.gateways)
         self.reruns = 0
+        self.timings: list[dict] = []
         self._alive = {g: threading.Event() for g in self.gateways}
         self._liveliness = session.liveliness().declare_subscriber("civic/*/alive", self._on_liveliness, history=True)
 
@@ -136,21 +139,26 @@ class ZenohClient:
 
     def _ask(self, gateway: str, request: RolloutRequest) -> tuple[RolloutReply | None, str]:
         """One attempt on ``gateway``: its reply, or None and why it is to be run again elsewhere."""
-        replies = self.session.get(f"civic/{gateway}/rollout", zenoh.handlers.FifoChannel(4),
-                                   payload=request.to_json(), timeout=self.timeout)
+        inbox: queue.SimpleQueue = queue.SimpleQueue()  # put on Zenoh's own thread (O(us), no Zenoh call); None: finalised
+        t0 = time.perf_counter()
+        self.session.get(f"civic/{gateway}/rollout", zenoh.handlers.Callback(inbox.put, lambda: inbox.put(None), indirect=False),
+                         payload=request.to_json(), timeout=self.timeout)
         while True:
             try:
-                reply = replies.try_recv()
-            except zenoh.ZError:
-                return None, "its session closed before it answered"
-            if reply is None:
+                reply = inbox.get(timeout=0.05)
+            except queue.Empty:
                 if not self._alive[gateway].is_set():
                     return None, "its liveliness token went away"
-                time.sleep(0.002)
                 continue
+            if reply is None:
+                return None, "its session closed before it answered"
             if reply.ok is None:
                 return None, f"no answer ({reply.err.payload.to_string()[:80]}) within {self.timeout} s"
             answer = RolloutReply.from_json(reply.ok.payload.to_bytes())
+            attachment = reply.ok.attachment
+            served = json.loads(attachment.to_bytes()).get("served_s") if attachment is not None else None
+            self.timings.append({"gateway": gateway, "request_id": request.request_id,
+                                 "round_trip_s": time.perf_counter() - t0, "served_s": served})
             if answer.error and answer.error.startswith(("busy", "state")):
                 return None, f"it refused: {answer.error[:120]}"
             return answer, ""

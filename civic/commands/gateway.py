@@ -61,10 +61,11 @@ def run_gateway(args: argparse.Namespace) -> int:
             pass
         logging.getLogger("civic.gateway").info("stopping (signal): loop through the safety layer, backend off")
         gateway.close()
-        server.close()
+        server.close()  # publishes the last status, withdraws the liveliness token, closes the session
     finally:
         if recorder is not None:
             recorder.close()
-        session.close()
+        if not session.is_closed():
+            session.close()
     logging.getLogger("civic.gateway").info("stopped")
     return 0

@@ -46,7 +46,6 @@ def main() -> int:
     while not stop.wait(0.2):
         pass
     server.close()
-    session.close()
     return 0
 
 
