@@ -141,8 +141,32 @@ def test_gateway_killed_mid_rollout_has_its_rollouts_run_on_the_other(caplog):
     assert [r.return_ for r in replies] == [direct.handle(q).return_ for q in requests]
 
 
-def test_sigint_stops_the_gateway_with_status_zero():
-    (process,) = start_gateways(["gws"])
+def test_silent_gateway_has_its_rollout_run_on_the_other_after_the_timeout(caplog):
+    gateways = start_gateways(["gwq0", "gwq1"])
+    requests = _requests(6, "silent")
+    try:
+        client = ZenohClient.open(["gwq0", "gwq1"], "examples/zenoh/learner.json5",
+                                  connect=[g.endpoint for g in gateways], timeout=3.0)
+        assert wait_until(lambda: all(e.is_set() for e in client._alive.values()))
+        gateways[1].proc.send_signal(signal.SIGSTOP)  # alive to Zenoh (its lease outlasts the timeout), answers nothing
+        with caplog.at_level(logging.WARNING, logger="civic.learner"):
+            replies = client.run(requests)
+        client.close()
+    finally:
+        gateways[1].proc.send_signal(signal.SIGCONT)
+        for g in gateways:
+            g.stop()
+    assert [r.request_id for r in replies] == [r.request_id for r in requests]
+    assert all(r.error is None for r in replies)
+    assert any("gwq1" in rec.message and "no answer" in rec.message for rec in caplog.records)
+
+
+def test_sigint_stops_the_gateway_with_status_zero_and_zenoh_config_is_read_from_the_environment():
+    (process,) = start_gateways(["gws"], config=None, env={"ZENOH_CONFIG": "examples/zenoh/gateway.json5"})
+    with client_session("learner.json5", [process.endpoint], **{"transport/auth/usrpwd/password": "wrong"}) as s:
+        assert get_one(s, "civic/gws/status", timeout=1.0) == []  # the file's authentication is in force
+    with client_session("viewer.json5", [process.endpoint]) as viewer:
+        assert wait_until(lambda: _status(viewer, "gws"), timeout=20)
     code, log = process.stop(signal.SIGINT)
     assert code == 0, log
 

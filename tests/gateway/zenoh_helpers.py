@@ -29,15 +29,17 @@ def free_endpoint() -> str:
 class GatewayProcess:
     """``civic gateway`` in a process of its own, serving ``name`` on ``endpoint``."""
 
-    def __init__(self, name: str, endpoint: str, *, config: str | None = "gateway.json5", extra: tuple[str, ...] = ()):
+    def __init__(self, name: str, endpoint: str, *, config: str | None = "gateway.json5", extra: tuple[str, ...] = (),
+                 env: dict[str, str] | None = None):
         self.name = name
         self.endpoint = endpoint
         command = [sys.executable, str(ROOT / "tests" / "gateway" / "serve_service.py"), "--name", name,
                    "--listen", endpoint, *extra]
         if config is not None:
             command += ["--zenoh-config", str(EXAMPLES / config)]
-        env = {**os.environ, "PYTHONPATH": str(ROOT)}
-        env.pop("ZENOH_CONFIG", None)
+        base = {**os.environ, "PYTHONPATH": str(ROOT)}
+        base.pop("ZENOH_CONFIG", None)
+        env = {**base, **(env or {})}
         self.proc = subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      text=True)
 
