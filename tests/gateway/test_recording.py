@@ -1,9 +1,18 @@
 """An episode's MCAP file reads back with its ROS 2 schemas: joint states, command, stiffness, safety events."""
 
-from mcap_ros2.reader import read_ros2_messages
+from dataclasses import dataclass
+
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 
 from gateway.protocol import RolloutReply, RolloutRequest
 from gateway.recording import McapRecorder
+
+
+@dataclass
+class _Msg:
+    schema: str
+    ros_msg: object
 
 
 def test_episode_reads_back_with_ros2_schemas(tmp_path):
@@ -16,12 +25,12 @@ def test_episode_reads_back_with_ros2_schemas(tmp_path):
     recorder.finish(RolloutReply("seed 0/it 1", return_=-4.5, success=True, safety_events=[event]))
     (path,) = recorder.files
     assert path.name == "gw0_0000_seed_0_it_1.mcap"
-    messages = list(read_ros2_messages(path))
     by_topic: dict[str, list] = {}
-    for m in messages:
-        by_topic.setdefault(m.channel.topic, []).append(m)
+    with path.open("rb") as stream:
+        for schema, channel, _message, decoded in make_reader(stream, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            by_topic.setdefault(channel.topic, []).append(_Msg(schema.name, decoded))
     joints = by_topic["/civic/gw0/joint_states"]
-    assert joints[0].schema.name == "sensor_msgs/msg/JointState"
+    assert joints[0].schema == "sensor_msgs/msg/JointState"
     assert [m.ros_msg.position[0] for m in joints] == [0.0, 0.1, 0.2]
     assert joints[2].ros_msg.header.stamp.nanosec == 20_000_000 and list(joints[2].ros_msg.effort) == [2.5, 4.0]
     assert list(by_topic["/civic/gw0/commanded_effort"][0].ros_msg.effort) == [3.0, 4.0]
