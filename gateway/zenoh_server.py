@@ -269,12 +269,12 @@ class GatewayServer:
             served = time.perf_counter() - t0
             if self.recorder is not None:
                 self._post("finish", reply)
+            self._current = None
+            self._busy.release()  # free before the reply leaves: the learner's next request may follow at once
             try:
                 self._answer(query, reply, served)
             except Exception:
                 log.exception("replying to %s", request.request_id)
-            self._current = None
-            self._busy.release()
 
     def close(self, timeout: float = 10.0) -> None:
         """Stop serving: the running episode's reply goes out, the outbox is published, the

@@ -19,7 +19,7 @@ from gateway.protocol import RolloutReply, RolloutRequest
 from gateway.service import Gateway
 from learner.clients import ZenohClient
 from rt_controller.controllers import fixed_gain_params
-from tests.gateway.zenoh_helpers import ROOT, client_session, get_one, start_gateways, wait_until
+from tests.gateway.zenoh_helpers import ROOT, client_session, get_one, start_gateways, stop_gateways, wait_until
 
 THETA = fixed_gain_params(5000.0, 1.0, 2).to_dict()
 VALID = {"schema": 1, "task": "insertion2d", "context": 0.7, "params": THETA, "request_id": "ok", "seed": 0}
@@ -131,9 +131,7 @@ def test_gateway_killed_mid_rollout_has_its_rollouts_run_on_the_other(caplog):
         assert not worker.is_alive()
         client.close()
     finally:
-        for g in gateways:
-            if g.proc.poll() is None:
-                g.stop()
+        stop_gateways(gateways)
     assert [r.request_id for r in replies] == [r.request_id for r in requests]  # every rollout once, in order
     assert client.reruns >= 1
     assert any("gwk1" in rec.message and "run again" in rec.message for rec in caplog.records)
@@ -153,9 +151,7 @@ def test_silent_gateway_has_its_rollout_run_on_the_other_after_the_timeout(caplo
             replies = client.run(requests)
         client.close()
     finally:
-        gateways[1].proc.send_signal(signal.SIGCONT)
-        for g in gateways:
-            g.stop()
+        stop_gateways(gateways)
     assert [r.request_id for r in replies] == [r.request_id for r in requests]
     assert all(r.error is None for r in replies)
     assert any("gwq1" in rec.message and "no answer" in rec.message for rec in caplog.records)
@@ -185,8 +181,7 @@ def test_training_through_two_gateways_gives_the_in_process_summary(tmp_path):
         assert remote.returncode == 0, remote.stderr[-3000:]
         served = [_status_of(g) for g in gateways]
     finally:
-        for g in gateways:
-            assert g.stop()[0] == 0
+        assert stop_gateways(gateways) == [0, 0]
     local = subprocess.run([sys.executable, "-m", "civic", "train", *common, "--out", str(tmp_path / "local"),
                             "--workers", "1"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert local.returncode == 0, local.stderr[-3000:]

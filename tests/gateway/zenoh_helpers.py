@@ -73,6 +73,15 @@ def start_gateways(names: list[str], **options) -> list[GatewayProcess]:
     return [p.ready() for p in processes]
 
 
+def stop_gateways(processes: list[GatewayProcess]) -> list[int]:
+    """SIGTERM to every still-running gateway at once, then their exit statuses (a killed one: its signal)."""
+    for p in processes:
+        if p.proc.poll() is None:
+            p.proc.send_signal(signal.SIGCONT)
+            p.proc.send_signal(signal.SIGTERM)
+    return [p.stop()[0] for p in processes]
+
+
 def client_session(config: str | None, connect: list[str], **overrides) -> zenoh.Session:
     """A learner/operator/viewer session from an example config, connecting to ``connect``."""
     cfg = session_config(None if config is None else EXAMPLES / config, listen=[], connect=connect)
