@@ -1,0 +1,295 @@
+"""A robot gateway served over Zenoh (key expressions of DESIGN.md, ``<name>`` the gateway's name):
+
+- ``civic/<name>/rollout``: queryable; a ``RolloutRequest`` in, a ``RolloutReply`` out, one
+  episode at a time. A payload that does not parse gets a reply whose ``error`` names the field;
+  a request that finds the gateway busy, homing, in fault or e-stopped gets one that says so.
+- ``civic/<name>/status``: queryable, and published on every change of the gateway's status.
+- ``civic/<name>/telemetry``: published while running, at most every ``telemetry_period`` s of
+  robot time (100 Hz): time, q, dq, commanded and safe torque, stiffness norm, safety mode.
+- ``civic/<name>/estop``: subscriber; any message stops the robot (the safety layer's damping,
+  then zero torque) until a ``recover``.
+- ``civic/<name>/recover``: queryable; leaves estopped/fault, replies the status.
+- ``civic/<name>/alive``: a liveliness token while the server is up (learners watch it).
+
+Who may do what is Zenoh's access control (``examples/zenoh/gateway.json5``), not this module.
+No Zenoh call ever runs on the gateway's 1 kHz loop thread. Each entity has a channel handler
+(a ring channel for the e-stop: the newest stops count, a FIFO for queries) that a thread of the
+server blocks on (``recv`` releases the GIL, so an idle server costs the loop nothing); the
+gateway's status and telemetry callbacks only append to an outbox that the publishing thread
+drains; episodes run on a worker thread, which replies when its episode is over.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import re
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any, Protocol
+
+import zenoh
+
+from gateway.protocol import RolloutReply, RolloutRequest
+
+log = logging.getLogger("civic.gateway")
+
+KINDS = ("rollout", "status", "telemetry", "estop", "recover", "alive")
+_NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+_MAX_PAYLOAD = 1 << 20
+
+
+def check_name(name: str) -> str:
+    """``name`` if it can be one chunk of a key expression, else a ValueError naming the field."""
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise ValueError(f"name: expected 1-64 letters, digits, '_', '.' or '-' (one key chunk), got {str(name)[:80]!r}")
+    return name
+
+
+def key(name: str, kind: str) -> str:
+    """The key expression of ``kind`` (one of ``KINDS``) for the gateway ``name``."""
+    if kind not in KINDS:
+        raise ValueError(f"kind: expected one of {KINDS}, got {kind!r}")
+    return f"civic/{check_name(name)}/{kind}"
+
+
+class ServedGateway(Protocol):
+    """What the server needs of a gateway (``gateway.robot_gateway.RobotGateway``)."""
+
+    on_status: Callable[[dict], None] | None
+    on_telemetry: Callable[[dict], None] | None
+
+    def rollout(self, request: RolloutRequest) -> RolloutReply: ...
+
+    def estop(self, source: str) -> None: ...
+
+    def recover(self, source: str) -> None: ...
+
+    def status(self) -> dict: ...
+
+
+class EpisodeSink(Protocol):
+    """Where each episode's telemetry and safety events go (``gateway.recording.McapRecorder``)."""
+
+    def start(self, request: RolloutRequest) -> None: ...
+
+    def telemetry(self, sample: dict) -> None: ...
+
+    def finish(self, reply: RolloutReply) -> None: ...
+
+
+def parse_request(payload: bytes) -> RolloutRequest:
+    """A ``RolloutRequest`` from a query payload (UTF-8 JSON), or a ValueError naming the bad field."""
+    if len(payload) > _MAX_PAYLOAD:
+        raise ValueError(f"rollout request: expected at most {_MAX_PAYLOAD} bytes, got {len(payload)}")
+    try:
+        text = payload.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ValueError(f"rollout request: expected UTF-8 JSON, {err.reason} at byte {err.start}") from None
+    try:
+        return RolloutRequest.from_json(text)
+    except ValueError:
+        raise
+    except Exception as err:  # a payload the parser did not anticipate: still an error reply, never a crash
+        raise ValueError(f"rollout request: {type(err).__name__}: {str(err)[:200]}") from None
+
+
+class GatewayServer:
+    """Serves ``gateway`` as ``name`` on ``session``, which it owns from ``start`` on: ``close``
+    closes it (the one way to end the threads blocked on its channels).
+
+    ``recorder`` (optional) receives each episode's telemetry and its reply on the publishing
+    thread. ``status()`` is the gateway's status plus this server's: the request being run
+    (``server.running``) and ``counts`` of ``rollout_queries``, ``malformed``, ``busy``,
+    ``episodes`` (requests handed to the gateway), ``estops`` and ``recovers``.
+    """
+
+    def __init__(self, gateway: ServedGateway, session: zenoh.Session, name: str, *,
+                 recorder: EpisodeSink | None = None, telemetry_period: float = 0.01) -> None:
+        self.gateway = gateway
+        self.session = session
+        self.name = check_name(name)
+        self.recorder = recorder
+        self.telemetry_period = telemetry_period
+        self.counts = dict.fromkeys(("rollout_queries", "malformed", "busy", "episodes", "estops", "recovers"), 0)
+        self._outbox: deque[tuple[str, Any]] = deque()
+        self._wake = threading.Event()
+        self._jobs: queue.Queue = queue.Queue()
+        self._busy = threading.Lock()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._last_telemetry_t = -float("inf")
+        self._current: str | None = None
+
+    def _post(self, kind: str, item: Any) -> None:
+        """Hand ``item`` to the publishing thread (thread-safe; wakes it)."""
+        self._outbox.append((kind, item))
+        self._wake.set()
+
+    # -- gateway callbacks (any thread but the tick: they only enqueue) --
+    def _on_status(self, status: dict) -> None:
+        self._post("status", status)
+
+    def _on_telemetry(self, sample: dict) -> None:
+        self._post("telemetry", sample)
+
+    def start(self) -> "GatewayServer":
+        """Declare the queryables, subscriber, publishers and liveliness token; start serving."""
+        s = self.session
+        rollout = s.declare_queryable(key(self.name, "rollout"), zenoh.handlers.FifoChannel(256))
+        status = s.declare_queryable(key(self.name, "status"), zenoh.handlers.FifoChannel(64))
+        recover = s.declare_queryable(key(self.name, "recover"), zenoh.handlers.FifoChannel(16))
+        estop = s.declare_subscriber(key(self.name, "estop"), zenoh.handlers.RingChannel(16))
+        self._status_pub = s.declare_publisher(key(self.name, "status"), congestion_control=zenoh.CongestionControl.BLOCK)
+        self._telemetry_pub = s.declare_publisher(key(self.name, "telemetry"), express=True)
+        self._token = s.liveliness().declare_token(key(self.name, "alive"))
+        self.gateway.on_status = self._on_status
+        self.gateway.on_telemetry = self._on_telemetry
+        for label, target in (("estop", lambda: self._receive(estop, self._estop)),
+                              ("rollout", lambda: self._receive(rollout, self._rollout)),
+                              ("status", lambda: self._receive(status, self._status)),
+                              ("recover", lambda: self._receive(recover, self._recover)),
+                              ("publish", self._publish), ("worker", self._work)):
+            thread = threading.Thread(target=target, name=f"civic-{self.name}-{label}", daemon=True)
+            thread.start()
+            self._threads.append(thread)
+        log.info("serving civic/%s/{%s}", self.name, ",".join(KINDS))
+        self._post("status", self.gateway.status())
+        return self
+
+    def status(self) -> dict:
+        """The gateway's status with this server's name, query counts and the request it is running."""
+        return {**self.gateway.status(), "name": self.name, "server": {**self.counts, "running": self._current}}
+
+    def _receive(self, channel, handle: Callable[[Any], None]) -> None:
+        """Block on ``channel`` and ``handle`` each item until the session closes."""
+        while True:
+            try:
+                item = channel.recv()
+            except zenoh.ZError:  # the channel closed with the session
+                return
+            try:
+                handle(item)
+            except Exception:  # one bad message must not end the thread that serves the next
+                log.exception("serving %s", getattr(item, "key_expr", item))
+
+    def _estop(self, sample: zenoh.Sample) -> None:
+        source = sample.payload.to_bytes()[:80].decode("utf-8", "replace") or "zenoh"
+        self.gateway.estop(f"zenoh estop: {source}")
+        self.counts["estops"] += 1
+        log.warning("e-stop from %s", source)
+
+    def _rollout(self, query: zenoh.Query) -> None:
+        self.counts["rollout_queries"] += 1
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        try:
+            request = parse_request(payload)
+        except ValueError as err:
+            self.counts["malformed"] += 1
+            self._answer(query, RolloutReply(request_id="", error=str(err)))
+            return
+        if self._stop.is_set() or not self._busy.acquire(blocking=False):
+            self.counts["busy"] += 1
+            why = "stopping" if self._stop.is_set() else "is running another episode"
+            self._answer(query, RolloutReply(request_id=request.request_id, error=f"busy: {self.name} {why}"))
+            return
+        self._current = request.request_id
+        self._jobs.put((request, query))  # the worker replies and finalises it, then releases _busy
+
+    def _answer(self, query: zenoh.Query, reply: RolloutReply, served_s: float = 0.0) -> None:
+        """Reply to a rollout query and finalise it (a query not dropped hangs on the querier's side).
+        The attachment carries ``served_s``, the wall time the gateway spent on the request, so a
+        learner can tell the episode from the transport."""
+        try:
+            query.reply(key(self.name, "rollout"), reply.to_json(), attachment=json.dumps({"served_s": served_s}))
+        finally:
+            query.drop()
+
+    def _status(self, query: zenoh.Query) -> None:
+        with query:
+            query.reply(key(self.name, "status"), json.dumps(self.status()))
+
+    def _recover(self, query: zenoh.Query) -> None:
+        with query:
+            self.counts["recovers"] += 1
+            source = (query.payload.to_bytes()[:80].decode("utf-8", "replace") if query.payload else "") or "zenoh"
+            try:
+                self.gateway.recover(f"zenoh recover: {source}")
+            except Exception as err:  # recover refused (e.g. the fault is still there): say why
+                query.reply_err(f"recover: {err}"[:300])
+                return
+            query.reply(key(self.name, "recover"), json.dumps(self.status()))
+
+    def _publish(self) -> None:
+        """Publish the outbox (status, telemetry at most every ``telemetry_period`` of robot time)
+        and feed the recorder, until stopped and drained."""
+        while not (self._stop.is_set() and not self._outbox):
+            if not self._outbox:
+                self._wake.wait(0.1)
+                self._wake.clear()
+                continue
+            kind, item = self._outbox.popleft()
+            try:
+                self._publish_one(kind, item)
+            except Exception:  # a closed session or a full disk: log, keep serving
+                log.exception("publishing %s", kind)
+
+    def _publish_one(self, kind: str, item: Any) -> None:
+        if kind == "status":
+            self._status_pub.put(json.dumps({**item, "name": self.name}))
+        elif kind == "telemetry":
+            if self.recorder is not None:
+                self.recorder.telemetry(item)
+            t = float(item.get("t", 0.0))
+            if t < self._last_telemetry_t or t - self._last_telemetry_t >= self.telemetry_period - 1e-9:
+                self._last_telemetry_t = t
+                self._telemetry_pub.put(json.dumps(item))
+        elif self.recorder is not None:
+            (self.recorder.start if kind == "start" else self.recorder.finish)(item)
+
+    def _work(self) -> None:
+        """Run one episode at a time, off every Zenoh thread; reply when it is over."""
+        while True:
+            job = self._jobs.get()
+            if job is None:
+                return
+            request, query = job
+            self.counts["episodes"] += 1
+            if self.recorder is not None:
+                self._post("start", request)
+            t0 = time.perf_counter()
+            try:
+                reply = self.gateway.rollout(request)
+            except Exception as err:  # the gateway's contract is to reply, but the server never dies
+                log.exception("rollout %s failed", request.request_id)
+                reply = RolloutReply(request_id=request.request_id, error=f"gateway: {type(err).__name__}: {err}"[:500])
+            served = time.perf_counter() - t0
+            if self.recorder is not None:
+                self._post("finish", reply)
+            self._current = None
+            self._busy.release()  # free before the reply leaves: the learner's next request may follow at once
+            try:
+                self._answer(query, reply, served)
+            except Exception:
+                log.exception("replying to %s", request.request_id)
+
+    def close(self, timeout: float = 10.0) -> None:
+        """Stop serving: the running episode's reply goes out, the outbox is published, the
+        liveliness token goes, the session closes, the threads end (each within ``timeout``)."""
+        self._stop.set()
+        self._jobs.put(None)
+        self._wake.set()
+        for thread in self._threads:
+            if thread.name.endswith(("worker", "publish")):
+                thread.join(timeout)
+        self.gateway.on_status = None
+        self.gateway.on_telemetry = None
+        try:
+            self._token.undeclare()
+        finally:
+            self.session.close()
+        for thread in self._threads:
+            thread.join(timeout)
