@@ -16,6 +16,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from gateway.protocol import RolloutRequest
 from learner.clients import InProcessClient, RolloutClient
 from learner.plots import plot_learning_curves, plot_stiffness_profiles
+from learner.policy import export_trainer
 from learner.trainer import TrainConfig, Trainer
 from rt_controller.controllers import fixed_gain_params
 from sim_backend.tasks import task_spec
@@ -108,6 +109,11 @@ def run_experiment(task: str, algo: str, seeds: list[int], out: str | Path, work
         "rollouts_per_s": rollouts / wall if wall > 0 else None,
         "workers": getattr(client, "workers", None),
     }
+    for trainer in trainers:  # policy files that a session's --init starts from (learner.policy)
+        export_trainer(trainer, trainer.out / "policy.json", {"run": str(out)})
+    best = max(trainers, key=lambda t: t.history["eval_return"][-1])
+    export_trainer(best, out / "policy.json", {"run": str(out), "best_of_seeds": seeds})
+    summary["policy"] = {"file": "policy.json", "seed": best.config.seed}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     (out / "profiles.json").write_text(json.dumps(profiles))
     runs = {algo: summary}

@@ -82,6 +82,12 @@ class SafetyFilter:
         self._stale = 0
         self._active_trips.clear()
 
+    def stop(self, source: str) -> None:
+        """An external stop (an e-stop, an operator): the damping mode, then zero torque after the
+        configured ticks, latched until ``recover()``. Safe to call from another thread: it takes
+        effect at the next ``filter`` call."""
+        self._enter(SafetyMode.DAMPING, "estop", fault=True, source=source)
+
     @property
     def last_command(self) -> NDArray[np.float64]:
         """The last command sent."""

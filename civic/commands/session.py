@@ -1,0 +1,130 @@
+"""``civic session``: an operator-guided training session (the thesis's friction protocol, ch. 5)
+with a part catalogue, a person (or the simulated operator) in the loop and a journal from which
+``--resume`` continues."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from rich.console import Console
+from rich.table import Table
+
+TASK_NAMES = ("insertion2d", "insertion_panda")
+
+
+def _friction_pairs(items: list[str]) -> dict[str, float]:
+    pairs = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            pairs[name] = float(value) if sep else float("nan")
+        except ValueError:
+            raise ValueError(f"sim-friction: expected NAME=MU, got {item!r:.60}") from None
+        if not sep:
+            raise ValueError(f"sim-friction: expected NAME=MU, got {item!r:.60}")
+    return pairs
+
+
+def _robot(args: argparse.Namespace, task: str):
+    if args.gateway:
+        raise ValueError("gateway: sessions through a remote gateway need the Zenoh client (learner.clients."
+                         "ZenohClient), not in this build yet; leave out --gateway for the embedded MuJoCo gateway")
+    from learner.robot_link import InProcessRobot
+
+    return InProcessRobot(task)
+
+
+def _print_summary(summary: dict, out: str) -> None:
+    console = Console()
+    table = Table(title=f"session {summary['task']}: success per part")
+    for column in ("part", "context", "final eval", "train seated/kept", "k0 (N/m)"):
+        table.add_column(column, justify="right")
+    for name, part in summary["parts"].items():
+        final = part["final_success"]
+        table.add_row(name, f"{part['context']:.2f}", "-" if final is None else ("seated" if final else "failed"),
+                      f"{part['train_success']}/{part['train_rollouts']}", f"{part['k0']:.0f}")
+    console.print(table)
+    console.print(f"iterations {summary['iterations_done']}, training rollouts {summary['train_rollouts']}, "
+                  f"rollouts to {summary['success_goal']} success: {summary['rollouts_to_success']}; "
+                  f"{out}/summary.json, {out}/journal.jsonl")
+
+
+def _session(args: argparse.Namespace) -> int:
+    from learner.catalogue import load_catalogue
+    from learner.operator import SimulatedOperator, TerminalOperator
+    from learner.policy import load_policy
+    from learner.session import Session, SessionAborted, SessionConfig, journaled_config
+    from learner.trainer import TrainConfig
+
+    if args.resume:
+        out = args.resume
+        config, _ = journaled_config(out)
+    else:
+        missing = [flag for flag, value in (("--task", args.task), ("--catalogue", args.catalogue), ("--out", args.out))
+                   if value is None]
+        if missing:
+            raise ValueError(f"{missing[0]}: required for a new session (or --resume DIR)")
+        out = args.out
+        init = load_policy(args.init) if args.init else None
+        train = TrainConfig(task=args.task, algo="creps", seed=args.seed, iterations=args.iterations,
+                            rollouts=args.rollouts, eval_contexts=1, epsilon=args.epsilon, reuse=args.reuse,
+                            prior_strength=args.prior_strength, k0_ref=args.init_k0)
+        config = SessionConfig(train=train, catalogue=load_catalogue(args.catalogue), init=init)
+    robot = _robot(args, config.train.task)
+    if args.operator == "sim":
+        operator = SimulatedOperator(robot, config.catalogue, true_friction=_friction_pairs(args.sim_friction),
+                                     delay_s=args.sim_delay, unavailable=tuple(args.sim_skip),
+                                     skip_probability=args.sim_skip_probability, seed=config.train.seed)
+        session = Session(out, robot, operator, None if args.resume else config, resume=bool(args.resume))
+        try:
+            summary = session.run(args.stop_at_success)
+        except SessionAborted as err:
+            print(f"civic: session aborted ({err}); civic session --resume {out} continues it")
+            return 3
+    else:
+        with TerminalOperator() as operator:
+            session = Session(out, robot, operator, None if args.resume else config, resume=bool(args.resume))
+            operator.estop = session.estop
+            try:
+                summary = session.run(args.stop_at_success)
+            except SessionAborted as err:
+                summary = None
+                reason = str(err)
+        if summary is None:
+            print(f"civic: session aborted ({reason}); civic session --resume {out} continues it")
+            return 3
+    if args.json:
+        print(json.dumps({k: summary[k] for k in ("task", "parts", "final_eval_success", "rollouts_to_success",
+                                                  "train_rollouts", "iterations_done")}))
+    else:
+        _print_summary(summary, out)
+    return 0
+
+
+def register(sub, bench_sub) -> None:
+    p = sub.add_parser("session", help="operator-guided training with a part catalogue (thesis ch. 5)")
+    p.add_argument("--task", choices=TASK_NAMES)
+    p.add_argument("--catalogue", help="TOML part catalogue (examples/parts_*.toml)")
+    p.add_argument("--gateway", action="append", default=[], metavar="NAME",
+                   help="robot gateway(s) over Zenoh (default: the embedded MuJoCo gateway)")
+    p.add_argument("--zenoh-config", help="Zenoh JSON5 configuration for --gateway")
+    p.add_argument("--operator", choices=("terminal", "sim"), default="terminal")
+    p.add_argument("--init", metavar="RUN_OR_POLICY", help="start from a civic train run directory or policy file")
+    p.add_argument("--iterations", type=int, default=25)
+    p.add_argument("--rollouts", type=int, default=10, help="training rollouts per iteration")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--epsilon", type=float, default=1.0, help="KL bound")
+    p.add_argument("--reuse", type=int, default=3, help="earlier batches reused with importance weights")
+    p.add_argument("--prior-strength", type=float, default=3.0, help="pull of each fit toward the previous policy")
+    p.add_argument("--init-k0", type=float, help="N/m: stiffness of the initial mean without --init")
+    p.add_argument("--stop-at-success", type=float, help="end once an evaluation over the parts reaches this success")
+    p.add_argument("--sim-delay", type=float, default=0.0, help="simulated operator: seconds before each answer")
+    p.add_argument("--sim-skip", action="append", default=[], metavar="PART", help="simulated operator: part unavailable")
+    p.add_argument("--sim-skip-probability", type=float, default=0.0, help="simulated operator: skip any mount at random")
+    p.add_argument("--sim-friction", action="append", default=[], metavar="PART=MU",
+                   help="simulated operator: the part's true friction (a ranking with errors)")
+    p.add_argument("--out", help="directory for journal.jsonl and summary.json")
+    p.add_argument("--resume", metavar="DIR", help="continue the session journaled in DIR")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_session)

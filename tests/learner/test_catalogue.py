@@ -1,0 +1,58 @@
+"""The part catalogue: known friction, ranks (thesis ch. 5's rule), copies, refusals with line and field."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from learner.catalogue import CatalogueError, load_catalogue, rank_contexts
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "parts.toml"
+    path.write_text(text)
+    return path
+
+
+def test_the_shipped_examples_load():
+    ranked = load_catalogue(EXAMPLES / "parts_ranked.toml")
+    assert ranked.kind == "rank" and len(ranked.parts) == 5
+    assert ranked.contexts.tolist() == pytest.approx([0.3, 0.6, 0.9, 1.2, 1.5])
+    assert ranked.part("ptfe").copies == 2
+    known = load_catalogue(EXAMPLES / "parts_friction.toml")
+    assert known.kind == "friction" and known.contexts.tolist() == [0.35, 0.6, 0.85, 1.15, 1.45]
+
+
+def test_ranks_spread_evenly_in_rank_order_not_file_order():
+    assert rank_contexts([3, 1, 2]) == pytest.approx([1.5, 0.3, 0.9])
+    assert rank_contexts([10, 20, 20]) == pytest.approx([0.3, 1.5, 1.5])  # equal ranks share a context
+
+
+def test_a_mixed_catalogue_is_refused_with_the_reason(tmp_path):
+    path = write(tmp_path, '[[part]]\nname = "a"\nrank = 1\n\n[[part]]\nname = "b"\nfriction = 0.5\n')
+    with pytest.raises(CatalogueError, match=r"parts.toml:7: part\[1\].friction: mixed catalogue refused"):
+        load_catalogue(path)
+
+
+@pytest.mark.parametrize("text, where", [
+    ('[[part]]\nname = "a"\nfriction = 2.5\n', r":3: part\[0\].friction: expected a number in \[0.3, 1.5\], got 2.5"),
+    ('[[part]]\nname = "a"\nrank = 1\ncopies = 0\n', r":4: part\[0\].copies: expected a positive integer, got 0"),
+    ('[[part]]\nname = "a"\nrank = "low"\n', r":3: part\[0\].rank: expected an integer rank"),
+    ('[[part]]\nname = "a"\nrank = 1\n[[part]]\nname = "a"\nrank = 2\n', r":5: part\[1\].name: duplicate part name 'a'"),
+    ('[[part]]\nname = "a"\n', r":1: part\[0\].friction: expected exactly one of friction"),
+    ('[[part]]\nname = "a"\nrank = 1\ncolour = "red"\n', r":4: part\[0\].colour: unknown field"),
+    ('[[part]]\nname = "a"\nrank = 1\nfriction = 0.4\n', r":4: part\[0\].friction: expected exactly one of"),
+    ('title = "x"\n', r"title: unknown table or key"),
+    ('[[part]]\nname = "a\n', r"parts.toml: .*line 2"),  # TOML syntax: the parser's line and column
+])
+def test_a_malformed_catalogue_names_line_and_field(tmp_path, text, where):
+    with pytest.raises(CatalogueError, match=where):
+        load_catalogue(write(tmp_path, text))
+
+
+def test_a_missing_file_is_a_clear_error(tmp_path):
+    with pytest.raises(CatalogueError, match="cannot read"):
+        load_catalogue(tmp_path / "nope.toml")
