@@ -2,4 +2,4 @@
 
 from civic.cli import main
 
-main()
+raise SystemExit(main())

@@ -219,7 +219,8 @@ class TerminalOperator:
     def mount(self, prompt: MountPrompt) -> str:
         again = " (again, after the restart)" if prompt.rerun else ""
         return self._ask("mount", f"MOUNT part {prompt.part!r} (copy {prompt.copy} of {prompt.copies}, "
-                                  f"context {prompt.context:.2f}) for a {prompt.purpose} rollout{again}; "
+                                  f"context {prompt.context:.2f}) for {'a training' if prompt.purpose == 'train' else 'an evaluation'} "
+                                  f"rollout{again}; "
                                   f"the arm is home and waits for your confirmation")
 
     def relabel(self, outcome: Outcome) -> str:

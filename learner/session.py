@@ -101,7 +101,7 @@ class SessionConfig:
 @dataclass(frozen=True)
 class MountPrompt:
     """Mount ``part`` (copy ``copy`` of ``copies``, context ``context``) for a ``purpose``
-    (``train`` or ``eval``) rollout."""
+    (``train``, ``eval``, or ``init``: the initial policy's evaluation) rollout."""
 
     part: str
     copy: int
@@ -478,8 +478,9 @@ class Session:
             self.operator.show(self.view("train"))
         return batch
 
-    def _evaluate(self) -> dict:
-        """The policy's mean once on every part: success and return per part (None if skipped)."""
+    def _evaluate(self, purpose: str = "eval") -> dict:
+        """The policy's mean once on every part: success and return per part (None if skipped);
+        ``purpose`` ``init`` for the initial policy's evaluation."""
         parts: dict = {}
         unavailable: set = set()
         for slot, part in enumerate(self.catalogue.parts):
@@ -490,15 +491,15 @@ class Session:
                 if choice is None or choice[0] != part.name:
                     break
                 prompt = MountPrompt(part=part.name, copy=choice[1], copies=part.copies, context=part.context,
-                                     purpose="eval", iteration=self.iteration, slot=slot)
+                                     purpose=purpose, iteration=self.iteration, slot=slot)
                 if self._mount(prompt) == "confirm":
                     self.copy_uses[part.name] += 1
-                    _, result = self._rollout("eval", slot, prompt, np.asarray(self.learner.mean(part.context)))
+                    _, result = self._rollout(purpose, slot, prompt, np.asarray(self.learner.mean(part.context)))
                     break
                 unavailable.add((part.name, choice[1]))
             parts[part.name] = result
             self.last_eval[part.name] = None if result is None else result["success"]
-            self.operator.show(self.view("eval"))
+            self.operator.show(self.view(purpose))
         return parts
 
     def _eval_record(self, parts: dict) -> dict:
@@ -519,7 +520,7 @@ class Session:
         try:
             self._record("start", config=self.config.to_dict())
             self._record("phase", name="initial evaluation")
-            initial = self._eval_record(self._evaluate())
+            initial = self._eval_record(self._evaluate("init"))
             self._record("evaluated", iteration=-1, **initial)
             self.initial_eval = initial
             stop = reached(initial)

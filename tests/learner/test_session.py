@@ -1,0 +1,84 @@
+"""Whole operator-guided sessions on the embedded MuJoCo gateway, driven by the simulated operator:
+the thesis's budget reaches 0.9 success on the catalogue's parts from a soft start, and a
+simulation-trained --init needs fewer robot rollouts."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from learner.catalogue import load_catalogue
+from learner.clients import InProcessClient
+from learner.operator import SimulatedOperator
+from learner.policy import export_trainer, load_policy
+from learner.robot_link import InProcessRobot
+from learner.session import Session, SessionConfig
+from learner.trainer import TrainConfig, Trainer
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+SOFT_K0 = 2000.0  # N/m: z = 0 then seats the two most slippery ranked parts and fails the other three
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return InProcessRobot("insertion2d")
+
+
+@pytest.fixture(scope="module")
+def cold(robot, tmp_path_factory):
+    catalogue = load_catalogue(EXAMPLES / "parts_ranked.toml")
+    config = SessionConfig(TrainConfig(task="insertion2d", algo="creps", seed=1, k0_ref=SOFT_K0), catalogue)
+    operator = SimulatedOperator(robot, catalogue, seed=1)
+    out = tmp_path_factory.mktemp("cold")
+    return Session(out, robot, operator, config).run(stop_at_success=0.9), out, operator
+
+
+def test_a_ranked_session_reaches_the_goal_within_the_thesis_budget(cold):
+    summary, out, operator = cold
+    assert summary["initial_eval"]["success"] < 0.9  # the goal is not reached before learning
+    assert summary["final_eval_success"][0] >= 0.9
+    assert summary["rollouts_to_success"] is not None and summary["rollouts_to_success"] <= 25 * 10
+    assert sum(p["final_success"] for p in summary["parts"].values()) >= 5 * 0.9
+    # every batch covered the catalogue, and the operator mounted what the learner asked for
+    records = [json.loads(line) for line in (out / "journal.jsonl").read_text().splitlines()]
+    starts = [r for r in records if r["type"] == "rollout_start" and r["purpose"] == "train"]
+    for it in range(summary["iterations_done"]):
+        assert {r["part"] for r in starts if r["iteration"] == it} == set(summary["parts"])
+    assert len(operator.mounted) == sum(r["type"] == "rollout_start" for r in records)
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk["parts"] == json.loads(json.dumps(summary["parts"]))
+
+
+def test_a_simulation_trained_init_needs_fewer_robot_rollouts(cold, robot, tmp_path):
+    cold_summary, _, _ = cold
+    client = InProcessClient(workers=1)
+    try:  # the thesis's outlook: train in simulation (continuous contexts), start the robot from it
+        trainer = Trainer(TrainConfig(task="insertion2d", algo="creps", seed=7, iterations=3, rollouts=10,
+                                      eval_contexts=2, k0_ref=SOFT_K0), client, tmp_path / "sim")
+        trainer.run()
+    finally:
+        client.close()
+    export_trainer(trainer, tmp_path / "sim" / "policy.json")
+    catalogue = load_catalogue(EXAMPLES / "parts_ranked.toml")
+    init = load_policy(tmp_path / "sim")
+    config = SessionConfig(TrainConfig(task="insertion2d", algo="creps", seed=1, k0_ref=SOFT_K0), catalogue, init)
+    warm = Session(tmp_path / "warm", robot, SimulatedOperator(robot, catalogue, seed=1), config).run(stop_at_success=0.9)
+    assert warm["final_eval_success"][0] is None or warm["final_eval_success"][0] >= 0.9
+    assert warm["rollouts_to_success"] is not None
+    assert warm["rollouts_to_success"] < cold_summary["rollouts_to_success"]
+    np.testing.assert_allclose(np.asarray(init.W), trainer.learner.W)
+
+
+def test_skipped_parts_are_replaced_and_not_evaluated(robot, tmp_path):
+    catalogue = load_catalogue(EXAMPLES / "parts_friction.toml")
+    config = SessionConfig(TrainConfig(task="insertion2d", algo="creps", seed=2, iterations=1, rollouts=4), catalogue)
+    operator = SimulatedOperator(robot, catalogue, unavailable=("brass",), seed=2)
+    summary = Session(tmp_path, robot, operator, config).run()
+    assert summary["parts"]["brass"]["final_success"] is None and summary["parts"]["brass"]["train_rollouts"] == 0
+    assert summary["train_rollouts"] == 4 and "brass" not in {name for name, _ in operator.mounted}
+    records = [json.loads(line) for line in (tmp_path / "journal.jsonl").read_text().splitlines()]
+    skips = [r for r in records if r["type"] == "answer" and r["answer"] == "skip"]
+    assert skips and all(r["type"] != "rollout_start" or r["part"] != "brass" for r in records)

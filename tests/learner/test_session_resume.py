@@ -1,0 +1,103 @@
+"""Nothing is lost: a session killed (SIGKILL) while a rollout moves, then resumed with
+``civic session --resume``, has every completed rollout exactly once in its journal and ends where
+an unkilled session with the same seed ends."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+CATALOGUE = '[[part]]\nname = "felt"\nfriction = 0.4\n\n[[part]]\nname = "steel"\nfriction = 0.9\n\n' \
+            '[[part]]\nname = "rubber"\nfriction = 1.4\n'
+
+
+def civic(*args: str) -> list[str]:
+    return [sys.executable, "-m", "civic", *args]
+
+
+def env() -> dict:
+    return {**os.environ, "PYTHONPATH": str(ROOT)}
+
+
+def records(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / "journal.jsonl").read_text().splitlines()]
+
+
+def test_a_session_killed_mid_rollout_resumes_where_an_unkilled_one_ends(tmp_path):
+    catalogue = tmp_path / "parts.toml"
+    catalogue.write_text(CATALOGUE)
+    common = ["session", "--task", "insertion2d", "--catalogue", str(catalogue), "--operator", "sim",
+              "--iterations", "2", "--rollouts", "3", "--seed", "4", "--json"]
+    killed, whole = tmp_path / "killed", tmp_path / "whole"
+    victim = subprocess.Popen(civic(*common, "--out", str(killed)), cwd=ROOT, env=env(),
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    target = "4-1-train-1"  # the second training rollout of the second iteration
+    deadline = time.monotonic() + 600
+    try:
+        while time.monotonic() < deadline and victim.poll() is None:
+            path = killed / "journal.jsonl"
+            text = path.read_text() if path.exists() else ""
+            if f'"type": "motion", "wall_time"' in text and f'"rollout": "{target}"}}' in text.splitlines()[-1]:
+                victim.send_signal(signal.SIGKILL)
+                break
+            time.sleep(0.01)
+    finally:
+        victim.wait(timeout=60)
+    assert victim.returncode == -signal.SIGKILL, victim.stderr.read().decode()
+    before = records(killed)
+    assert before[-1]["type"] == "motion" and before[-1]["rollout"] == target  # killed while it moved
+
+    resumed = subprocess.run(civic("session", "--resume", str(killed), "--operator", "sim", "--json"), cwd=ROOT,
+                             env=env(), capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stderr
+    unkilled = subprocess.run(civic(*common, "--out", str(whole)), cwd=ROOT, env=env(), capture_output=True,
+                              text=True, timeout=600)
+    assert unkilled.returncode == 0, unkilled.stderr
+
+    after, reference = records(killed), records(whole)
+    assert after[: len(before)] == before  # append-only: nothing written before the kill changed
+    done = Counter(r["rollout"] for r in after if r["type"] == "rollout_result")
+    assert set(done.values()) == {1}  # every completed rollout exactly once
+    assert done.keys() == {r["rollout"] for r in reference if r["type"] == "rollout_result"}
+    asked = [r for r in after if r["type"] == "prompt" and r["kind"] == "interrupted"]
+    assert [a["rollout"] for a in asked] == [target]
+    assert any(r["type"] == "answer" and r["kind"] == "interrupted" and r["answer"] == "rerun" for r in after)
+
+    def final(rs: list[dict]) -> tuple:
+        update = [r for r in rs if r["type"] == "update"][-1]
+        evaluated = [r for r in rs if r["type"] == "evaluated"][-1]
+        return update["W"], update["cov"], evaluated["parts"]
+
+    assert final(after) == final(reference)
+    assert json.loads(resumed.stdout)["parts"] == json.loads(unkilled.stdout)["parts"]
+    summary = json.loads((killed / "summary.json").read_text())
+    assert summary["complete"] and summary["iterations_done"] == 2
+
+
+def test_resume_refuses_a_journal_that_disagrees_with_the_protocol(tmp_path):
+    catalogue = tmp_path / "parts.toml"
+    catalogue.write_text(CATALOGUE)
+    out = tmp_path / "s"
+    done = subprocess.run(civic("session", "--task", "insertion2d", "--catalogue", str(catalogue), "--operator", "sim",
+                                "--iterations", "1", "--rollouts", "2", "--out", str(out)),
+                          cwd=ROOT, env=env(), capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    lines = (out / "journal.jsonl").read_text().splitlines()
+    index = next(i for i, line in enumerate(lines) if '"rollout_start"' in line and '"train"' in line)
+    tampered = json.loads(lines[index])
+    tampered["z"][0] += 0.5  # a parameter set the learner never sampled
+    (out / "journal.jsonl").write_text("\n".join(lines[:index] + [json.dumps(tampered)] + lines[index + 1:]) + "\n")
+    again = subprocess.run(civic("session", "--resume", str(out), "--operator", "sim"), cwd=ROOT, env=env(),
+                           capture_output=True, text=True, timeout=600)
+    assert again.returncode == 2
+    assert f"journal.jsonl:{index + 1}: the journal says rollout_start" in again.stderr
+    again = subprocess.run(civic("session", "--task", "insertion2d", "--catalogue", str(catalogue), "--operator", "sim",
+                                 "--out", str(out)), cwd=ROOT, env=env(), capture_output=True, text=True, timeout=600)
+    assert again.returncode == 2 and "already holds a journal; use --resume" in again.stderr

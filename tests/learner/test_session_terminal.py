@@ -1,0 +1,112 @@
+"""The terminal operator driven as a person would, in tmux (send-keys, capture-pane): an e-stop at
+a prompt, confirm, relabel, an e-stop while the arm moves, skip, abort; nothing moves before a
+confirmation, and the screen keeps progress, stiffness per part and running success."""
+
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+CATALOGUE = '[[part]]\nname = "soft"\nfriction = 0.4\n\n[[part]]\nname = "hard"\nfriction = 1.2\n'
+
+pytestmark = pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is not installed")
+
+
+class Pane:
+    """A detached tmux session running one command."""
+
+    def __init__(self, command: str) -> None:
+        self.name = f"civic-test-{uuid.uuid4().hex[:8]}"
+        subprocess.run(["tmux", "new-session", "-d", "-s", self.name, "-x", "180", "-y", "50", command], check=True)
+
+    def screen(self) -> str:
+        return subprocess.run(["tmux", "capture-pane", "-p", "-t", self.name], capture_output=True, text=True).stdout
+
+    def wait_for(self, text: str, timeout: float = 300.0) -> str:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            screen = self.screen()
+            if text in screen:
+                return screen
+            time.sleep(0.02)
+        raise AssertionError(f"{text!r} never appeared; the screen:\n{self.screen()}")
+
+    def keys(self, key: str) -> None:
+        subprocess.run(["tmux", "send-keys", "-t", self.name, key], check=True)
+
+    def kill(self) -> None:
+        subprocess.run(["tmux", "kill-session", "-t", self.name], capture_output=True)
+
+
+def test_the_terminal_protocol_as_a_person_drives_it(tmp_path):
+    (tmp_path / "parts.toml").write_text(CATALOGUE)
+    out = tmp_path / "run"
+    command = (f"cd {shlex.quote(str(ROOT))} && PYTHONPATH={shlex.quote(str(ROOT))} {shlex.quote(sys.executable)} -m civic "
+               f"session --task insertion2d --catalogue {tmp_path / 'parts.toml'} --iterations 1 --rollouts 2 "
+               f"--init-k0 1000 --out {out}; echo EXIT=$?; sleep 60")
+    pane = Pane(command)
+    try:
+        screen = pane.wait_for("MOUNT part 'soft'")
+        assert "k0 (N/m)" in screen and "running success" in screen and "iteration 1/1" in screen
+        assert "1000" in screen  # the current policy's stiffness per part
+        pane.keys("e")  # the e-stop at a prompt
+        pane.wait_for("E-STOPPED")
+        pane.keys("r")
+        pane.wait_for("-> recover")
+        pane.keys("c")  # confirm: the initial evaluation of 'soft' runs
+        pane.wait_for("RESULT of 0-0-init-0")
+        pane.keys("j")  # relabel: jammed
+        pane.wait_for("MOUNT part 'hard'")
+        pane.keys("c")
+        pane.wait_for("MOVING: 0-0-init-1")
+        pane.keys("e")  # the e-stop while the arm moves
+        pane.wait_for("E-STOPPED")
+        pane.keys("r")
+        screen = pane.wait_for("RESULT of 0-0-init-1")
+        assert "e-stopped" in screen
+        pane.keys("x")  # discard: not learned from
+        screen = pane.wait_for("for a training rollout")
+        first = "soft" if "MOUNT part 'soft'" in screen else "hard"
+        pane.keys("s")  # skip: the learner asks for the other part
+        other, mu = ("hard", "1.20") if first == "soft" else ("soft", "0.40")
+        pane.wait_for(f"MOUNT part '{other}' (copy 1 of 1, context {mu}) for a training rollout")
+        pane.keys("c")
+        pane.wait_for("RESULT of 0-0-train-0")
+        pane.keys("k")
+        pane.wait_for("-> ok")
+        pane.keys("a")  # abort
+        screen = pane.wait_for("EXIT=")
+        assert "EXIT=3" in screen and "session aborted" in screen
+    finally:
+        pane.kill()
+
+    records = [json.loads(line) for line in (out / "journal.jsonl").read_text().splitlines()]
+    answers = [(r["kind"], r["answer"]) for r in records if r["type"] == "answer"]
+    assert answers == [("mount", "estop"), ("recover", "recover"), ("mount", "confirm"), ("relabel", "jammed"),
+                       ("mount", "confirm"), ("recover", "recover"), ("relabel", "discard"), ("mount", "skip"),
+                       ("mount", "confirm"), ("relabel", "ok"), ("mount", "abort")]
+    estops = [r["where"] for r in records if r["type"] == "estop"]
+    assert estops == ["mount soft", "rollout 0-0-init-1"]
+    results = {r["rollout"]: r["result"] for r in records if r["type"] == "rollout_result"}
+    assert results["0-0-init-1"]["estopped"] and "estop" in (results["0-0-init-1"]["aborted"] or "")
+    outcomes = {r["rollout"]: r for r in records if r["type"] == "outcome"}
+    assert outcomes["0-0-init-0"]["label"] == "jammed" and outcomes["0-0-init-0"]["success"] is False
+    assert outcomes["0-0-init-1"]["label"] == "discard" and "return" not in outcomes["0-0-init-1"]
+    # nothing moved before a confirmation: every motion follows a confirmed mount with no other answer between
+    last_answer = None
+    for r in records:
+        if r["type"] == "answer":
+            last_answer = (r["kind"], r["answer"])
+        if r["type"] == "motion":
+            assert last_answer == ("mount", "confirm")
+    assert records[-1]["type"] == "end" and records[-1]["status"] == "aborted"
