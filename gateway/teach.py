@@ -5,8 +5,10 @@ guides the peg into the slot by hand and confirms, and the seated pose is the me
 frame over the last ``window_s`` before the confirmation (its spread, the standard deviation per
 axis and the largest distance from the mean, reported), measured from the joint states through
 the robot model (Pinocchio forward kinematics for a URDF robot), as an episode measures it.
-``write_goal`` puts it into the robot's configuration file (``[tasks.<task>].goal_position`` and,
-for a robot with orientation, ``goal_rotation``), keeping the file's comments and layout.
+``write_goal`` puts the position into the robot's configuration file
+(``[tasks.<task>].goal_position``), keeping the file's comments and layout; the taught rotation is
+reported, not written (with zero stiffness the hand's push tilts the wrist by a degree or two, while
+the slot's axis is known from its mounting).
 
 In simulation a scripted guide plays the operator (``ScriptedGuide``): it pushes the peg's tip
 as a hand would, with a saturated spring toward a point above the slot and then into it, at the
@@ -231,9 +233,38 @@ def teach_goal(backend: Backend, safety: SafetyFilter, tool: ToolFrame, confirme
                       safety_events=len(safety.events))
 
 
+def teach_robot(robot, task: str, backend: Backend, confirmed: Callable[[], bool] | None = None,
+                window_s: float = 0.2, max_s: float = 30.0) -> TaughtPose:
+    """Teach ``task``'s seated pose on ``robot`` (``robots.RobotConfig``) through ``backend``:
+    with a simulated scene (MuJoCo) the scripted guide plays the operator (started from the
+    task's start with a mid-range friction); otherwise ``confirmed()`` is the person's confirmation."""
+    from rt_controller.panda_model import PandaModel  # the robot model: Pinocchio, for a URDF robot
+
+    robot.task(task)
+    model = PandaModel(robot.model) if robot.model.kind == "urdf" else None
+    tool = ToolFrame(model, len(robot.joint_names))
+    safety = SafetyFilter(robot.limits, None if model is None else (lambda q: tool.pose(q)[0]))
+    env = getattr(backend, "env", None)
+    if env is not None:
+        if backend.state is not Lifecycle.ACTIVE:
+            backend.configure()
+            backend.activate()
+        backend.reset(0.9)
+        guide = ScriptedGuide(env)
+        try:
+            return teach_goal(backend, safety, tool, lambda: guide.confirmed, on_tick=guide, window_s=window_s,
+                              max_s=max_s, lockstep=True)
+        finally:
+            guide.release()
+    if confirmed is None:
+        raise ValueError("teach: a robot without a simulated scene needs the operator's confirmation")
+    return teach_goal(backend, safety, tool, confirmed, window_s=window_s, max_s=max_s,
+                      lockstep=bool(getattr(backend, "lockstep", False)))
+
+
 def write_goal(path: str | Path, task: str, pose: TaughtPose, note: str) -> None:
-    """Set ``[tasks.<task>].goal_position`` (and ``goal_rotation`` if the pose has one) of the
-    robot file at ``path`` to ``pose``, keeping the rest of the file; atomic (write, then rename)."""
+    """Set ``[tasks.<task>].goal_position`` of the robot file at ``path`` to ``pose``'s position
+    (``note`` as its comment), keeping the rest of the file; atomic (write, then rename)."""
     path = Path(path)
     doc = tomlkit.parse(path.read_text())
     tasks = doc.get("tasks")
@@ -243,8 +274,6 @@ def write_goal(path: str | Path, task: str, pose: TaughtPose, note: str) -> None
     position = tomlkit.array([round(x, 6) for x in pose.position])
     position.comment(note)
     table["goal_position"] = position
-    if pose.rotation is not None:
-        table["goal_rotation"] = [[round(x, 9) for x in row] for row in pose.rotation]
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(tomlkit.dumps(doc))
     os.replace(tmp, path)

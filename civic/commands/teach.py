@@ -1,0 +1,83 @@
+"""``civic teach``: teach a task's seated pose by hand (the thesis's first limitation) and write it
+into the robot's configuration file; in simulation a scripted guide plays the operator."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+
+
+def _key_confirmation() -> "callable":
+    """A person's confirmation: the key ``c`` (then Enter) on standard input."""
+    event = threading.Event()
+
+    def read() -> None:
+        for line in sys.stdin:
+            if line.strip().lower() == "c":
+                event.set()
+                return
+
+    threading.Thread(target=read, daemon=True).start()
+    print("guide the peg into the slot, then type c and Enter to confirm")
+    return event.is_set
+
+
+def _teach(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from gateway.teach import teach_robot, write_goal
+    from hal.registry import create_backend
+    from robots import load_robot
+
+    robot = load_robot(args.robot)
+    configured = robot.task(args.task).goal_position
+    options = {}
+    if args.sim_slot_offset:
+        if args.backend != "mujoco":
+            raise ValueError("sim-slot-offset: only for the simulated scene (--backend mujoco)")
+        try:
+            offset = np.array([float(x) for x in args.sim_slot_offset.split(",")])
+        except ValueError:
+            raise ValueError(f"sim-slot-offset: expected DX,DY,DZ in m, got {args.sim_slot_offset!r:.60}") from None
+        if offset.shape != configured.shape:
+            raise ValueError(f"sim-slot-offset: expected {configured.size} values, got {offset.size}")
+        options["goal_position"] = tuple((configured + offset).tolist())
+    backend = create_backend(args.backend, robot, args.task, **options)
+    confirm = None if getattr(backend, "env", None) is not None else _key_confirmation()
+    pose = teach_robot(robot, args.task, backend, confirm, window_s=args.window, max_s=args.timeout)
+    taught = np.asarray(pose.position)
+    result = {"robot": robot.name, "task": args.task, "file": str(robot.path), **pose.to_dict(),
+              "configured_before": configured.tolist(), "moved_m": float(np.linalg.norm(taught - configured)),
+              "written": not args.dry_run}
+    if robot.task(args.task).goal_rotation is not None and pose.rotation is not None:
+        R = np.asarray(pose.rotation) @ robot.task(args.task).goal_rotation.T
+        result["rotation_from_configured_rad"] = float(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+    if not args.dry_run:
+        note = (f"taught {time.strftime('%Y-%m-%d %H:%M', time.gmtime())} UTC by civic teach: mean of "
+                f"{pose.samples} states, spread {1e3 * pose.max_deviation:.3f} mm")
+        write_goal(robot.path, args.task, pose, note)
+        load_robot(robot.path)  # the file still loads
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"seated pose of {args.task} on {robot.name}: {np.round(taught, 5).tolist()} m "
+              f"(spread {1e3 * pose.max_deviation:.3f} mm over {pose.samples} states; "
+              f"{1e3 * result['moved_m']:.2f} mm from the configured {configured.tolist()})")
+        print(f"written to {robot.path}" if not args.dry_run else "not written (--dry-run)")
+    return 0
+
+
+def register(sub, bench_sub) -> None:
+    p = sub.add_parser("teach", help="teach a task's seated pose by hand and write it to the robot's file")
+    p.add_argument("--robot", required=True, help="robot name (robots/<name>.toml) or a robot file")
+    p.add_argument("--task", required=True)
+    p.add_argument("--backend", default="mujoco", help="backend kind (hal.registry); mujoco: a scripted guide teaches")
+    p.add_argument("--window", type=float, default=0.2, help="seconds of joint states averaged before the confirmation")
+    p.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for the confirmation")
+    p.add_argument("--sim-slot-offset", help="simulation: the slot sits DX,DY,DZ m from where the robot file says")
+    p.add_argument("--dry-run", action="store_true", help="report the pose without writing it")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_teach)
