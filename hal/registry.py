@@ -22,6 +22,7 @@ BackendFactory = Callable[..., Backend]
 
 _FACTORIES: dict[str, str] = {
     "mujoco": "hal.mujoco_backend:from_robot",
+    "zenoh": "hal.zenoh_backend:from_robot",
 }
 
 

@@ -1,0 +1,227 @@
+"""``civic driver --sim``: a MuJoCo robot that looks, on Zenoh, like a ros2_control robot running
+rmw_zenoh: it publishes ``sensor_msgs/msg/JointState`` on the robot file's ``joint_states`` topic
+and applies the ``std_msgs/msg/Float64MultiArray`` effort commands it receives on ``commands``
+(in ``command_joints`` order), on rmw_zenoh's key expressions and attachments (``hal.rmw_zenoh``).
+
+Two clocks:
+
+- lockstep (what the tests use): every command received steps the physics once and publishes the
+  new state, so an episode through Zenoh is the episode on the MuJoCo backend, step for step;
+- its own 1 kHz clock: each period applies the newest command and publishes; with the Panda's
+  rule for a silent controller, commands missing for ``watchdog_ticks`` (20) periods stop the arm:
+  damping (``-damping_mode_gain * dq``) for ``damping_ticks`` periods, then zero torque.
+
+Until the first command after start or a reset, the brakes hold: the physics does not advance
+(states are still published, the same pose each time).
+
+A separate, sim-only queryable ``civic/<robot>/sim`` (JSON, ``"schema": 1``) answers ``{"op":
+"info"}``, ``{"op": "state"}`` (publish the current state now; a lockstep driver otherwise only
+publishes after a step) and ``{"op": "reset", "context": MU}`` (set the friction, put the scene at
+the task's start); the replies carry the sequence number of the state published. No ROS robot has
+it: on a real one the operator mounts a part.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import mujoco
+import numpy as np
+import zenoh
+from numpy.typing import NDArray
+
+import sim_backend
+from hal.rmw_zenoh import EFFORT_COMMAND, JOINT_STATE, Attachment, RosNode, poll
+from hal.zenoh_backend import settings_for, sim_key
+from hal.zenoh_session import session_config
+from sim_backend.tasks import check_context
+
+if TYPE_CHECKING:
+    from robots import RobotConfig
+
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"  # where rmw_zenoh nodes expect their router
+START_CONTEXT = 1.0
+
+
+class SimDriver:
+    """The driver of ``task``'s MuJoCo scene for ``robot`` (module docstring). ``run()`` serves until
+    ``stop()``; ``problems`` keeps the last rejected inputs (bad commands, bad queries)."""
+
+    def __init__(self, robot: "RobotConfig", task: str, *, listen: Sequence[str] = (DEFAULT_LISTEN,),
+                 config_file: str | Path | None = None, lockstep: bool = False) -> None:
+        self.settings = settings_for(robot)
+        self.robot_name = robot.name
+        self.task = task
+        self.lockstep = lockstep
+        limits = robot.limits
+        self.period = float(limits.period_s)
+        self.watchdog_ticks = int(limits.watchdog_ticks)
+        self.damping_ticks = int(limits.damping_ticks)
+        self.damping_gain = np.asarray(limits.damping_mode_gain, float)
+        self.torque_limit = np.asarray(limits.torque_limit, float)
+        self.env = sim_backend.make(task)
+        env = self.env
+        names = self.settings.joint_names
+        if sorted(names) != sorted(env.joint_names):
+            raise ValueError(f"robot {robot.name}: joint_names {list(names)} are not the joints of task {task!r}'s "
+                             f"model {list(env.joint_names)}")
+        self._ctrl = np.array([env.joint_names.index(j) for j in names])  # robot joint -> actuator
+        self._qpos = env.robot_qpos[self._ctrl]
+        self._dof = env.robot_dof[self._ctrl]
+        self._from_command = np.array([names.index(j) for j in self.settings.command_joints])
+        env.reset(START_CONTEXT)
+        self.session = zenoh.open(session_config(config_file, list(listen), ()))
+        s = self.settings
+        self.node = RosNode(self.session, "civic_sim_driver", s.domain, s.namespace, s.distro)
+        self._state_pub = self.node.publisher(s.joint_states, JOINT_STATE)
+        self._commands = self.node.subscription(s.commands, EFFORT_COMMAND, capacity=1024 if lockstep else 1)
+        self._queryable = self.session.declare_queryable(sim_key(robot.name))
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._braked = True
+        self._missing = 0
+        self._tau = np.zeros(len(names))
+        self.problems: list[str] = []
+        self.steps = 0
+
+    # -- physics and publication (under the lock) ------------------------------------------------
+    def _publish(self) -> int:
+        data = self.env.data
+        payload = self.node.codec.encode_joint_state(
+            int(round(data.time * 1e9)), self.settings.joint_names, data.qpos[self._qpos], data.qvel[self._dof],
+            data.qfrc_actuator[self._dof])
+        return self._state_pub.put(payload)
+
+    def _step(self, tau: NDArray[np.float64]) -> None:
+        """Apply joint torques ``tau`` (the robot's joint order) for one period, as the MuJoCo
+        backend does (the joints' motors), unless the brakes hold; publish."""
+        env = self.env
+        if not self._braked:
+            env.data.ctrl[self._ctrl] = tau
+            mujoco.mj_step(env.model, env.data)
+            self.steps += 1
+        self._publish()
+
+    def _decode_command(self, sample: zenoh.Sample) -> NDArray[np.float64] | None:
+        try:
+            Attachment.decode(sample.attachment)
+            tau = self.node.codec.decode_effort(sample.payload.to_bytes())
+            if tau.shape != self._from_command.shape or not np.isfinite(tau).all():
+                raise ValueError(f"{self.settings.commands}: expected {self._from_command.size} finite efforts in "
+                                 f"{list(self.settings.command_joints)} order, got {str(tau.tolist())[:120]}")
+        except ValueError as err:
+            self._problem(str(err))
+            return None
+        return tau
+
+    def _problem(self, message: str) -> None:
+        self.problems = (self.problems + [message])[-20:]
+
+    def _apply(self, tau_cmd: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Command order -> the robot's joint order, clipped to the robot's torque limits."""
+        tau = np.zeros(len(self.settings.joint_names))
+        tau[self._from_command] = tau_cmd
+        return np.clip(tau, -self.torque_limit, self.torque_limit)
+
+    # -- serving ---------------------------------------------------------------------------------
+    def run(self) -> None:
+        """Serve until ``stop()`` (the queryable on a thread of its own)."""
+        queries = threading.Thread(target=self._serve_queries, name="sim-queries", daemon=True)
+        queries.start()
+        with self._lock:
+            self._publish()
+        try:
+            if self.lockstep:
+                self._run_lockstep()
+            else:
+                self._run_clocked()
+        finally:
+            self._stop.set()
+            queries.join(timeout=1.0)
+
+    def _run_lockstep(self) -> None:
+        while not self._stop.is_set():
+            sample = poll(self._commands, 0.1)
+            tau = self._decode_command(sample) if sample is not None else None
+            if tau is None:
+                continue
+            with self._lock:
+                self._braked = False
+                self._step(self._apply(tau))
+
+    def _run_clocked(self) -> None:
+        deadline = time.monotonic()
+        while not self._stop.is_set():
+            sample = self._commands.try_recv()
+            tau = self._decode_command(sample) if sample is not None else None
+            with self._lock:
+                if tau is not None:
+                    self._tau = self._apply(tau)
+                    self._missing = 0
+                    self._braked = False
+                else:
+                    self._missing += 1
+                missing = self._missing - self.watchdog_ticks
+                if missing < 0:
+                    applied = self._tau
+                elif missing < self.damping_ticks:
+                    applied = -self.damping_gain * self.env.data.qvel[self._dof]
+                else:
+                    applied = np.zeros_like(self._tau)
+                self._step(applied)
+            deadline += self.period
+            delay = deadline - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                deadline = time.monotonic()  # overrun: skip the missed periods
+
+    def _serve_queries(self) -> None:
+        while not self._stop.is_set():
+            query = poll(self._queryable, 0.1)
+            if query is None:
+                continue
+            with query:
+                query.reply(sim_key(self.robot_name), json.dumps(self._answer(query)))
+
+    def _answer(self, query: zenoh.Query) -> dict:
+        try:
+            request = json.loads(query.payload.to_string()) if query.payload is not None else {}
+            if not isinstance(request, dict) or request.get("schema") != 1:
+                raise ValueError(f"expected a JSON object with \"schema\": 1, got {str(request)[:80]}")
+            op = request.get("op")
+            if op == "info":
+                return {"schema": 1, "robot": self.robot_name, "task": self.task, "lockstep": self.lockstep,
+                        "joint_names": list(self.settings.joint_names)}
+            if op == "state":
+                with self._lock:
+                    return {"schema": 1, "seq": self._publish()}
+            if op == "reset":
+                context = check_context(request.get("context"))
+                with self._lock:
+                    self.env.reset(context)
+                    self._braked = True
+                    self._missing = 0
+                    self._tau = np.zeros_like(self._tau)
+                    return {"schema": 1, "seq": self._publish(), "context": context}
+            raise ValueError(f"op: expected 'info', 'state' or 'reset', got {str(op)[:40]!r}")
+        except (ValueError, TypeError) as err:
+            self._problem(str(err))
+            return {"schema": 1, "error": str(err)[:300]}
+
+    def stop(self) -> None:
+        """End ``run``."""
+        self._stop.set()
+
+    def close(self) -> None:
+        """Leave the graph and close the session."""
+        self._queryable.undeclare()
+        self._commands.undeclare()
+        self._state_pub.undeclare()
+        self.node.close()
+        self.session.close()

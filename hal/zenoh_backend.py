@@ -1,0 +1,300 @@
+"""The Zenoh backend: civic as a ROS 2 node on rmw_zenoh, driving any ros2_control robot that runs it.
+
+It subscribes to the robot's ``sensor_msgs/msg/JointState`` and publishes ``std_msgs/msg/Float64MultiArray``
+effort commands to a forward effort controller's ``commands`` topic, on rmw_zenoh's key expressions
+with its attachment (``hal.rmw_zenoh``). Topics, domain and joints come from the robot file's
+``[backends.zenoh]`` table (``hal.zenoh_settings``). Joints are matched by name, in both directions:
+the state's ``name`` field orders the incoming arrays, ``command_joints`` the outgoing one.
+
+Freshness feeds the watchdog (``safety``): a read returns a new ``JointState.seq`` (the attachment's
+sequence number) only for a sample from the robot's publisher (the GID first seen after
+configure) whose sequence number and source timestamp both move forward. A missing sample
+(none within ``state_timeout_s``), a repeated or an out-of-order one leaves the previous state,
+seq unchanged, so the filter counts it stale; malformed ones are counted and skipped, the loop keeps
+running. ``statistics()`` reports the counts and the latency from a fresh state's arrival to the
+command published after it.
+
+``wait_for_state`` (default): a read waits for a state newer than the last (the robot paces the
+loop: a lockstep sim driver, or a ros2_control robot's 1 kHz broadcaster); False: a read returns
+the newest state at once (a real-time clock paces the loop).
+
+Pointed at ``civic driver --sim`` (found by its sim-only queryable ``civic/<robot>/sim``), the
+backend is a ``SimulatedScene``: ``reset(context)`` asks the driver to set the friction and put the
+scene at the task's start. A real robot has no such verb (the operator mounts a part).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import zenoh
+from numpy.typing import NDArray
+
+from hal.backend import Backend, BackendInfo, JointState
+from hal.rmw_zenoh import EFFORT_COMMAND, JOINT_STATE, Attachment, RosNode, poll
+from hal.zenoh_session import session_config
+from hal.zenoh_settings import ZenohSettings
+
+if TYPE_CHECKING:
+    from robots import RobotConfig
+
+LATENCY_WINDOW = 1 << 16  # latency samples kept (the newest)
+
+
+def sim_key(robot: str) -> str:
+    """Key of the sim driver's sim-only queryable (friction context, scene reset)."""
+    return f"civic/{robot}/sim"
+
+
+def _percentiles_us(ns: NDArray[np.int64]) -> dict[str, float]:
+    if ns.size == 0:
+        return {}
+    p50, p90, p99, p100 = np.percentile(ns / 1e3, [50, 90, 99, 100])
+    return {"median": float(p50), "p90": float(p90), "p99": float(p99), "max": float(p100)}
+
+
+class ZenohBackend(Backend):
+    """A ros2_control robot over rmw_zenoh (module docstring)."""
+
+    def __init__(self, robot_name: str, settings: ZenohSettings, info: BackendInfo, *, connect: Sequence[str] = (),
+                 listen: Sequence[str] | None = None, config_file: str | Path | None = None,
+                 wait_for_state: bool = True, session: zenoh.Session | None = None) -> None:
+        super().__init__(info)
+        self.robot_name = robot_name
+        self.settings = settings
+        self.wait_for_state = wait_for_state
+        self._session_args = (config_file, [] if listen is None else list(listen), list(connect or settings.connect))
+        self._session = session
+        self._node: RosNode | None = None
+        self._sub: zenoh.Subscriber | None = None
+        self._pub = None
+        names = settings.joint_names
+        self._command_index = np.array([names.index(j) for j in settings.command_joints])
+        self._state_index: dict[tuple[str, ...], NDArray[np.intp]] = {}
+        self._latency = np.zeros(LATENCY_WINDOW, dtype=np.int64)
+        self._reset_tracking()
+
+    # -- session and freshness ---------------------------------------------------------------
+    @property
+    def session(self) -> zenoh.Session:
+        """The backend's Zenoh session (opened on first use, kept across reconfigures)."""
+        if self._session is None:
+            self._session = zenoh.open(session_config(*self._session_args))
+        return self._session
+
+    def _reset_tracking(self) -> None:
+        self._gid: bytes | None = None
+        self._last_seq = 0
+        self._last_stamp = 0
+        self._last: JointState | None = None
+        self._unread: JointState | None = None  # taken by configure or reset, not yet returned by read
+        self._fresh_ns = 0
+        self._n_latency = 0
+        self.counts = {"fresh": 0, "missing": 0, "repeated_or_out_of_order": 0, "skipped_seq": 0, "foreign": 0,
+                       "malformed": 0}
+        self.last_problem: str | None = None
+
+    def _indices(self, names: tuple[str, ...]) -> NDArray[np.intp]:
+        index = self._state_index.get(names)
+        if index is None:
+            where = {name: i for i, name in enumerate(names)}
+            missing = [j for j in self.settings.joint_names if j not in where]
+            if missing:
+                raise ValueError(f"{self.settings.joint_states}: joints {missing} missing from name={list(names)[:12]}")
+            index = np.array([where[j] for j in self.settings.joint_names])
+            self._state_index[names] = index
+        return index
+
+    def _accept(self, sample: zenoh.Sample) -> JointState | None:
+        """The sample as a fresh JointState, or None (counted) when it is not fresh or not valid."""
+        try:
+            att = Attachment.decode(sample.attachment)
+        except ValueError as err:
+            self.counts["malformed"] += 1
+            self.last_problem = str(err)
+            return None
+        if self._gid is None:
+            self._gid = att.gid
+        elif att.gid != self._gid:
+            self.counts["foreign"] += 1
+            self.last_problem = f"{self.settings.joint_states}: sample from a second publisher (gid {att.gid.hex()})"
+            return None
+        if att.seq <= self._last_seq or att.source_timestamp_ns <= self._last_stamp:
+            self.counts["repeated_or_out_of_order"] += 1
+            return None
+        try:
+            msg = self._node.codec.decode_joint_state(sample.payload.to_bytes())
+            index = self._indices(msg.names)
+            n = len(msg.names)
+            if msg.position.shape != (n,) or msg.velocity.shape != (n,):
+                raise ValueError(f"{self.settings.joint_states}: expected position and velocity for each of {n} "
+                                 f"names, got {msg.position.size} and {msg.velocity.size}")
+        except ValueError as err:
+            self.counts["malformed"] += 1
+            self.last_problem = str(err)
+            return None
+        if self._last_seq and att.seq > self._last_seq + 1:
+            self.counts["skipped_seq"] += att.seq - self._last_seq - 1
+        self._last_seq, self._last_stamp = att.seq, att.source_timestamp_ns
+        effort = msg.effort[index] if msg.effort.shape == (n,) else np.full(index.size, np.nan)
+        self.counts["fresh"] += 1
+        return JointState(t=msg.stamp_ns * 1e-9, q=msg.position[index], dq=msg.velocity[index], tau_measured=effort,
+                          seq=att.seq)
+
+    def _take(self, timeout: float) -> JointState | None:
+        """The first fresh state that arrives within ``timeout`` s (polled, never a callback)."""
+        deadline = time.perf_counter() + timeout
+        while (sample := poll(self._sub, max(0.0, deadline - time.perf_counter()))) is not None:
+            state = self._accept(sample)
+            if state is not None:
+                return state
+        return None
+
+    # -- lifecycle -----------------------------------------------------------------------------
+    def _on_configure(self) -> None:
+        s = self.settings
+        if self._node is None:
+            self._node = RosNode(self.session, s.node, s.domain, s.namespace, s.distro)
+            self._sub = self._node.subscription(s.joint_states, JOINT_STATE)
+            self._pub = self._node.publisher(s.commands, EFFORT_COMMAND)
+        self._reset_tracking()
+        self._request_state()
+        state = self._take(s.configure_timeout_s)
+        if state is None:
+            problem = f" (last problem: {self.last_problem})" if self.last_problem else ""
+            raise TimeoutError(f"{self.info.name}: no {JOINT_STATE} on {self._node.key(s.joint_states, JOINT_STATE)} "
+                               f"within {s.configure_timeout_s} s{problem}; is the robot's driver up and the router "
+                               f"reachable at {self._session_args[2]}?")
+        self._last = self._unread = state
+
+    def _request_state(self) -> None:
+        """Hook: a robot streams its states; the lockstep sim driver is asked for one."""
+
+    def _on_deactivate(self) -> None:
+        self._pub.put(self._node.codec.encode_effort(np.zeros(self.info.n_joints)))
+
+    def _on_error(self, reason: str) -> None:
+        if self._pub is not None:
+            try:
+                self._pub.put(self._node.codec.encode_effort(np.zeros(self.info.n_joints)))
+            except zenoh.ZError:
+                pass  # the session is gone; the robot's own command timeout stops it
+
+    def close(self) -> None:
+        """Withdraw civic's node from the graph and close the session."""
+        if self._node is not None:
+            self._sub.undeclare()
+            self._pub.undeclare()
+            self._node.close()
+            self._node = None
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+
+    # -- read and write -------------------------------------------------------------------------
+    def _read(self) -> JointState:
+        state, self._unread = self._unread, None
+        if state is None:
+            state = self._take(self.settings.state_timeout_s if self.wait_for_state else 0.0)
+        if state is None:
+            self.counts["missing"] += 1
+            return self._last  # same seq: the watchdog counts it stale
+        self._last = state
+        self._fresh_ns = time.perf_counter_ns()
+        return state
+
+    def _write(self, tau: NDArray[np.float64]) -> None:
+        self._pub.put(self._node.codec.encode_effort(tau[self._command_index]))
+        if self._fresh_ns:
+            self._latency[self._n_latency % LATENCY_WINDOW] = time.perf_counter_ns() - self._fresh_ns
+            self._n_latency += 1
+            self._fresh_ns = 0
+
+    def statistics(self) -> dict[str, Any]:
+        """Sample counts since configure and the latency (us) from a fresh state read to the command
+        published after it."""
+        latency = self._latency[:min(self._n_latency, LATENCY_WINDOW)]
+        return {"state_to_command_us": _percentiles_us(latency), "samples": dict(self.counts),
+                "last_problem": self.last_problem}
+
+
+class SimZenohBackend(ZenohBackend):
+    """The Zenoh backend pointed at ``civic driver --sim``: also a ``SimulatedScene``."""
+
+    def _query(self, request: dict) -> dict:
+        payload = json.dumps({"schema": 1, **request})
+        timeout = self.settings.configure_timeout_s
+        for reply in self.session.get(sim_key(self.robot_name), payload=payload, timeout=timeout):
+            if reply.ok is not None:
+                answer = json.loads(reply.ok.payload.to_string())
+                if "error" in answer:
+                    raise ValueError(f"sim driver: {answer['error']}")
+                return answer
+            raise ValueError(f"sim driver: {reply.err.payload.to_string()[:200]}")
+        raise TimeoutError(f"sim driver: no answer on {sim_key(self.robot_name)} within {timeout} s")
+
+    def _request_state(self) -> None:
+        self._query({"op": "state"})
+
+    def reset(self, context: float) -> None:
+        """Set friction ``context`` and put the driver's scene at the task's start; the next read is
+        the first state after the reset."""
+        seq = int(self._query({"op": "reset", "context": float(context)})["seq"])
+        deadline = time.monotonic() + self.settings.configure_timeout_s
+        while self._last is None or self._last.seq < seq:
+            state = self._take(self.settings.state_timeout_s)
+            if state is not None:
+                self._last = state
+            elif time.monotonic() > deadline:
+                raise TimeoutError(f"sim driver: no state after reset (seq {seq}) within "
+                                   f"{self.settings.configure_timeout_s} s")
+        self._unread = self._last
+
+
+def probe_sim_driver(session: zenoh.Session, robot: str, connect_timeout: float = 5.0,
+                     timeout: float = 1.0) -> dict | None:
+    """The sim driver's info if one answers on ``civic/<robot>/sim`` within ``timeout`` s once the session
+    has a peer or router (waited for up to ``connect_timeout`` s), else None."""
+    deadline = time.monotonic() + connect_timeout
+    while not (list(session.info.peers_zid()) or list(session.info.routers_zid())) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    for reply in session.get(sim_key(robot), payload=json.dumps({"schema": 1, "op": "info"}), timeout=timeout):
+        if reply.ok is not None:
+            return json.loads(reply.ok.payload.to_string())
+    return None
+
+
+def settings_for(robot: "RobotConfig") -> ZenohSettings:
+    """``robot``'s ``[backends.zenoh]`` table, parsed."""
+    source = str(getattr(robot, "path", None) or f"robots/{robot.name}.toml")
+    return ZenohSettings.from_table(robot.backends.get("zenoh", {}), tuple(robot.joint_names), source)
+
+
+def from_robot(robot: "RobotConfig", task: str, *, connect: Sequence[str] = (), listen: Sequence[str] | None = None,
+               config_file: str | Path | None = None, wait_for_state: bool = True, sim: bool | None = None,
+               **unknown: Any) -> ZenohBackend:
+    """An unconfigured Zenoh backend for ``robot`` (``hal.registry`` factory). ``connect`` replaces the
+    file's router endpoints; ``sim`` None asks whether a sim driver answers (then ``reset`` works)."""
+    del task  # the robot's topics are the same for every task
+    if unknown:
+        raise ValueError(f"zenoh backend options: unknown {sorted(unknown)}, expected some of "
+                         f"['connect', 'listen', 'config_file', 'wait_for_state', 'sim']")
+    settings = settings_for(robot)
+    limits = robot.limits
+    info = BackendInfo(name=f"zenoh:{robot.name}", joint_names=settings.joint_names,
+                       position_lower=np.asarray(limits.position_lower, float),
+                       position_upper=np.asarray(limits.position_upper, float),
+                       velocity_limit=np.asarray(limits.velocity_limit, float),
+                       effort_limit=np.asarray(limits.torque_limit, float), period=float(limits.period_s))
+    session = zenoh.open(session_config(config_file, [] if listen is None else list(listen),
+                                        list(connect or settings.connect)))
+    if sim is None:
+        sim = probe_sim_driver(session, robot.name, settings.configure_timeout_s) is not None
+    kind = SimZenohBackend if sim else ZenohBackend
+    return kind(robot.name, settings, info, connect=connect, listen=listen, config_file=config_file,
+                wait_for_state=wait_for_state, session=session)

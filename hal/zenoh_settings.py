@@ -1,0 +1,92 @@
+"""The robot file's ``[backends.zenoh]`` table: where a ros2_control robot with rmw_zenoh publishes its
+joint states and listens for effort commands (``docs/deploy.md``). Shared by the Zenoh backend and
+the sim driver, which serves the same topics.
+
+```toml
+[backends.zenoh]
+domain = 0                                     # ROS_DOMAIN_ID
+distro = "jazzy"                               # type hashes (RIHS01) of this ROS 2 distribution
+joint_states = "/joint_states"                 # sensor_msgs/msg/JointState from joint_state_broadcaster
+commands = "/effort_controller/commands"       # std_msgs/msg/Float64MultiArray of a forward effort controller
+command_joints = ["panda_joint1", ...]         # that controller's `joints` parameter (default: the robot's joints)
+connect = ["tcp/127.0.0.1:7447"]               # the rmw_zenoh router (zenohd / ros2 run rmw_zenoh_cpp rmw_zenohd)
+node = "civic"                                 # civic's ROS node name in the graph
+state_timeout_s = 0.05                         # longest a read waits for a fresh joint state
+configure_timeout_s = 5.0                      # longest configure waits for the first joint state
+```
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from hal.rmw_zenoh import DISTROS, check_topic
+from hal.zenoh_session import check_endpoint
+
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    """Parsed ``[backends.zenoh]`` (module docstring for each field)."""
+
+    joint_names: tuple[str, ...]
+    command_joints: tuple[str, ...]
+    domain: int = 0
+    distro: str = "jazzy"
+    joint_states: str = "/joint_states"
+    commands: str = "/effort_controller/commands"
+    connect: tuple[str, ...] = (DEFAULT_ROUTER,)
+    node: str = "civic"
+    namespace: str = ""
+    state_timeout_s: float = 0.05
+    configure_timeout_s: float = 5.0
+
+    @classmethod
+    def from_table(cls, table: dict[str, Any], joint_names: tuple[str, ...], source: str) -> "ZenohSettings":
+        """Parse ``table`` (the raw TOML table) of robot file ``source`` whose joints are ``joint_names``;
+        a ValueError names ``<source>: backends.zenoh.<field>``, the value and what was expected."""
+        prefix = f"{source}: backends.zenoh"
+        table = dict(table or {})
+        known = {"domain", "distro", "joint_states", "commands", "command_joints", "connect", "node", "namespace",
+                 "state_timeout_s", "configure_timeout_s"}
+        unknown = sorted(set(table) - known)
+        if unknown:
+            raise ValueError(f"{prefix}: unknown field(s) {unknown}, expected some of {sorted(known)}")
+
+        def field(name: str, kind: type, default: Any) -> Any:
+            value = table.get(name, default)
+            if kind is float and isinstance(value, int) and not isinstance(value, bool):
+                value = float(value)
+            if not isinstance(value, kind) or isinstance(value, bool) and kind is not bool:
+                raise ValueError(f"{prefix}.{name}: expected {kind.__name__}, got {str(value)[:60]!r}")
+            return value
+
+        domain = field("domain", int, 0)
+        if not 0 <= domain <= 232:
+            raise ValueError(f"{prefix}.domain: expected a ROS domain id in 0..232, got {domain}")
+        distro = field("distro", str, "jazzy")
+        if distro not in DISTROS:
+            raise ValueError(f"{prefix}.distro: expected one of {sorted(DISTROS)}, got {distro[:40]!r}")
+        topics = {}
+        for name, default in (("joint_states", "/joint_states"), ("commands", "/effort_controller/commands")):
+            topics[name] = check_topic(field(name, str, default), f"{prefix}.{name}")
+        command_joints = field("command_joints", list, list(joint_names))
+        if sorted(command_joints) != sorted(joint_names):
+            raise ValueError(f"{prefix}.command_joints: expected the robot's joints {list(joint_names)} in the "
+                             f"controller's order, got {str(command_joints)[:200]}")
+        connect = field("connect", list, [DEFAULT_ROUTER])
+        connect = tuple(check_endpoint(e, f"{prefix}.connect") for e in connect)
+        node = field("node", str, "civic")
+        if not node or not all(c.isalnum() or c == "_" for c in node):
+            raise ValueError(f"{prefix}.node: expected a ROS node name (letters, digits, '_'), got {node[:40]!r}")
+        namespace = field("namespace", str, "")
+        timeouts = {}
+        for name, default in (("state_timeout_s", 0.05), ("configure_timeout_s", 5.0)):
+            value = field(name, float, default)
+            if not 0 < value <= 60:
+                raise ValueError(f"{prefix}.{name}: expected seconds in (0, 60], got {value}")
+            timeouts[name] = value
+        return cls(joint_names=tuple(joint_names), command_joints=tuple(command_joints), domain=domain, distro=distro,
+                   connect=connect, node=node, namespace=namespace, **topics, **timeouts)

@@ -1,0 +1,36 @@
+"""``[backends.zenoh]``: defaults, and errors that name the file, the field and the value."""
+
+import pytest
+
+from hal.zenoh_settings import ZenohSettings
+
+JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
+
+
+def test_defaults_follow_ros2_control_and_rmw_zenoh():
+    s = ZenohSettings.from_table({}, JOINTS, "robots/panda.toml")
+    assert (s.domain, s.joint_states, s.commands, s.connect) == (
+        0, "/joint_states", "/effort_controller/commands", ("tcp/127.0.0.1:7447",))
+    assert s.command_joints == JOINTS
+
+
+def test_command_joints_in_the_controllers_order():
+    order = list(reversed(JOINTS))
+    s = ZenohSettings.from_table({"command_joints": order, "domain": 7, "joint_states": "panda/joint_states"},
+                                 JOINTS, "r.toml")
+    assert s.command_joints == tuple(order) and s.domain == 7 and s.joint_states == "/panda/joint_states"
+
+
+@pytest.mark.parametrize("table, message", [
+    ({"domain": 500}, r"r.toml: backends.zenoh.domain: expected a ROS domain id in 0..232, got 500"),
+    ({"domain": "0"}, r"r.toml: backends.zenoh.domain: expected int, got '0'"),
+    ({"commands": "/effort controller"}, r"r.toml: backends.zenoh.commands: expected a ROS topic name"),
+    ({"command_joints": ["panda_joint1"]}, r"r.toml: backends.zenoh.command_joints: expected the robot's joints"),
+    ({"connect": ["localhost:7447"]}, r"r.toml: backends.zenoh.connect: expected a Zenoh endpoint"),
+    ({"distro": "rolling"}, r"r.toml: backends.zenoh.distro: expected one of"),
+    ({"state_timeout_s": 0}, r"r.toml: backends.zenoh.state_timeout_s: expected seconds in \(0, 60\], got 0"),
+    ({"topic": "/x"}, r"r.toml: backends.zenoh: unknown field\(s\) \['topic'\]"),
+])
+def test_bad_field_is_named(table, message):
+    with pytest.raises(ValueError, match=message):
+        ZenohSettings.from_table(table, JOINTS, "r.toml")
