@@ -144,6 +144,9 @@ class Codec:
         self._time = types["builtin_interfaces/msg/Time"]
         self._array = types[EFFORT_COMMAND]
         self._layout = types["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0)
+        # rosbags generates each type's (de)serialiser on first use (tens of ms): not in the first tick
+        self.decode_joint_state(self.encode_joint_state(0, ("j",), [0.0], [0.0], [0.0]))
+        self.decode_effort(self.encode_effort([0.0]))
 
     def encode_joint_state(self, stamp_ns: int, names: tuple[str, ...], position: ArrayLike, velocity: ArrayLike,
                            effort: ArrayLike, frame_id: str = "") -> bytes:

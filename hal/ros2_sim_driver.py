@@ -24,9 +24,14 @@ it: on a real one the operator mounts a part.
 from __future__ import annotations
 
 import json
+import select
+import socket
+import subprocess
+import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -225,3 +230,37 @@ class SimDriver:
         self._state_pub.undeclare()
         self.node.close()
         self.session.close()
+
+
+def free_endpoint() -> str:
+    """A loopback TCP endpoint on a port free right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+@contextmanager
+def spawn_driver(robot: str, task: str, *, lockstep: bool = True, endpoint: str | None = None,
+                 startup_timeout: float = 60.0) -> Iterator[tuple[str, subprocess.Popen]]:
+    """Run ``civic driver --sim`` for ``robot`` and ``task`` in a process of its own on ``endpoint``
+    (default a free loopback port); yields ``(endpoint, process)`` once it listens, ends it after."""
+    endpoint = endpoint or free_endpoint()
+    command = [sys.executable, "-m", "civic", "driver", "--sim", "--robot", robot, "--task", task, "--listen", endpoint]
+    process = subprocess.Popen(command + (["--lockstep"] if lockstep else []), stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    try:
+        ready, _, _ = select.select([process.stdout], [], [], startup_timeout)
+        line = process.stdout.readline() if ready else ""
+        if not line.startswith("civic driver:"):
+            process.kill()
+            raise RuntimeError(f"civic driver did not start within {startup_timeout} s: {line}"
+                               f"{process.communicate(timeout=10)[1][-600:]}")
+        yield endpoint, process
+    finally:
+        if process.poll() is None:
+            process.terminate()
+            try:
+                process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()

@@ -44,6 +44,7 @@ if TYPE_CHECKING:
     from robots import RobotConfig
 
 LATENCY_WINDOW = 1 << 16  # latency samples kept (the newest)
+SAMPLES_KEPT = 16  # joint states waiting between reads (the newest kept), each checked for freshness
 
 
 def sim_key(robot: str) -> str:
@@ -95,8 +96,8 @@ class ZenohBackend(Backend):
         self._unread: JointState | None = None  # taken by configure or reset, not yet returned by read
         self._fresh_ns = 0
         self._n_latency = 0
-        self.counts = {"fresh": 0, "missing": 0, "repeated_or_out_of_order": 0, "skipped_seq": 0, "foreign": 0,
-                       "malformed": 0}
+        self.counts = {"fresh": 0, "superseded": 0, "missing": 0, "repeated_or_out_of_order": 0, "skipped_seq": 0,
+                       "foreign": 0, "malformed": 0}
         self.last_problem: str | None = None
 
     def _indices(self, names: tuple[str, ...]) -> NDArray[np.intp]:
@@ -147,20 +148,30 @@ class ZenohBackend(Backend):
                           seq=att.seq)
 
     def _take(self, timeout: float) -> JointState | None:
-        """The first fresh state that arrives within ``timeout`` s (polled, never a callback)."""
+        """The newest fresh state among those waiting, else the first that arrives within ``timeout`` s
+        (polled, never a callback); every sample passes the freshness checks in arrival order."""
         deadline = time.perf_counter() + timeout
-        while (sample := poll(self._sub, max(0.0, deadline - time.perf_counter()))) is not None:
+        newest = None
+        while True:
+            sample = self._sub.try_recv()
+            if sample is None:
+                if newest is not None:
+                    return newest
+                sample = poll(self._sub, max(0.0, deadline - time.perf_counter()))
+                if sample is None:
+                    return None
             state = self._accept(sample)
             if state is not None:
-                return state
-        return None
+                if newest is not None:
+                    self.counts["superseded"] += 1
+                newest = state
 
     # -- lifecycle -----------------------------------------------------------------------------
     def _on_configure(self) -> None:
         s = self.settings
         if self._node is None:
             self._node = RosNode(self.session, s.node, s.domain, s.namespace, s.distro)
-            self._sub = self._node.subscription(s.joint_states, JOINT_STATE)
+            self._sub = self._node.subscription(s.joint_states, JOINT_STATE, capacity=SAMPLES_KEPT)
             self._pub = self._node.publisher(s.commands, EFFORT_COMMAND)
         self._reset_tracking()
         self._request_state()
