@@ -124,6 +124,10 @@ class Backend(ABC):
             raise ValueError(f"tau: expected shape ({self.info.n_joints},), got {tau.shape}")
         self._write(tau)
 
+    def statistics(self) -> dict:
+        """What the backend measured of its link (counts, latencies); empty where there is no link."""
+        return {}
+
     def _on_configure(self) -> None:
         """Hook for ``configure``."""
 

@@ -114,7 +114,8 @@ def _percentiles(ns: NDArray) -> dict[str, float]:
 @dataclass(frozen=True)
 class LoopStats:
     """A run: ticks, why it stopped, per-phase percentiles (us), deadline overruns, safety and
-    stability events, parameter sets applied and rejected, and clock notes."""
+    stability events, parameter sets applied and rejected, clock notes and the backend's own
+    statistics (``Backend.statistics``: e.g. the Zenoh backend's state-to-command latency)."""
 
     ticks: int
     stopped_by: str
@@ -128,6 +129,7 @@ class LoopStats:
     params_applied: int = 0
     params_rejected: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    backend: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         """JSON-ready."""
@@ -136,6 +138,7 @@ class LoopStats:
             "compute_us": self.compute_us, "write_us": self.write_us, "overruns": self.overruns,
             "events": [e.to_dict() for e in self.events], "safety_counts": self.safety_counts,
             "params_applied": self.params_applied, "params_rejected": self.params_rejected, "notes": self.notes,
+            "backend": self.backend,
         }
 
 
@@ -246,5 +249,5 @@ class ControlLoop:
             read_us=_percentiles(phases[1, :tick]), compute_us=_percentiles(phases[2, :tick]),
             write_us=_percentiles(phases[3, :tick]), overruns=overruns, events=events,
             safety_counts=dict(safety.counts), params_applied=self.applied, params_rejected=list(self.rejections),
-            notes=list(getattr(self.clock, "notes", [])),
+            notes=list(getattr(self.clock, "notes", [])), backend=backend.statistics(),
         )
