@@ -78,7 +78,8 @@ class SimDriver:
         self._ctrl = np.array([env.joint_names.index(j) for j in names])  # robot joint -> actuator
         self._qpos = env.robot_qpos[self._ctrl]
         self._dof = env.robot_dof[self._ctrl]
-        self._from_command = np.array([names.index(j) for j in self.settings.command_joints])
+        ros_names = self.settings.ros_joint_names
+        self._from_command = np.array([ros_names.index(j) for j in self.settings.command_joints])
         env.reset(START_CONTEXT)
         self.session = zenoh.open(session_config(config_file, list(listen), ()))
         s = self.settings
@@ -98,7 +99,7 @@ class SimDriver:
     def _publish(self) -> int:
         data = self.env.data
         payload = self.node.codec.encode_joint_state(
-            int(round(data.time * 1e9)), self.settings.joint_names, data.qpos[self._qpos], data.qvel[self._dof],
+            int(round(data.time * 1e9)), self.settings.ros_joint_names, data.qpos[self._qpos], data.qvel[self._dof],
             data.qfrc_actuator[self._dof])
         return self._state_pub.put(payload)
 
@@ -202,7 +203,7 @@ class SimDriver:
             op = request.get("op")
             if op == "info":
                 return {"schema": 1, "robot": self.robot_name, "task": self.task, "lockstep": self.lockstep,
-                        "joint_names": list(self.settings.joint_names)}
+                        "joint_names": list(self.settings.ros_joint_names)}
             if op == "state":
                 with self._lock:
                     return {"schema": 1, "seq": self._publish()}

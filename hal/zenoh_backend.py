@@ -3,8 +3,9 @@
 It subscribes to the robot's ``sensor_msgs/msg/JointState`` and publishes ``std_msgs/msg/Float64MultiArray``
 effort commands to a forward effort controller's ``commands`` topic, on rmw_zenoh's key expressions
 with its attachment (``hal.rmw_zenoh``). Topics, domain and joints come from the robot file's
-``[backends.zenoh]`` table (``hal.zenoh_settings``). Joints are matched by name, in both directions:
-the state's ``name`` field orders the incoming arrays, ``command_joints`` the outgoing one.
+``[backends.zenoh]`` table (``hal.zenoh_settings``). Joints are matched by name (``ros_joint_names``),
+in both directions: the state's ``name`` field orders the incoming arrays, ``command_joints`` the
+outgoing one; joints the robot file does not drive (a gripper's) are ignored.
 
 Freshness feeds the watchdog (``safety``): a read returns a new ``JointState.seq`` (the attachment's
 sequence number) only for a sample from the robot's publisher (the GID first seen after
@@ -74,7 +75,7 @@ class ZenohBackend(Backend):
         self._node: RosNode | None = None
         self._sub: zenoh.Subscriber | None = None
         self._pub = None
-        names = settings.joint_names
+        names = settings.ros_joint_names
         self._command_index = np.array([names.index(j) for j in settings.command_joints])
         self._state_index: dict[tuple[str, ...], NDArray[np.intp]] = {}
         self._latency = np.zeros(LATENCY_WINDOW, dtype=np.int64)
@@ -104,10 +105,10 @@ class ZenohBackend(Backend):
         index = self._state_index.get(names)
         if index is None:
             where = {name: i for i, name in enumerate(names)}
-            missing = [j for j in self.settings.joint_names if j not in where]
+            missing = [j for j in self.settings.ros_joint_names if j not in where]
             if missing:
                 raise ValueError(f"{self.settings.joint_states}: joints {missing} missing from name={list(names)[:12]}")
-            index = np.array([where[j] for j in self.settings.joint_names])
+            index = np.array([where[j] for j in self.settings.ros_joint_names])
             self._state_index[names] = index
         return index
 

@@ -8,7 +8,8 @@ domain = 0                                     # ROS_DOMAIN_ID
 distro = "jazzy"                               # type hashes (RIHS01) of this ROS 2 distribution
 joint_states = "/joint_states"                 # sensor_msgs/msg/JointState from joint_state_broadcaster
 commands = "/effort_controller/commands"       # std_msgs/msg/Float64MultiArray of a forward effort controller
-command_joints = ["panda_joint1", ...]         # that controller's `joints` parameter (default: the robot's joints)
+ros_joint_names = ["fr3_joint1", ...]          # the joints' names on the wire, in joint_names' order (default: joint_names)
+command_joints = ["fr3_joint1", ...]           # that controller's `joints` parameter (default: ros_joint_names)
 connect = ["tcp/127.0.0.1:7447"]               # the rmw_zenoh router (zenohd / ros2 run rmw_zenoh_cpp rmw_zenohd)
 node = "civic"                                 # civic's ROS node name in the graph
 state_timeout_s = 0.1                          # longest a read waits for a fresh joint state
@@ -29,9 +30,11 @@ DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 
 @dataclass(frozen=True)
 class ZenohSettings:
-    """Parsed ``[backends.zenoh]`` (module docstring for each field)."""
+    """Parsed ``[backends.zenoh]`` (module docstring for each field); ``joint_names`` are the robot
+    file's (its model's), ``ros_joint_names`` the same joints as the robot's driver names them."""
 
     joint_names: tuple[str, ...]
+    ros_joint_names: tuple[str, ...]
     command_joints: tuple[str, ...]
     domain: int = 0
     distro: str = "jazzy"
@@ -49,8 +52,8 @@ class ZenohSettings:
         a ValueError names ``<source>: backends.zenoh.<field>``, the value and what was expected."""
         prefix = f"{source}: backends.zenoh"
         table = dict(table or {})
-        known = {"domain", "distro", "joint_states", "commands", "command_joints", "connect", "node", "namespace",
-                 "state_timeout_s", "configure_timeout_s"}
+        known = {"domain", "distro", "joint_states", "commands", "ros_joint_names", "command_joints", "connect", "node",
+                 "namespace", "state_timeout_s", "configure_timeout_s"}
         unknown = sorted(set(table) - known)
         if unknown:
             raise ValueError(f"{prefix}: unknown field(s) {unknown}, expected some of {sorted(known)}")
@@ -72,9 +75,14 @@ class ZenohSettings:
         topics = {}
         for name, default in (("joint_states", "/joint_states"), ("commands", "/effort_controller/commands")):
             topics[name] = check_topic(field(name, str, default), f"{prefix}.{name}")
-        command_joints = field("command_joints", list, list(joint_names))
-        if sorted(command_joints) != sorted(joint_names):
-            raise ValueError(f"{prefix}.command_joints: expected the robot's joints {list(joint_names)} in the "
+        ros_names = field("ros_joint_names", list, list(joint_names))
+        if len(ros_names) != len(joint_names) or len(set(ros_names)) != len(ros_names) or not all(
+                isinstance(n, str) and n for n in ros_names):
+            raise ValueError(f"{prefix}.ros_joint_names: expected {len(joint_names)} distinct names, one for each of "
+                             f"{list(joint_names)}, got {str(ros_names)[:200]}")
+        command_joints = field("command_joints", list, list(ros_names))
+        if sorted(command_joints) != sorted(ros_names):
+            raise ValueError(f"{prefix}.command_joints: expected the robot's joints {list(ros_names)} in the "
                              f"controller's order, got {str(command_joints)[:200]}")
         connect = field("connect", list, [DEFAULT_ROUTER])
         connect = tuple(check_endpoint(e, f"{prefix}.connect") for e in connect)
@@ -88,5 +96,6 @@ class ZenohSettings:
             if not 0 < value <= 60:
                 raise ValueError(f"{prefix}.{name}: expected seconds in (0, 60], got {value}")
             timeouts[name] = value
-        return cls(joint_names=tuple(joint_names), command_joints=tuple(command_joints), domain=domain, distro=distro,
+        return cls(joint_names=tuple(joint_names), ros_joint_names=tuple(ros_names),
+                   command_joints=tuple(command_joints), domain=domain, distro=distro,
                    connect=connect, node=node, namespace=namespace, **topics, **timeouts)

@@ -34,3 +34,13 @@ def test_command_joints_in_the_controllers_order():
 def test_bad_field_is_named(table, message):
     with pytest.raises(ValueError, match=message):
         ZenohSettings.from_table(table, JOINTS, "r.toml")
+
+
+def test_ros_joint_names_rename_the_joints_on_the_wire():
+    ros = [f"fr3_joint{i}" for i in range(1, 8)]
+    s = ZenohSettings.from_table({"ros_joint_names": ros}, JOINTS, "r.toml")
+    assert s.ros_joint_names == tuple(ros) and s.command_joints == tuple(ros) and s.joint_names == JOINTS
+    with pytest.raises(ValueError, match=r"r.toml: backends.zenoh.ros_joint_names: expected 7 distinct names"):
+        ZenohSettings.from_table({"ros_joint_names": ros[:6] + ros[:1]}, JOINTS, "r.toml")
+    with pytest.raises(ValueError, match=r"r.toml: backends.zenoh.command_joints: expected the robot's joints"):
+        ZenohSettings.from_table({"ros_joint_names": ros, "command_joints": list(JOINTS)}, JOINTS, "r.toml")
