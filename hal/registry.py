@@ -5,11 +5,18 @@ so a process that drives MuJoCo never imports python-can or Zenoh.
 A factory takes the robot's configuration (``robots.RobotConfig``: joint names, limits and the
 robot file's ``[backends.<kind>]`` table, which the backend's module parses itself), the task's
 name and keyword options from the command line, and returns an UNCONFIGURED ``Backend``.
+
+``loopback(kind, robot, task)`` brings up a kind's simulated device in lockstep on this machine
+(the sim driver for ``zenoh``) for benchmarks and tests: the factory's module may define
+``loopback(robot, task)``, a context manager yielding the options that point ``create_backend`` at
+it; a kind without one needs nothing brought up (``mujoco``; a backend whose default is its
+simulated device).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from importlib import import_module
 from typing import TYPE_CHECKING, Any
 
@@ -39,11 +46,24 @@ def register_backend(kind: str, factory_path: str) -> None:
     _FACTORIES[kind] = factory_path
 
 
-def create_backend(kind: str, robot: "RobotConfig", task: str, **options: Any) -> Backend:
-    """A new, unconfigured backend of ``kind`` for ``robot`` running ``task``."""
+def _factory(kind: str) -> tuple[str, str]:
     try:
         module, _, attr = _FACTORIES[kind].partition(":")
     except KeyError:
         raise ValueError(f"backend: expected one of {list(backend_kinds())}, got {kind!r}") from None
+    return module, attr
+
+
+def create_backend(kind: str, robot: "RobotConfig", task: str, **options: Any) -> Backend:
+    """A new, unconfigured backend of ``kind`` for ``robot`` running ``task``."""
+    module, attr = _factory(kind)
     factory: BackendFactory = getattr(import_module(module), attr)
     return factory(robot, task, **options)
+
+
+def loopback(kind: str, robot: "RobotConfig", task: str) -> AbstractContextManager[dict[str, Any]]:
+    """``kind``'s simulated device for ``robot`` and ``task``, in lockstep on loopback while the context
+    lasts; yields the ``create_backend`` options that reach it (module docstring)."""
+    module, _ = _factory(kind)
+    bring_up = getattr(import_module(module), "loopback", None)
+    return nullcontext({}) if bring_up is None else bring_up(robot, task)

@@ -28,7 +28,8 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -310,3 +311,13 @@ def from_robot(robot: "RobotConfig", task: str, *, connect: Sequence[str] = (), 
     kind = SimZenohBackend if sim else ZenohBackend
     return kind(robot.name, settings, info, connect=connect, listen=listen, config_file=config_file,
                 wait_for_state=wait_for_state, session=session)
+
+
+@contextmanager
+def loopback(robot: "RobotConfig", task: str) -> Iterator[dict[str, Any]]:
+    """``civic driver --sim --lockstep`` for ``robot`` and ``task`` in a process of its own on a free
+    loopback port (``hal.registry.loopback``); yields the options that connect a backend to it."""
+    from hal.ros2_sim_driver import spawn_driver  # the driver imports this module
+
+    with spawn_driver(str(getattr(robot, "path", robot.name)), task, lockstep=True) as (endpoint, _):
+        yield {"connect": [endpoint], "sim": True}
