@@ -15,9 +15,10 @@ seq unchanged, so the filter counts it stale; malformed ones are counted and ski
 running. ``statistics()`` reports the counts and the latency from a fresh state's arrival to the
 command published after it.
 
-``wait_for_state`` (default): a read waits for a state newer than the last (the robot paces the
-loop: a lockstep sim driver, or a ros2_control robot's 1 kHz broadcaster); False: a read returns
-the newest state at once (a real-time clock paces the loop).
+``wait_for_state`` (default): a read after a write waits for a state newer than the last (the
+robot paces the loop: a lockstep sim driver answers each command with one, a ros2_control robot's
+broadcaster streams at 1 kHz); a second read without a write between takes what is there. False:
+a read returns the newest state at once (a real-time clock paces the loop).
 
 Pointed at ``civic driver --sim`` (found by its sim-only queryable ``civic/<robot>/sim``), the
 backend is a ``SimulatedScene``: ``reset(context)`` asks the driver to set the friction and put the
@@ -96,6 +97,7 @@ class ZenohBackend(Backend):
         self._last_stamp = 0
         self._last: JointState | None = None
         self._unread: JointState | None = None  # taken by configure or reset, not yet returned by read
+        self._written = False  # a command went out since the last read
         self._fresh_ns = 0
         self._n_latency = 0
         self.counts = {"fresh": 0, "superseded": 0, "missing": 0, "repeated_or_out_of_order": 0, "skipped_seq": 0,
@@ -213,7 +215,8 @@ class ZenohBackend(Backend):
     def _read(self) -> JointState:
         state, self._unread = self._unread, None
         if state is None:
-            state = self._take(self.settings.state_timeout_s if self.wait_for_state else 0.0)
+            state = self._take(self.settings.state_timeout_s if self.wait_for_state and self._written else 0.0)
+        self._written = False
         if state is None:
             self.counts["missing"] += 1
             return self._last  # same seq: the watchdog counts it stale
@@ -223,6 +226,7 @@ class ZenohBackend(Backend):
 
     def _write(self, tau: NDArray[np.float64]) -> None:
         self._pub.put(self._node.codec.encode_effort(tau[self._command_index]))
+        self._written = True
         if self._fresh_ns:
             self._latency[self._n_latency % LATENCY_WINDOW] = time.perf_counter_ns() - self._fresh_ns
             self._n_latency += 1
