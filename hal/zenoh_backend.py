@@ -55,6 +55,19 @@ def sim_key(robot: str) -> str:
     return f"civic/{robot}/sim"
 
 
+RECONNECT = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
+
+
+def open_backend_session(config_file: str | Path | None, listen: Sequence[str], connect: Sequence[str]) -> zenoh.Session:
+    """civic's session (``hal.zenoh_session``) for a backend: unless the configuration says otherwise,
+    a lost robot is retried every 0.1 to 0.5 s (Zenoh's default backs off to 4 s), so ``recover``
+    finds a restarted driver within its ``configure_timeout_s``."""
+    config = session_config(config_file, list(listen), list(connect))
+    if json.loads(config.get_json("connect/retry")) is None:
+        config.insert_json5("connect/retry", json.dumps(RECONNECT))
+    return zenoh.open(config)
+
+
 def _percentiles_us(ns: NDArray[np.int64]) -> dict[str, float]:
     if ns.size == 0:
         return {}
@@ -88,7 +101,7 @@ class ZenohBackend(Backend):
     def session(self) -> zenoh.Session:
         """The backend's Zenoh session (opened on first use, kept across reconfigures)."""
         if self._session is None:
-            self._session = zenoh.open(session_config(*self._session_args))
+            self._session = open_backend_session(*self._session_args)
         return self._session
 
     def _reset_tracking(self) -> None:
@@ -244,16 +257,23 @@ class SimZenohBackend(ZenohBackend):
     """The Zenoh backend pointed at ``civic driver --sim``: also a ``SimulatedScene``."""
 
     def _query(self, request: dict) -> dict:
+        """The driver's answer to ``request``; asked again until ``configure_timeout_s`` while no driver
+        is reachable (a restarted one is being reconnected)."""
         payload = json.dumps({"schema": 1, **request})
         timeout = self.settings.configure_timeout_s
-        for reply in self.session.get(sim_key(self.robot_name), payload=payload, timeout=timeout):
-            if reply.ok is not None:
-                answer = json.loads(reply.ok.payload.to_string())
-                if "error" in answer:
-                    raise ValueError(f"sim driver: {answer['error']}")
-                return answer
-            raise ValueError(f"sim driver: {reply.err.payload.to_string()[:200]}")
-        raise TimeoutError(f"sim driver: no answer on {sim_key(self.robot_name)} within {timeout} s")
+        deadline = time.monotonic() + timeout
+        while True:
+            for reply in self.session.get(sim_key(self.robot_name), payload=payload,
+                                          timeout=max(0.1, deadline - time.monotonic())):
+                if reply.ok is not None:
+                    answer = json.loads(reply.ok.payload.to_string())
+                    if "error" in answer:
+                        raise ValueError(f"sim driver: {answer['error']}")
+                    return answer
+                raise ValueError(f"sim driver: {reply.err.payload.to_string()[:200]}")
+            if time.monotonic() >= deadline:
+                raise TimeoutError(f"sim driver: no answer on {sim_key(self.robot_name)} within {timeout} s")
+            time.sleep(0.05)
 
     def _request_state(self) -> None:
         self._query({"op": "state"})
@@ -308,8 +328,7 @@ def from_robot(robot: "RobotConfig", task: str, *, connect: Sequence[str] = (), 
                        position_upper=np.asarray(limits.position_upper, float),
                        velocity_limit=np.asarray(limits.velocity_limit, float),
                        effort_limit=np.asarray(limits.torque_limit, float), period=float(limits.period_s))
-    session = zenoh.open(session_config(config_file, [] if listen is None else list(listen),
-                                        list(connect or settings.connect)))
+    session = open_backend_session(config_file, [] if listen is None else list(listen), list(connect or settings.connect))
     if sim is None:
         sim = probe_sim_driver(session, robot.name, settings.configure_timeout_s) is not None
     kind = SimZenohBackend if sim else ZenohBackend
