@@ -57,9 +57,14 @@ def _split_type(msgtype: str) -> tuple[str, str, str]:
     return parts[0], parts[1], parts[2]
 
 
+HUMBLE_TYPE_HASH = "TypeHashNotSupported"  # rmw_zenoh on Humble, which predates type hashes (REP 2011)
+
+
 def type_hash(msgtype: str, distro: str = "jazzy") -> str:
-    """The RIHS01 hash of ``msgtype`` (``RIHS01_<64 hex>``) as ``rosbags`` computes it."""
-    return typestore(distro).hash_rihs01(msgtype)
+    """The RIHS01 hash of ``msgtype`` (``RIHS01_<64 hex>``) as ``rosbags`` computes it; on Humble the
+    placeholder rmw_zenoh puts in its keys instead."""
+    store = typestore(distro)
+    return HUMBLE_TYPE_HASH if distro == "humble" else store.hash_rihs01(msgtype)
 
 
 def check_topic(topic: str, field: str = "topic") -> str:

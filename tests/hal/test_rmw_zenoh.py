@@ -23,6 +23,11 @@ def test_joint_state_and_command_keys():
         "0/panda/effort_controller/commands/std_msgs::msg::dds_::Float64MultiArray_/RIHS01_1025ddc6b9552d19")
 
 
+def test_humble_keys_carry_rmw_zenohs_placeholder():
+    assert topic_key(0, "/joint_states", JOINT_STATE, "humble") == (
+        "0/joint_states/sensor_msgs::msg::dds_::JointState_/TypeHashNotSupported")
+
+
 def test_type_hashes_differ_across_types_and_are_rihs01():
     hashes = {type_hash(t) for t in (JOINT_STATE, EFFORT_COMMAND, "std_msgs/msg/String")}
     assert len(hashes) == 3 and all(h.startswith("RIHS01_") and len(h) == 7 + 64 for h in hashes)
