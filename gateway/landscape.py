@@ -11,9 +11,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gateway.rollout import ROBOT_LIMITS, EpisodeRunner
+from gateway.rollout import EpisodeRunner
+from robots import load_robot
 from rt_controller.controllers import fixed_gain_params
-from safety import ParamsRejected, load_limits, validate_params
+from safety import ParamsRejected, validate_params
 from sim_backend.tasks import task_spec
 
 
@@ -63,8 +64,8 @@ def check_grid(task: str, stiffnesses: list[float], mass: float | None = None) -
     """Every fixed-gain controller of the grid passes the safety layer of the task's robot (so no
     episode is lost to a refusal after the others ran); a ValueError naming the first that fails."""
     spec = task_spec(task)
-    limits = load_limits(ROBOT_LIMITS[task])
-    dim = 3 if task == "insertion_panda" else limits.n_joints
+    robot = load_robot(spec.robot)
+    limits, dim = robot.limits, robot.task(task).goal_position.shape[0]
     for k in stiffnesses:
         try:
             validate_params(fixed_gain_params(k, spec.effective_mass if mass is None else mass, dim), limits, dim)

@@ -30,7 +30,8 @@ from learner.features import RBF
 from learner.files import write_atomic
 from learner.parameterization import ImpedanceFamily, family_for
 from learner.reps import CREPS, EREPS
-from safety import ParamsRejected, load_limits, validate_params
+from robots import load_robot
+from safety import ParamsRejected, validate_params
 from sim_backend.tasks import CONTEXT_RANGE, task_spec
 
 ALGOS = ("creps", "ereps")
@@ -88,11 +89,10 @@ class TrainConfig:
 def _check_initial_controller(config: TrainConfig) -> None:
     """The initial mean's controller must pass the safety layer of the task's robot, or every
     rollout would be refused (thesis 2.3.2 conditions and the robot's bounds)."""
-    from gateway.rollout import ROBOT_LIMITS
-
     family = family_of(config)
     try:
-        validate_params(family.to_theta(np.zeros(family.size)), load_limits(ROBOT_LIMITS[config.task]), family.dim)
+        validate_params(family.to_theta(np.zeros(family.size)), load_robot(task_spec(config.task).robot).limits,
+                        family.dim)
     except (ParamsRejected, ValueError, FloatingPointError) as err:
         raise ValueError(f"k0_ref: {config.k0_ref!r} N/m makes an initial controller the safety layer refuses "
                          f"({err})") from None

@@ -15,7 +15,7 @@ leaves the running one untouched (the reason is an event).
 
 The fault contract of ``ControlLoop.run``: any exception from the backend's ``read`` or
 ``write``, from the controller, the stability monitor or a callback (``until``, ``on_command``,
-``on_tick``), and any state that is not a well-formed ``JointState`` of the robot's joint count
+``on_tick``, ``on_state``), and any state that is not a well-formed ``JointState`` of the robot's joint count
 (``SafetyFilter.state_problem``), is a fault. The loop then hands the fault to the safety filter
 (damping now, zero torque after ``damping_ticks``) and keeps ticking that sequence on the clock
 through ``write`` while the backend accepts writes, until the command written is zero or
@@ -52,6 +52,7 @@ _MCL_CURRENT, _MCL_FUTURE = 1, 2
 FAULT_KINDS = {"read": "backend_read_error", "write": "backend_write_error", "state": "bad_state",
                "controller": "controller_error", "params": "callback_error", "until": "callback_error",
                "on_command": "callback_error", "monitor": "callback_error", "on_tick": "callback_error",
+               "on_state": "callback_error",
                "interrupt": "interrupted"}
 
 
@@ -154,6 +155,7 @@ class LoopStats:
     params_rejected: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     fault: dict | None = None
+    backend: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         """JSON-ready."""
@@ -162,7 +164,7 @@ class LoopStats:
             "compute_us": self.compute_us, "write_us": self.write_us, "overruns": self.overruns,
             "events": [e.to_dict() for e in self.events], "safety_counts": self.safety_counts,
             "params_applied": self.params_applied, "params_rejected": self.params_rejected, "notes": self.notes,
-            "fault": self.fault,
+            "fault": self.fault, "backend": self.backend,
         }
 
 
@@ -209,10 +211,13 @@ class ControlLoop:
 
     def run(self, max_ticks: int, until: Callable[[], bool] | None = None,
             on_tick: Callable[[TickRecord], None] | None = None,
-            on_command: Callable[[NDArray, NDArray], None] | None = None) -> LoopStats:
-        """Tick until ``until()`` is true or ``max_ticks`` ticks have run. ``on_command(tau_law,
-        tau_safe)`` runs before each write, ``on_tick`` after it. A fault ends the run as the
-        module docstring's contract says (at most ``safety.shutdown_ticks`` more ticks)."""
+            on_command: Callable[[NDArray, NDArray], None] | None = None,
+            on_state: Callable[[JointState], bool] | None = None) -> LoopStats:
+        """Tick until ``until()`` (asked before each read) or ``on_state(state)`` (asked after each
+        read; true stops before anything is commanded for that state) is true, or ``max_ticks``
+        ticks have run. ``on_command(tau_law, tau_safe)`` runs before each write, ``on_tick`` after
+        it. A fault ends the run as the module docstring's contract says (at most
+        ``safety.shutdown_ticks`` more ticks)."""
         if max_ticks < 1:
             raise ValueError(f"max_ticks: expected a positive integer, got {max_ticks}")
         phases = np.zeros((4, max_ticks), dtype=np.int64)  # wait, read, compute, write
@@ -248,6 +253,10 @@ class ControlLoop:
                     problem = safety.state_problem(state)
                     if problem is not None:
                         raise _MalformedState(problem)
+                    stage = "on_state"
+                    if on_state is not None and on_state(state):
+                        stopped_by = "on_state"
+                        break
                     self._tick_t = state.t
                     stage = "controller"
                     tau_law = controller.torque(state)
@@ -293,11 +302,18 @@ class ControlLoop:
             read_us=_percentiles(phases[1, :measured]), compute_us=_percentiles(phases[2, :measured]),
             write_us=_percentiles(phases[3, :measured]), overruns=overruns, events=events,
             safety_counts=dict(safety.counts), params_applied=self.applied, params_rejected=list(self.rejections),
-            notes=notes, fault=fault,
+            notes=notes, fault=fault, backend=self._backend_statistics(notes),
         )
         if failure is not None and not isinstance(failure[1], Exception):
             raise failure[1]
         return stats
+
+    def _backend_statistics(self, notes: list[str]) -> dict:
+        try:
+            return self.backend.statistics()
+        except Exception as err:
+            notes.append(f"backend statistics unavailable ({describe(err)})")
+            return {}
 
     def _shut_down(self, stage: str, err: BaseException, notes: list[str]) -> tuple[dict, int]:
         """The fault contract: the filter's damping-then-zero through ``write`` while the backend
