@@ -91,7 +91,8 @@ def panda_robot(table: dict | None = None):
     from types import SimpleNamespace
 
     from safety import load_limits
-    from sim_backend.robot_assets import PANDA_ARM_JOINTS
+    from robots import load_robot
+    PANDA_ARM_JOINTS = load_robot("panda").joint_names
 
     return SimpleNamespace(name="panda", path="panda.toml", joint_names=PANDA_ARM_JOINTS, limits=load_limits("panda"),
                            backends={"can": panda_can() if table is None else table})

@@ -3,8 +3,10 @@
 import pytest
 
 from hal.can_settings import CanSettingsError, frame_bits, parse_can_settings
-from sim_backend.robot_assets import PANDA_ARM_JOINTS
+from robots import load_robot
 from tests.hal.can_tables import panda_can
+
+PANDA_ARM_JOINTS = load_robot("panda").joint_names
 
 
 def parse(table):
