@@ -20,7 +20,8 @@ Parsing is strict, and bounded before work is done:
   are the safety layer's check (``safety.validate_params``) at the gateway.
 
 Errors are ``ValueError`` naming the field (``rollout request.params.S[1][0][2]``), quoting the
-value cut short. Constructing a ``RolloutRequest`` in Python runs the same checks. Replies are
+value cut short. A ``RolloutRequest`` built in Python is checked the same way by ``checked()``,
+which ``from_json`` and the gateway's ``handle`` call. Replies are
 standard JSON: a number that is not finite (a missing return) is ``null``, and a reply's error
 is at most ``MAX_ERROR_CHARS`` long.
 """
@@ -193,7 +194,7 @@ def check_params(params: Any, where: str) -> dict:
 @dataclass(frozen=True)
 class RolloutRequest:
     """One episode: ``task``, friction ``context``, parameters ``params`` (lists S, D, x, l),
-    a client-chosen ``request_id`` and the ``seed`` recorded with it. Construction validates
+    a client-chosen ``request_id`` and the ``seed`` recorded with it. ``checked()`` validates
     every field as the module docstring says (a ValueError names the bad one)."""
 
     task: str
@@ -202,14 +203,17 @@ class RolloutRequest:
     request_id: str = ""
     seed: int = 0
 
-    def __post_init__(self) -> None:
+    def checked(self) -> "RolloutRequest":
+        """This request with every field checked (``params`` as nested lists, ``context`` a float);
+        a ValueError naming the first bad field."""
         where = "rollout request"
-        _text(self.task, f"{where}.task", MAX_TASK_CHARS)
-        object.__setattr__(self, "context", _number(self.context, f"{where}.context"))
-        object.__setattr__(self, "params", check_params(self.params, f"{where}.params"))
-        _text(self.request_id, f"{where}.request_id", MAX_ID_CHARS)
+        task = _text(self.task, f"{where}.task", MAX_TASK_CHARS)
+        context = _number(self.context, f"{where}.context")
+        params = check_params(self.params, f"{where}.params")
+        request_id = _text(self.request_id, f"{where}.request_id", MAX_ID_CHARS)
         if not isinstance(self.seed, int) or isinstance(self.seed, bool) or not 0 <= self.seed < SEED_LIMIT:
             raise ValueError(f"{where}.seed: expected an integer in [0, 2**63), got {cut(self.seed)}")
+        return RolloutRequest(task, context, params, request_id, self.seed)
 
     def to_json(self) -> str:
         """The message (standard JSON)."""
@@ -227,7 +231,7 @@ class RolloutRequest:
         missing = [k for k in ("task", "context", "params") if k not in data]
         if missing:
             raise ValueError(f"{where}.{missing[0]}: missing")
-        return cls(**{k: v for k, v in data.items() if k != "schema"})
+        return cls(**{k: v for k, v in data.items() if k != "schema"}).checked()
 
 
 def to_standard(value: Any) -> Any:

@@ -45,7 +45,8 @@ class Gateway:
         try:
             return self._handle(request)
         except Exception as err:  # a bug or a failing backend: the caller gets a reason, the gateway keeps serving
-            return RolloutReply(request_id=request.request_id, error=f"gateway: the rollout failed: {describe(err)}")
+            request_id = request.request_id if isinstance(request.request_id, str) else ""
+            return RolloutReply(request_id=request_id[:128], error=f"gateway: the rollout failed: {describe(err)}")
 
     def handle_json(self, payload: Any) -> str:
         """``handle`` for a JSON message (``bytes`` or ``str``): the reply as standard JSON; never raises."""
@@ -62,6 +63,11 @@ class Gateway:
             return RolloutReply(request_id=request.request_id, error=f"gateway: the reply failed: {describe(err)}").to_json()
 
     def _handle(self, request: RolloutRequest) -> RolloutReply:
+        try:
+            request = request.checked()
+        except ValueError as err:
+            request_id = request.request_id if isinstance(request.request_id, str) else ""
+            return RolloutReply(request_id=request_id[:128], error=str(err))
         try:
             runner = self.runner(request.task)
             context = check_context(request.context)

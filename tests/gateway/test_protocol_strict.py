@@ -111,8 +111,15 @@ def test_a_reply_without_a_return_says_null_not_nan():
 
 def test_handle_never_raises_for_what_is_not_a_request(gateway):
     assert "expected a RolloutRequest" in gateway.handle({"task": "insertion2d"}).error
-    with pytest.raises(ValueError, match="seed"):  # and a bad request cannot even be built in Python
-        RolloutRequest(task="insertion2d", context=0.6, params=GOOD_PARAMS, seed=1.5)
+    built = [RolloutRequest(task="insertion2d", context=0.6, params=GOOD_PARAMS, seed=1.5),  # built in Python
+             RolloutRequest(task="insertion2d", context=float("nan"), params=GOOD_PARAMS),
+             RolloutRequest(task=["insertion2d"], context=0.6, params=GOOD_PARAMS),
+             RolloutRequest(task="insertion2d", context=0.6, params={"S": [[[1e400]]]}, request_id=None)]
+    for request, field in zip(built, ("seed", "context", "task", "params")):
+        reply = gateway.handle(request)
+        assert f"rollout request.{field}" in reply.error and reply.return_ is None
+    with pytest.raises(ValueError, match="seed"):
+        built[0].checked()
 
 
 # -- fuzzing ----------------------------------------------------------------------------------
