@@ -48,7 +48,7 @@ class McapRecorder:
     """Writes the episodes of gateway ``name`` into ``directory``; ``joint_names`` label the arrays.
 
     ``start`` opens an episode's file, ``telemetry`` appends a sample (a dict with ``t``, ``q``,
-    ``dq``, ``tau_cmd``, ``tau_safe``, ``stiffness_norm``, ``safety_mode``), ``finish`` writes the
+    ``dq``, ``tau_commanded``, ``tau_safe``, ``stiffness_norm``, ``safety_mode``), ``finish`` writes the
     reply's safety events and summary and closes the file. ``files`` lists what was written.
     """
 
@@ -98,7 +98,7 @@ class McapRecorder:
                      "velocity": list(map(float, sample["dq"])), "effort": list(map(float, sample["tau_safe"]))}, t)
         self._write(f"{prefix}/commanded_effort", "sensor_msgs/msg/JointState",
                     {"header": header, "name": self.joint_names, "position": [], "velocity": [],
-                     "effort": list(map(float, sample["tau_cmd"]))}, t)
+                     "effort": list(map(float, sample["tau_commanded"]))}, t)
         self._write(f"{prefix}/stiffness_norm", "std_msgs/msg/Float64", {"data": float(sample["stiffness_norm"])}, t)
         self._write(f"{prefix}/safety_mode", "std_msgs/msg/String", {"data": str(sample["safety_mode"])}, t)
 

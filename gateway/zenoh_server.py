@@ -66,7 +66,7 @@ class ServedGateway(Protocol):
 
     def estop(self, source: str) -> None: ...
 
-    def recover(self, source: str) -> None: ...
+    def recover(self, source: str) -> dict: ...
 
     def status(self) -> dict: ...
 
@@ -213,15 +213,13 @@ class GatewayServer:
             query.reply(key(self.name, "status"), json.dumps(self.status()))
 
     def _recover(self, query: zenoh.Query) -> None:
+        """Leave estopped or fault; the reply is ``{"ok", "error", "status"}`` (blocks this thread
+        only: the gateway's loop recovers the filter and the backend)."""
         with query:
             self.counts["recovers"] += 1
             source = (query.payload.to_bytes()[:80].decode("utf-8", "replace") if query.payload else "") or "zenoh"
-            try:
-                self.gateway.recover(f"zenoh recover: {source}")
-            except Exception as err:  # recover refused (e.g. the fault is still there): say why
-                query.reply_err(f"recover: {err}"[:300])
-                return
-            query.reply(key(self.name, "recover"), json.dumps(self.status()))
+            result = self.gateway.recover(f"zenoh recover: {source}")
+            query.reply(key(self.name, "recover"), json.dumps({**result, "status": self.status()}))
 
     def _publish(self) -> None:
         """Publish the outbox (status, telemetry at most every ``telemetry_period`` of robot time)

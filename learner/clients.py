@@ -25,6 +25,12 @@ from gateway.protocol import RolloutReply, RolloutRequest
 from gateway.service import Gateway
 
 _log = logging.getLogger("civic.learner")
+# Replies that say "not now, not here" (gateway.robot_gateway's refusals, gateway.zenoh_server's
+# busy): the request is run elsewhere; a busy or homing gateway is asked again after a pause.
+_REFUSALS = ("rollout:", "busy:")
+_TRANSIENT = ("busy:", "rollout: busy", "rollout: homing")
+# An episode ended by an e-stop or a shutdown measured the operator, not the parameters.
+_INTERRUPTIONS = ("estop", "shutdown", "safety: estop", "safety: shutdown")
 
 
 class RolloutClient(Protocol):
@@ -77,12 +83,15 @@ class ZenohClient:
 
     Each gateway is kept busy with one rollout at a time (its ``civic/<name>/rollout``
     queryable); Zenoh does the routing, and the only scheduling is handing the next request to a
-    free gateway. A gateway whose liveliness token (``civic/<name>/alive``) goes away, whose
-    session closes, or that does not answer within ``timeout`` seconds has its rollout run again
-    on another, and the ``civic.learner`` log says so; ``reruns`` counts them. ``timings`` holds, per answered
-    request, its round trip and the wall time the gateway spent serving it (the reply's attachment). A reply the gateway refused because it
-    was busy, homing or stopped (``error`` starting ``busy``/``state``) is retried the same way. Replies
-    come back in request order, each request answered exactly once.
+    free gateway. A rollout is run again on another gateway, and the ``civic.learner`` log says
+    so (``reruns`` counts them), when its gateway's liveliness token (``civic/<name>/alive``)
+    goes away or its session closes, when it does not answer within ``timeout`` seconds, when it
+    refuses (busy, homing, e-stopped, in fault, shutting down), or when an e-stop or shutdown
+    ended the episode (that return measured the operator, not the parameters). A silent,
+    stopped or faulted gateway sits out the rest of the batch; a busy or homing one is asked
+    again after a pause. Replies come back in request order, each request answered exactly once.
+    ``timings`` holds, per answer, its round trip and the wall time the gateway spent serving it
+    (the reply's attachment).
     """
 
     def __init__(self, gateways: Sequence[str], session: "zenoh.Session", *, timeout: float = 120.0,
@@ -137,8 +146,10 @@ class ZenohClient:
                                    f"--connect and the Zenoh credentials)")
             time.sleep(0.01)
 
-    def _ask(self, gateway: str, request: RolloutRequest) -> tuple[RolloutReply | None, str]:
-        """One attempt on ``gateway``: its reply, or None and why it is to be run again elsewhere."""
+    def _ask(self, gateway: str, request: RolloutRequest) -> tuple[RolloutReply | None, str, bool]:
+        """One attempt on ``gateway``: its reply, or None, why the request is to be run again
+        elsewhere, and whether the gateway sits out the rest of the batch (silent, stopped, in
+        fault) rather than being asked again after a pause (busy, homing)."""
         inbox: queue.SimpleQueue = queue.SimpleQueue()  # put on Zenoh's own thread (O(us), no Zenoh call); None: finalised
         t0 = time.perf_counter()
         self.session.get(f"civic/{gateway}/rollout", zenoh.handlers.Callback(inbox.put, lambda: inbox.put(None), indirect=False),
@@ -148,20 +159,23 @@ class ZenohClient:
                 reply = inbox.get(timeout=0.05)
             except queue.Empty:
                 if not self._alive[gateway].is_set():
-                    return None, "its liveliness token went away"
+                    return None, "its liveliness token went away", False
                 continue
             if reply is None:
-                return None, "its session closed before it answered"
+                return None, "its session closed before it answered", False
             if reply.ok is None:
-                return None, f"no answer ({reply.err.payload.to_string()[:80]}) within {self.timeout} s"
+                return None, f"no answer ({reply.err.payload.to_string()[:80]}) within {self.timeout} s", True
             answer = RolloutReply.from_json(reply.ok.payload.to_bytes())
             attachment = reply.ok.attachment
             served = json.loads(attachment.to_bytes()).get("served_s") if attachment is not None else None
             self.timings.append({"gateway": gateway, "request_id": request.request_id,
                                  "round_trip_s": time.perf_counter() - t0, "served_s": served})
-            if answer.error and answer.error.startswith(("busy", "state")):
-                return None, f"it refused: {answer.error[:120]}"
-            return answer, ""
+            if answer.error and answer.error.startswith(_REFUSALS):
+                transient = answer.error.startswith(_TRANSIENT)
+                return None, f"it refused: {answer.error[:120]}", not transient
+            if answer.aborted and answer.aborted.startswith(_INTERRUPTIONS):
+                return None, f"its episode was stopped from outside: {answer.aborted[:120]}", True
+            return answer, "", False
 
     def run(self, requests: list[RolloutRequest]) -> list[RolloutReply]:
         pending: queue.SimpleQueue[int] = queue.SimpleQueue()
@@ -185,7 +199,7 @@ class ZenohClient:
                         return
                     continue
                 try:
-                    reply, why = self._ask(gateway, requests[i])
+                    reply, why, sit_out = self._ask(gateway, requests[i])
                 except BaseException as err:  # a reply that does not parse: stop the batch, say which
                     failure.append(err)
                     done.release()
@@ -196,10 +210,9 @@ class ZenohClient:
                     _log.warning("gateway %s: rollout %s (%d) to be run again on another gateway: %s",
                                  gateway, requests[i].request_id, i, why)
                     pending.put(i)
-                    if "refused" in why:
-                        time.sleep(0.05)
-                    elif "timeout" in why or "no answer" in why:
-                        return  # this gateway sits out the rest of the batch
+                    if sit_out:
+                        return
+                    time.sleep(0.05)
                     continue
                 with lock:
                     if results[i] is None:

@@ -42,7 +42,7 @@ def run_gateway(args: argparse.Namespace) -> int:
                         format=f"%(asctime)s civic gateway {name}: %(levelname)s %(message)s")
     backend = create_backend(args.backend, robot, args.task)
     options = {} if args.reset is None else {"reset": args.reset}
-    gateway = RobotGateway(robot, args.task, backend, **options)
+    gateway = RobotGateway(robot, args.task, backend, name=name, **options)
     recorder = None
     if args.record:
         from gateway.recording import McapRecorder

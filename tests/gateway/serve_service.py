@@ -26,6 +26,7 @@ class Served:
 
     def recover(self, source):
         self.state = "ready"
+        return {"ok": True, "error": None, "status": self.status()}
 
     def status(self):
         return {"state": self.state}

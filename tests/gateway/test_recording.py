@@ -19,7 +19,7 @@ def test_episode_reads_back_with_ros2_schemas(tmp_path):
     recorder = McapRecorder(tmp_path, "gw0", ("x", "y"))
     recorder.start(RolloutRequest("insertion2d", 0.5, {}, "seed 0/it 1"))
     for i in range(3):
-        recorder.telemetry({"t": 0.01 * i, "q": [0.1 * i, 0.2], "dq": [1.0, -1.0], "tau_cmd": [3.0, 4.0],
+        recorder.telemetry({"t": 0.01 * i, "q": [0.1 * i, 0.2], "dq": [1.0, -1.0], "tau_commanded": [3.0, 4.0],
                             "tau_safe": [2.5, 4.0], "stiffness_norm": 900.0 + i, "safety_mode": "normal"})
     event = {"t": 0.02, "tick": 20, "kind": "torque_limit", "values": {"joint": 0, "tau": 3.0}}
     recorder.finish(RolloutReply("seed 0/it 1", return_=-4.5, success=True, safety_events=[event]))
