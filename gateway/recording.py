@@ -48,8 +48,11 @@ class McapRecorder:
     """Writes the episodes of gateway ``name`` into ``directory``; ``joint_names`` label the arrays.
 
     ``start`` opens an episode's file, ``telemetry`` appends a sample (a dict with ``t``, ``q``,
-    ``dq``, ``tau_commanded``, ``tau_safe``, ``stiffness_norm``, ``safety_mode``), ``finish`` writes the
-    reply's safety events and summary and closes the file. ``files`` lists what was written.
+    ``dq``, ``tau_commanded``, ``tau_safe``, ``stiffness_norm``, ``safety_mode`` and the gateway's
+    ``state``), ``finish`` writes the reply's safety events and summary. The file stays open for
+    the episode's tail (an e-stop's damping and zero torque arrive after the reply): it closes at
+    the first sample from a ready or idle gateway, at the next ``start``, or at ``close``.
+    ``files`` lists what was written.
     """
 
     def __init__(self, directory: str | Path, name: str, joint_names: tuple[str, ...]) -> None:
@@ -65,6 +68,7 @@ class McapRecorder:
         self._schemas: dict[str, Any] = {}
         self._seq = 0
         self._last_t = 0.0
+        self._finished = False
 
     def start(self, request: RolloutRequest) -> None:
         """Open the episode's file (closing a previous one left open)."""
@@ -77,6 +81,7 @@ class McapRecorder:
         self._schemas = {t: self._writer.register_msgdef(t, d) for t, d in self._msgdefs.items()}
         self._seq = 0
         self._last_t = 0.0
+        self._finished = False
         self.files.append(path)
 
     def _write(self, topic: str, datatype: str, message: dict, t: float) -> None:
@@ -86,8 +91,11 @@ class McapRecorder:
         self._seq += 1
 
     def telemetry(self, sample: dict) -> None:
-        """Append one telemetry sample (ignored outside an episode)."""
+        """Append one telemetry sample (ignored outside an episode and its tail)."""
         if self._writer is None:
+            return
+        if self._finished and sample.get("state") in ("ready", "idle"):
+            self._close()
             return
         t = float(sample["t"])
         self._last_t = max(self._last_t, t)
@@ -103,7 +111,7 @@ class McapRecorder:
         self._write(f"{prefix}/safety_mode", "std_msgs/msg/String", {"data": str(sample["safety_mode"])}, t)
 
     def finish(self, reply: RolloutReply) -> None:
-        """Write the episode's safety events and its reply, and close the file."""
+        """Write the episode's safety events and its reply (the file takes the episode's tail, see the class)."""
         if self._writer is None:
             return
         for event in reply.safety_events:
@@ -117,7 +125,7 @@ class McapRecorder:
                                      "message": kind, "hardware_id": self.name, "values": values}]}, t)
         summary = reply.to_json()
         self._write(f"/civic/{self.name}/episode", "std_msgs/msg/String", {"data": summary}, self._last_t)
-        self._close()
+        self._finished = True
 
     def _close(self) -> None:
         assert self._writer is not None and self._stream is not None
@@ -127,6 +135,6 @@ class McapRecorder:
         self._stream = None
 
     def close(self) -> None:
-        """Close an episode's file left open (the gateway stopped mid-episode)."""
+        """Close the file left open (the last episode's, or one the gateway stopped in)."""
         if self._writer is not None:
             self._close()
