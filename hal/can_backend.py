@@ -47,10 +47,9 @@ from hal.mit_protocol import (
     stack_bounds,
     unpack_replies,
 )
-from safety.limits import RobotLimits
+from robots import RobotConfig, RobotLimits
 
 if TYPE_CHECKING:
-    from robots import RobotConfig
     from sim_backend.can_board import MotorBoard
 
 LATENCY_WINDOW = 1 << 16
@@ -336,7 +335,8 @@ class CanBackend(Backend):
 
 class SimulatedCanBackend(CanBackend):
     """A ``CanBackend`` on virtual buses with the simulated motor board ``board`` answering
-    (``sim_backend.can_board``); ``reset(context)`` puts the board's scene at the task's start.
+    (``sim_backend.can_board``); ``reset(context)`` puts the board's scene at the task's start,
+    ``set_context(context)`` only sets the friction (``hal.SimulatedScene``, ``gateway.rollout.ContextScene``).
     ``lockstep``: the board steps its physics once per command round, so time is the count of
     fresh samples times the period."""
 
@@ -354,6 +354,10 @@ class SimulatedCanBackend(CanBackend):
         if self.state is Lifecycle.ACTIVE:
             self._special_round(ENTER_MOTOR_MODE, self._patient_s)
 
+    def set_context(self, context: float) -> None:
+        """Friction ``context`` from now on, the robot where it is (an episode after homing)."""
+        self.board.set_context(context)
+
     def close(self) -> None:
         """Shut the buses and stop the board."""
         super().close()
@@ -370,14 +374,14 @@ def board_motors(settings: CanSettings, joint_names: Sequence[str]) -> tuple:
                             reply_length=m.reply_length) for m in settings.motors)
 
 
-def from_robot(robot: "RobotConfig", task: str, simulate: bool | None = None, **options: Any) -> CanBackend:
+def from_robot(robot: RobotConfig, task: str, simulate: bool | None = None, **options: Any) -> CanBackend:
     """The CAN backend of ``robot`` (its ``[backends.can]`` table) for ``task``. ``simulate``
     (default: when every bus is ``virtual``) starts the simulated motor board on the task's
     MuJoCo scene; ``options`` go to ``sim_backend.make``."""
-    source = str(getattr(robot, "path", None) or robot.name)
+    source = str(robot.path)
     if "can" not in robot.backends:
         raise CanSettingsError(f"{source}: backends.can: missing (the robot file has {sorted(robot.backends)})")
-    settings = parse_can_settings(robot.backends["can"], robot.joint_names, source)
+    settings = parse_can_settings(robot.backend_table("can"), robot.joint_names, source)
     if simulate is None:
         simulate = all(b.interface == "virtual" for b in settings.buses)
     if simulate and not all(b.interface == "virtual" for b in settings.buses):
@@ -390,7 +394,7 @@ def from_robot(robot: "RobotConfig", task: str, simulate: bool | None = None, **
     import sim_backend
     from sim_backend.can_board import MotorBoard
 
-    env = sim_backend.make(task, **options)
+    env = sim_backend.make(task, robot, **options)
     board = MotorBoard(env, board_motors(settings, env.joint_names), master_id=settings.master_id)
     board.start()
     return SimulatedCanBackend(settings, robot.limits, robot.joint_names, board, name=f"can:sim:{robot.name}")

@@ -35,7 +35,6 @@ import threading
 from dataclasses import dataclass, field
 
 import can
-import mujoco
 import numpy as np
 
 from sim_backend.env import InsertionEnv
@@ -221,6 +220,11 @@ class MotorBoard:
         with self._lock:
             self.env.reset(context)
 
+    def set_context(self, context: float) -> None:
+        """Friction ``context`` from now on; the robot stays where it is."""
+        with self._lock:
+            self.env.begin(context)
+
     def silence(self, joint: int, after_steps: int = 0) -> None:
         """Take joint ``joint``'s motor off the bus, after ``after_steps`` more physics steps."""
         with self._lock:
@@ -270,8 +274,7 @@ class MotorBoard:
         for j, fw in self.by_joint.items():
             t = fw.torque_over_step(float(q[j]), float(dq[j]), self.ticks_per_step)
             tau[j] = fw.spec.direction * fw.spec.gear_ratio * t
-        env.data.ctrl[:] = tau
-        mujoco.mj_step(env.model, env.data)
+        env.advance(tau)
         self.steps += 1
         for joint in [j for j, at in self._silence_at.items() if at <= self.steps]:
             del self._silence_at[joint]

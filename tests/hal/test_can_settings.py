@@ -3,17 +3,20 @@
 import pytest
 
 from hal.can_settings import CanSettingsError, frame_bits, parse_can_settings
-from sim_backend.robot_assets import PANDA_ARM_JOINTS
+from robots import load_robot
 from tests.hal.can_tables import panda_can
 
 
+PANDA_JOINTS = load_robot("panda").joint_names
+
+
 def parse(table):
-    return parse_can_settings(table, PANDA_ARM_JOINTS, "panda.toml")
+    return parse_can_settings(table, PANDA_JOINTS, "panda.toml")
 
 
 def test_the_panda_table_parses_in_joint_order():
     s = parse(panda_can())
-    assert [m.joint for m in s.motors] == list(PANDA_ARM_JOINTS)
+    assert [m.joint for m in s.motors] == list(PANDA_JOINTS)
     assert [m.bus for m in s.motors] == ["can0", "can0", "can1", "can1", "can2", "can2", "can2"]
     assert (s.motors[1].direction, s.motors[3].zero_offset, s.motors[6].gear_ratio) == (-1, -1.5, 2.0)
     assert [m.reply_length for m in s.motors] == [8, 8, 8, 8, 6, 6, 7]
