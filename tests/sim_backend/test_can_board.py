@@ -44,9 +44,9 @@ def test_torque_only_in_motor_mode_one_step_per_round(rig):
     assert board.steps == 2
     t = board.by_joint[0].torque
     assert 0.75 * 2.99 < t < 0.8 * 3.0  # the firmware's feed-forward filter: 78 % of a step after 1 ms
-    exchange(host, [(1, TORQUE_3NM)])
-    exchange(host, [(1, TORQUE_3NM)])  # motor 1's second command of a round closes it
-    assert board.steps == 3
+    replies = exchange(host, [(1, TORQUE_3NM), (1, TORQUE_3NM)], timeout=0.3)
+    assert board.steps == 3  # motor 1's second command of a round closed it: the first is answered
+    assert replies[0] is not None and replies[1] is None
 
 
 def test_zero_only_from_rest_and_silence_after_steps(rig):
