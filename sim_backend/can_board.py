@@ -216,9 +216,15 @@ class MotorBoard:
 
     # -- the scene ------------------------------------------------------------------------
     def reset(self, context: float) -> None:
-        """Put the scene at its task's start with friction ``context`` (motor states stay)."""
+        """Put the scene at its task's start with friction ``context``. The robot is teleported,
+        so the motors restart their control as on entering motor mode (commands, feed-forward
+        filter and watchdog at zero; the mode stays): every episode starts as the first."""
         with self._lock:
             self.env.reset(context)
+            for fw in self.firmware.values():
+                fw.zero_commands()
+                fw.t_ff_filt = fw.torque = 0.0
+                fw.timeout = 0
 
     def set_context(self, context: float) -> None:
         """Friction ``context`` from now on; the robot stays where it is."""

@@ -5,7 +5,7 @@ Tolerance on the return: 3 %. Quantisation-sized perturbations of MuJoCo's own l
 positions and velocities off by up to half a CAN step, torques cut by up to one truncation
 step, uniformly at random) move this task's return by up to 2.5 % (8 seeds at each of mu = 0.3,
 0.6, 0.9, 1.2, 1.5; docs/deploy_can.md), the contact phase amplifying small differences; the CAN
-episodes differ from MuJoCo's by 0.1 to 1.6 % at those contexts.
+episodes differ from MuJoCo's by 0.3 to 1.9 % at those contexts.
 """
 
 import pytest
@@ -30,9 +30,12 @@ def test_the_same_episode_succeeds_on_can_with_the_return_within_tolerance(panda
     ref = EpisodeRunner("insertion_panda", panda).run(theta, mu)
     backend = create_backend("can", panda, "insertion_panda")
     try:
-        got = EpisodeRunner("insertion_panda", panda, backend=backend).run(theta, mu)
+        runner = EpisodeRunner("insertion_panda", panda, backend=backend)
+        got = runner.run(theta, mu)
+        again = runner.run(theta, mu)  # a scene reset restarts the motors too: no history
     finally:
         backend.close()
+    assert again.info == got.info
     assert ref.info["success"] and got.info["success"]
     assert abs(got.info["return"] - ref.info["return"]) <= RETURN_TOLERANCE * abs(ref.info["return"])
     assert not any(e["kind"].startswith("mode_") for e in got.safety_events)  # no safety trip
