@@ -7,7 +7,8 @@ operator's key listener while a rollout runs), ``recover(source)`` and ``status(
 ``SimulatedParts`` is the extra hook of a simulated robot: ``mount(friction)`` sets the true
 friction of the part in the slot (on a real robot the operator's hands do that).
 
-``InProcessRobot`` is the embedded one: a ``gateway.service.Gateway`` (MuJoCo) in this process,
+``ZenohRobot`` is a robot gateway over Zenoh (``civic gateway``). ``InProcessRobot`` is the
+embedded one: a ``gateway.service.Gateway`` (MuJoCo) in this process,
 a state (ready / running / estopped), and the part's true friction: once a simulated operator
 has mounted a part the episode's physics run at its friction, whatever context the learner
 believes the part has; before that (a person at the terminal driving a simulation) the simulated
@@ -16,7 +17,9 @@ part is the one the learner asked for.
 
 from __future__ import annotations
 
+import json
 import threading
+import time
 from dataclasses import replace
 from typing import Protocol, runtime_checkable
 
@@ -47,7 +50,11 @@ class SimulatedParts(Protocol):
 
 
 class InProcessRobot:
-    """The embedded MuJoCo robot for ``task`` (module docstring)."""
+    """The embedded MuJoCo robot for ``task`` (module docstring); it can be served over Zenoh
+    (``gateway.zenoh_server.GatewayServer``: ``on_status``/``on_telemetry`` are its callbacks)."""
+
+    on_status = None
+    on_telemetry = None
 
     def __init__(self, task: str) -> None:
         self.task = task
@@ -95,3 +102,66 @@ class InProcessRobot:
     def status(self) -> dict:
         with self._lock:
             return {"state": self.state, "friction": self.friction, "estops": len(self.estops)}
+
+
+class ZenohRobot:
+    """A robot gateway (``civic gateway``) named ``name``, reached over the Zenoh ``session``:
+    rollouts through ``learner.clients.ZenohClient`` (its liveliness watch and its re-asking of a
+    busy gateway), the e-stop as a put on ``civic/<name>/estop``, ``recover`` and ``status`` as
+    queries. The gateway homes the arm between episodes itself, so ``home`` waits until it
+    reports ready."""
+
+    def __init__(self, name: str, session, *, timeout: float = 120.0, ready_timeout: float = 120.0) -> None:
+        from learner.clients import ZenohClient
+
+        self.client = ZenohClient([name], session, timeout=timeout)
+        self.name = self.client.gateways[0]
+        self.session = session
+        self.ready_timeout = ready_timeout
+        self._estop_pub = session.declare_publisher(f"civic/{self.name}/estop")
+
+    def _query(self, kind: str, payload: str | None = None) -> dict:
+        replies = list(self.session.get(f"civic/{self.name}/{kind}", payload=payload, timeout=10.0))
+        for reply in replies:
+            if reply.ok is not None:
+                return json.loads(reply.ok.payload.to_bytes())
+            raise RuntimeError(f"{kind}: gateway {self.name} answered {reply.err.payload.to_string()[:200]}")
+        raise RuntimeError(f"{kind}: no answer from gateway {self.name} within 10 s")
+
+    def home(self) -> None:
+        deadline = time.monotonic() + self.ready_timeout
+        while True:
+            state = self.status().get("state")
+            if state in ("ready", "idle"):
+                return
+            if state in ("estopped", "fault"):
+                raise RuntimeError(f"home: gateway {self.name} is {state}; recover first")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"home: gateway {self.name} still {state} after {self.ready_timeout} s")
+            time.sleep(0.05)
+
+    def rollout(self, request: RolloutRequest) -> RolloutReply:
+        return self.client.run([request])[0]
+
+    def estop(self, source: str, confirm_s: float = 5.0) -> None:
+        """Send the e-stop, then wait (up to ``confirm_s``) until the gateway reports it stopped, so
+        a ``recover`` that follows cannot overtake it."""
+        self._estop_pub.put(source[:80])
+        deadline = time.monotonic() + confirm_s
+        while time.monotonic() < deadline:
+            try:
+                if self.status().get("state") == "estopped":
+                    return
+            except RuntimeError:
+                pass
+            time.sleep(0.02)
+
+    def recover(self, source: str) -> None:
+        self._query("recover", source[:80])
+
+    def status(self) -> dict:
+        return self._query("status")
+
+    def close(self) -> None:
+        self._estop_pub.undeclare()
+        self.client.close()

@@ -27,12 +27,24 @@ def _friction_pairs(items: list[str]) -> dict[str, float]:
 
 
 def _robot(args: argparse.Namespace, task: str):
-    if args.gateway:
-        raise ValueError("gateway: sessions through a remote gateway need the Zenoh client (learner.clients."
-                         "ZenohClient), not in this build yet; leave out --gateway for the embedded MuJoCo gateway")
-    from learner.robot_link import InProcessRobot
+    """The embedded MuJoCo robot, or the one robot gateway named by ``--gateway`` over Zenoh."""
+    if not args.gateway:
+        if args.zenoh_config or args.connect:
+            raise ValueError("--zenoh-config/--connect: expected together with --gateway NAME")
+        from learner.robot_link import InProcessRobot
 
-    return InProcessRobot(task)
+        return InProcessRobot(task)
+    if len(args.gateway) != 1:
+        raise ValueError(f"gateway: a session drives one robot (one slot, one operator), got {len(args.gateway)}: "
+                         f"{','.join(args.gateway)[:80]}")
+    if args.operator == "sim":
+        raise ValueError("operator: the simulated operator mounts parts in the embedded simulation; "
+                         "with --gateway a person mounts them (--operator terminal)")
+    from hal.zenoh_session import open_session
+    from learner.robot_link import ZenohRobot
+
+    session = open_session(args.zenoh_config, listen=[] if args.connect else None, connect=args.connect)
+    return ZenohRobot(args.gateway[0], session)
 
 
 def _print_summary(summary: dict, out: str) -> None:
@@ -107,8 +119,11 @@ def register(sub, bench_sub) -> None:
     p.add_argument("--task", choices=TASK_NAMES)
     p.add_argument("--catalogue", help="TOML part catalogue (examples/parts_*.toml)")
     p.add_argument("--gateway", action="append", default=[], metavar="NAME",
-                   help="robot gateway(s) over Zenoh (default: the embedded MuJoCo gateway)")
-    p.add_argument("--zenoh-config", help="Zenoh JSON5 configuration for --gateway")
+                   help="the robot gateway over Zenoh (civic gateway; default: the embedded MuJoCo gateway)")
+    p.add_argument("--zenoh-config", help="with --gateway: Zenoh's JSON5 configuration (default: $ZENOH_CONFIG, "
+                                          "else loopback peer)")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="with --gateway: Zenoh endpoint of the gateway, e.g. tcp/127.0.0.1:7447")
     p.add_argument("--operator", choices=("terminal", "sim"), default="terminal")
     p.add_argument("--init", metavar="RUN_OR_POLICY", help="start from a civic train run directory or policy file")
     p.add_argument("--iterations", type=int, default=25)
