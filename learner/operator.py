@@ -11,7 +11,8 @@ from the catalogue's contexts (a ranking with errors).
 per part, running success, the prompt) and reads single keys: ``c`` confirm, ``s`` skip,
 ``a`` abort; after a rollout ``k`` keep, ``j`` jammed, ``d`` dropped, ``t`` safety stop,
 ``x`` discard; ``r`` recover, ``e`` the e-stop, live at every prompt and while the arm moves
-(a reader thread sends it to the robot at once).
+(a reader thread sends it to the robot at once). Keys typed before a prompt is on screen are
+dropped, so a stray key cannot confirm the next mount.
 """
 
 from __future__ import annotations
@@ -202,6 +203,11 @@ class TerminalOperator:
         keys = KEYS[kind]
         choices = "  ".join(f"[{k}] {v}" for k, v in keys.items())
         self._prompt = Text(f"{text}\n{choices}")
+        while True:  # a key typed before the prompt was on screen answers nothing
+            try:
+                self._keys.get_nowait()
+            except queue.Empty:
+                break
         self._refresh()
         while True:
             key = self._keys.get()

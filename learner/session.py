@@ -316,7 +316,8 @@ class Session:
         raise SessionAborted(reason)
 
     def _home(self) -> None:
-        if not self._record("home"):
+        replayed = self._record("home")
+        if not replayed or not self.replaying():  # a resume that stops here homes the arm itself
             self.robot.home()
 
     def _mount(self, prompt: MountPrompt) -> str:

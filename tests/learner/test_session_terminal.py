@@ -19,6 +19,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 CATALOGUE = '[[part]]\nname = "soft"\nfriction = 0.4\n\n[[part]]\nname = "hard"\nfriction = 1.2\n'
 
+MOUNT_KEYS = "[c] confirm  [s] skip  [a] abort  [e] estop"
+
 pytestmark = pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is not installed")
 
 
@@ -32,14 +34,16 @@ class Pane:
     def screen(self) -> str:
         return subprocess.run(["tmux", "capture-pane", "-p", "-t", self.name], capture_output=True, text=True).stdout
 
-    def wait_for(self, text: str, timeout: float = 300.0) -> str:
+    def wait_for(self, *texts: str, timeout: float = 300.0) -> str:
+        """The screen once every one of ``texts`` is on it (a key typed before its prompt is shown
+        is dropped, as a person's stray key would be)."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             screen = self.screen()
-            if text in screen:
+            if all(text in screen for text in texts):
                 return screen
             time.sleep(0.02)
-        raise AssertionError(f"{text!r} never appeared; the screen:\n{self.screen()}")
+        raise AssertionError(f"{texts!r} never appeared; the screen:\n{self.screen()}")
 
     def keys(self, key: str) -> None:
         subprocess.run(["tmux", "send-keys", "-t", self.name, key], check=True)
@@ -63,6 +67,7 @@ def test_the_terminal_protocol_as_a_person_drives_it(tmp_path):
         pane.wait_for("E-STOPPED")
         pane.keys("r")
         pane.wait_for("-> recover")
+        pane.wait_for(MOUNT_KEYS)
         pane.keys("c")  # confirm: the initial evaluation of 'soft' runs
         pane.wait_for("RESULT of 0-0-init-0")
         pane.keys("j")  # relabel: jammed
@@ -84,6 +89,7 @@ def test_the_terminal_protocol_as_a_person_drives_it(tmp_path):
         pane.wait_for("RESULT of 0-0-train-0")
         pane.keys("k")
         pane.wait_for("-> ok")
+        pane.wait_for(MOUNT_KEYS)  # the next mount prompt is on screen
         pane.keys("a")  # abort
         screen = pane.wait_for("EXIT=")
         assert "EXIT=3" in screen and "session aborted" in screen
