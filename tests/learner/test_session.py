@@ -82,3 +82,24 @@ def test_skipped_parts_are_replaced_and_not_evaluated(robot, tmp_path):
     records = [json.loads(line) for line in (tmp_path / "journal.jsonl").read_text().splitlines()]
     skips = [r for r in records if r["type"] == "answer" and r["answer"] == "skip"]
     assert skips and all(r["type"] != "rollout_start" or r["part"] != "brass" for r in records)
+
+
+def test_the_simulated_operator_mounts_the_true_friction_not_the_rank_context(robot, tmp_path):
+    from gateway.protocol import RolloutRequest
+    from gateway.service import Gateway
+    from learner.catalogue import parse_catalogue
+
+    catalogue = parse_catalogue({"part": [{"name": "mislabelled", "rank": 1}]})  # one rank: context 0.9
+    assert catalogue.contexts.tolist() == [0.9]
+    config = SessionConfig(TrainConfig(task="insertion2d", algo="creps", seed=0, iterations=1, rollouts=1,
+                                       k0_ref=SOFT_K0), catalogue)
+    operator = SimulatedOperator(robot, catalogue, true_friction={"mislabelled": 0.3})
+    Session(tmp_path, robot, operator, config).run()
+    records = [json.loads(line) for line in (tmp_path / "journal.jsonl").read_text().splitlines()]
+    start = next(r for r in records if r["type"] == "rollout_start")
+    result = next(r for r in records if r["type"] == "rollout_result")["result"]
+    assert start["context"] == 0.9  # what the learner believes
+    gateway = Gateway()
+    at = {mu: gateway.handle(RolloutRequest("insertion2d", mu, start["params"])) for mu in (0.3, 0.9)}
+    assert result["return"] == at[0.3].return_ != at[0.9].return_  # what the physics had
+    assert result["success"] == at[0.3].success
