@@ -174,7 +174,7 @@ class TerminalOperator:
         v = self._view
         if v is not None:
             head = Text(f"iteration {min(v.iteration + 1, v.iterations)}/{v.iterations}  phase {v.phase}  "
-                        f"training rollouts {v.rollouts_done}/{v.rollouts_budget}", style="bold")
+                        f"training rollouts {v.train_rollouts}/{v.rollouts_budget}", style="bold")
             table = Table(show_header=True, header_style="bold")
             for column in ("part", "k0 (N/m)", "s1 (N/m)", "running success", "last eval"):
                 table.add_column(column, justify="right")

@@ -135,12 +135,11 @@ class SessionView:
     iteration: int
     iterations: int
     phase: str
-    rollouts_done: int
+    train_rollouts: int
     rollouts_budget: int
     stiffness: dict        # part -> (k0, s1, l1) of the current policy's mean
     running: dict          # part -> [successes, kept training rollouts]
     last_eval: dict        # part -> success (None: not evaluated)
-    message: str = ""
 
 
 class Operator(Protocol):
@@ -230,7 +229,7 @@ class Session:
         self.running = {name: [0, 0] for name in self.catalogue.names}
         self.last_eval: dict = {name: None for name in self.catalogue.names}
         self.copy_uses = {name: 0 for name in self.catalogue.names}
-        self.rollouts_done = 0       # rollouts that moved and were not discarded
+        self.rollouts_kept = 0       # rollouts that moved and were not discarded
         self.train_rollouts = 0
         self.worst_return: float | None = None
         self.iteration = 0
@@ -283,15 +282,14 @@ class Session:
         return answer
 
     # -- the protocol -----------------------------------------------------------------------
-    def view(self, phase: str, message: str = "") -> SessionView:
+    def view(self, phase: str) -> SessionView:
         contexts = self.catalogue.contexts
         gains = [self.family.gains(z) for z in np.atleast_2d(self.learner.mean(contexts))]
         return SessionView(iteration=self.iteration, iterations=self.config.train.iterations, phase=phase,
-                           rollouts_done=self.train_rollouts,
+                           train_rollouts=self.train_rollouts,
                            rollouts_budget=self.config.train.iterations * self.config.train.rollouts,
                            stiffness=dict(zip(self.catalogue.names, gains)),
-                           running={k: list(v) for k, v in self.running.items()}, last_eval=dict(self.last_eval),
-                           message=message)
+                           running={k: list(v) for k, v in self.running.items()}, last_eval=dict(self.last_eval))
 
     def estop(self, source: str = "operator") -> None:
         """E-stop from another thread while a rollout moves (the operator's key listener)."""
@@ -324,7 +322,7 @@ class Session:
         """Home, ask for the part; ``confirm`` or ``skip`` (``abort`` raises)."""
         while True:
             self._home()
-            self.operator.show(self.view(prompt.purpose, f"mount {prompt.part}"))
+            self.operator.show(self.view(prompt.purpose))
             answer = self._ask("mount", asdict(prompt), MOUNT_ANSWERS, lambda: self.operator.mount(prompt))
             if answer == "estop":
                 self._handle_estop(f"mount {prompt.part}")
@@ -440,7 +438,7 @@ class Session:
                      **({"return": value} if label != "discard" else {}))
         if label != "discard":
             self.worst_return = value if self.worst_return is None else min(self.worst_return, value)
-            self.rollouts_done += 1
+            self.rollouts_kept += 1
         return label, (None if label == "discard" else {"success": success, "return": value})
 
     def _train_batch(self) -> _Batch:
@@ -581,6 +579,7 @@ class Session:
                                "k0": g[0]} for p, g in zip(self.catalogue.parts, gains)},
             "iterations_done": self.iteration,
             "train_rollouts": self.train_rollouts,
+            "rollouts_kept": self.rollouts_kept,
             "rollouts_to_success": 0 if initial_ok else (None if reached is None else self.history["rollouts_after"][reached]),
             "success_goal": SUCCESS_GOAL,
             "complete": self.done,
