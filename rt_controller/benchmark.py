@@ -1,10 +1,13 @@
 """``civic bench tick``: per-tick compute of the Panda torque law beside a bare reference.
 
 One tick is ``PandaModel.update`` (one ``computeAllTerms`` plus the tool frame) and
-``CartesianImogicLaw.torque`` with K state-dependent components. The reference, timed in the
-same process on the same states, is one ``computeAllTerms``, the tool frame's pose and
-Jacobian, and a plain Cartesian PD on position and orientation plus ``nle``. Timings are
-medians and 99th percentiles over many ticks, with the garbage collector off as in the loop.
+``CartesianImogicLaw.torque`` (the compiled kernel) with K state-dependent components. The
+reference, timed in the same process on the same states, is one ``computeAllTerms``, the tool
+frame's pose and Jacobian, and a plain Cartesian PD on position and orientation plus ``nle``.
+The numpy reference implementation of the law (``reference_torque``) is timed beside them at
+the headline K. Timings are medians and 99th percentiles over many ticks, with the garbage
+collector off as in the loop; the kernels were compiled (or loaded from numba's cache) at
+import, ``kernel_load_s``.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import pinocchio as pin
 
+from rt_controller import kernels
 from rt_controller.panda_model import PANDA_READY_Q, PandaModel
 from rt_controller.params import ParamSpace
 from rt_controller.torque_law import CartesianImogicLaw, Goal
@@ -94,6 +98,12 @@ def run_tick_benchmark(ticks: int = 20000, components: tuple[int, ...] = (1, 2, 
                 return law.torque(theta, model.update(q, dq), dq)
             _time_ticks(tick, warm)
             timings.append(TickTiming(K, *_percentiles(_time_ticks(tick, states))))
+        theta = thetas[2 if 2 in thetas else components[0]]
+
+        def numpy_tick(q, dq):
+            return law.reference_torque(theta, model.update(q, dq), dq)
+        _time_ticks(numpy_tick, warm)
+        numpy_reference = _percentiles(_time_ticks(numpy_tick, states))
     finally:
         if gc_was_enabled:
             gc.enable()
@@ -107,5 +117,8 @@ def run_tick_benchmark(ticks: int = 20000, components: tuple[int, ...] = (1, 2, 
         "reference_median_us": reference[0],
         "reference_p99_us": reference[1],
         "ratio": headline.median_us / reference[0],
+        "numpy_law_median_us": numpy_reference[0],
+        "numpy_law_p99_us": numpy_reference[1],
+        "kernel_load_s": kernels.compile_seconds,
         "components": [asdict(t) | {"ratio": t.median_us / reference[0]} for t in timings],
     }

@@ -1,7 +1,8 @@
 """Controllers the loop runs: a parameter set ``theta`` and a torque law, from a ``JointState``.
 
 Both hold the running ``ImogicParams``; ``set_params`` swaps it between ticks (the gateway
-validates a new set with ``safety`` before it gets here).
+validates a new set with ``safety`` before it gets here). Every per-tick quantity (torque,
+stiffness, Lyapunov function) comes from the compiled kernels of ``rt_controller.kernels``.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hal.backend import JointState
-from rt_controller import imogic
+from rt_controller import kernels
 from rt_controller.panda_model import PandaModel, TickKinematics
 from rt_controller.params import ImogicParams
 from rt_controller.torque_law import CartesianGains, CartesianImogicLaw, Compensation, Goal, JointImogicLaw
@@ -55,6 +56,7 @@ class JointImogicController:
         self.theta = _check_dim(theta, self.dim)
         self.mass = mass
         self._zero = np.zeros(self.dim)
+        self._weights = np.empty(self.theta.S.shape[0])
 
     def torque(self, state: JointState) -> NDArray[np.float64]:
         return self.law.torque(self.theta, state.q, state.dq)
@@ -63,13 +65,20 @@ class JointImogicController:
         return self._zero
 
     def stiffness(self, state: JointState) -> NDArray[np.float64]:
-        return imogic.stiffness(self.theta, state.q - self.law.goal)
+        theta = self.theta
+        S_bar = np.empty((self.dim, self.dim))
+        kernels.imogic_stiffness(theta.S, theta.Sx_attractor, theta.l, state.q - self.law.goal, self._weights, S_bar)
+        return S_bar
 
     def lyapunov(self, state: JointState) -> float:
-        return imogic.potential(self.theta, state.q - self.law.goal) + 0.5 * self.mass * float(state.dq @ state.dq)
+        theta = self.theta
+        V = kernels.imogic_potential(theta.S, theta.Sx_attractor, theta.l, state.q - self.law.goal)
+        return V + 0.5 * self.mass * float(state.dq @ state.dq)
 
     def set_params(self, theta: ImogicParams) -> None:
         self.theta = _check_dim(theta, self.dim)
+        if self._weights.shape[0] < theta.S.shape[0]:
+            self._weights = np.empty(theta.S.shape[0])
 
 
 class CartesianImogicController:
@@ -88,6 +97,7 @@ class CartesianImogicController:
         self._hold = np.zeros(self.model.nq)
         self._state: JointState | None = None
         self._kin: TickKinematics | None = None
+        self._weights = np.empty(self.theta.S.shape[0])
 
     def _kinematics(self, state: JointState) -> TickKinematics:
         if state is not self._state:
@@ -110,15 +120,21 @@ class CartesianImogicController:
         return self.model.tool_pose(q).translation
 
     def stiffness(self, state: JointState) -> NDArray[np.float64]:
-        x, _ = self.law.state(self._kinematics(state))
-        return imogic.stiffness(self.theta, x)
+        kin = self._kinematics(state)
+        theta = self.theta
+        x = self.law.goal.rotation.T @ (kin.position - self.law.goal.position)
+        S_bar = np.empty((3, 3))
+        kernels.imogic_stiffness(theta.S, theta.Sx_attractor, theta.l, x, self._weights, S_bar)
+        return S_bar
 
     def lyapunov(self, state: JointState) -> float:
         kin = self._kinematics(state)
-        return 0.5 * float(state.dq @ kin.mass @ state.dq) + self.law.storage(self.theta, kin)
+        return 0.5 * kernels.upper_quadratic(kin.mass_upper, state.dq) + self.law.storage(self.theta, kin)
 
     def set_params(self, theta: ImogicParams) -> None:
         self.theta = _check_dim(theta, 3)
+        if self._weights.shape[0] < theta.S.shape[0]:
+            self._weights = np.empty(theta.S.shape[0])
 
 
 def fixed_gain_params(stiffness: float, mass: float, dim: int, damping_ratio: float = 1.0) -> ImogicParams:

@@ -73,10 +73,11 @@ def equilibrium(theta: ImogicParams, x: ArrayLike) -> NDArray[np.float64]:
 
 
 def potential(theta: ImogicParams, x: ArrayLike) -> float:
-    """The potential part of V: ``1/2 x^T S^0 x + sum_k (1 - beta^k(x)) / l^k`` (thesis 2.3.2)."""
+    """The potential part of V: ``1/2 x^T S^0 x + sum_k (1 - beta^k(x)) / l^k`` (thesis 2.3.2);
+    ``1 - beta^k = -expm1(-l^k alpha^k^2 / 4)``, exact where ``beta^k`` rounds to 1."""
     x = np.asarray(x, dtype=float)
-    Sx, _, beta, _ = _terms(theta, x)
-    return float(0.5 * Sx[0] @ x + np.sum((1.0 - beta) / theta.l))
+    Sx, alpha, _, _ = _terms(theta, x)
+    return float(0.5 * Sx[0] @ x + np.sum(-np.expm1(-0.25 * theta.l * alpha * alpha) / theta.l))
 
 
 def lyapunov(theta: ImogicParams, x: ArrayLike, xdot: ArrayLike, M: ArrayLike) -> float:

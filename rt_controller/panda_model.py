@@ -8,8 +8,6 @@ once per tick, everything the torque law needs (thesis eq. 2.5 terms and the Jac
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
@@ -26,23 +24,42 @@ TOOL_FRAME = "civic_tool"
 PANDA_READY_Q = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785398163])
 
 
-@dataclass(frozen=True)
 class TickKinematics:
-    """Model terms at one ``(q, dq)``, world frame.
+    """Model terms at the ``(q, dq)`` of the model's last ``update``, world frame.
 
-    ``position`` (3,) and ``rotation`` (3, 3) of the tool frame; ``twist`` (6,) its linear and
-    angular velocity; ``jacobian`` (6, 7) mapping dq to that twist (LOCAL_WORLD_ALIGNED);
+    ``position`` (3,) and ``rotation`` (3, 3) of the tool frame; ``jacobian`` (6, 7) mapping dq
+    to the tool's twist (LOCAL_WORLD_ALIGNED); ``twist`` (6,) its linear and angular velocity;
     ``mass`` (7, 7) the joint-space mass matrix M(q); ``nle`` (7,) C(q, dq) dq + g(q);
     ``gravity`` (7,) g(q).
+
+    One per model, refreshed in place by every ``update`` (nothing is allocated per tick but the
+    Jacobian Pinocchio returns): ``position``, ``rotation``, ``nle`` and ``gravity`` are views of
+    Pinocchio's data, so a ``TickKinematics`` describes the latest update only. ``twist`` and
+    ``mass`` are computed when read; ``mass_upper`` is M's upper triangle as Pinocchio fills it.
     """
 
-    position: NDArray[np.float64]
-    rotation: NDArray[np.float64]
-    twist: NDArray[np.float64]
-    jacobian: NDArray[np.float64]
-    mass: NDArray[np.float64]
-    nle: NDArray[np.float64]
-    gravity: NDArray[np.float64]
+    __slots__ = ("position", "rotation", "jacobian", "nle", "gravity", "mass_upper", "dq")
+
+    def __init__(self, data: pin.Data, frame_id: int, nv: int) -> None:
+        pose = data.oMf[frame_id]
+        self.position: NDArray[np.float64] = pose.translation
+        self.rotation: NDArray[np.float64] = pose.rotation
+        self.nle: NDArray[np.float64] = data.nle
+        self.gravity: NDArray[np.float64] = data.g
+        self.mass_upper: NDArray[np.float64] = data.M
+        self.jacobian: NDArray[np.float64] = np.zeros((6, nv))
+        self.dq: NDArray[np.float64] = np.zeros(nv)
+
+    @property
+    def twist(self) -> NDArray[np.float64]:
+        """The tool frame's ``[v; omega]``, ``J dq``."""
+        return self.jacobian @ self.dq
+
+    @property
+    def mass(self) -> NDArray[np.float64]:
+        """M(q), symmetric (a new array)."""
+        upper = np.triu(self.mass_upper)
+        return upper + np.triu(upper, 1).T
 
 
 class PandaModel:
@@ -67,7 +84,8 @@ class PandaModel:
         self.upper = model.upperPositionLimit.copy()
         self.velocity_limit = model.velocityLimit.copy()
         self.effort_limit = model.effortLimit.copy()
-        self._upper_triangle = np.triu(np.ones((self.nq, self.nq), dtype=bool))
+        self._scratch = model.createData()  # tool_pose and the dynamics queries leave ``kinematics`` alone
+        self.kinematics = TickKinematics(self.data, self.tool_frame_id, model.nv)
 
     def _check(self, name: str, value: ArrayLike) -> NDArray[np.float64]:
         arr = np.asarray(value, dtype=float)
@@ -76,36 +94,27 @@ class PandaModel:
         return arr
 
     def update(self, q: ArrayLike, dq: ArrayLike) -> TickKinematics:
-        """All model terms at ``(q, dq)``: one ``computeAllTerms`` plus the tool frame."""
+        """All model terms at ``(q, dq)``: one ``computeAllTerms`` (which fills ``g`` too), the tool
+        frame's placement and Jacobian; returns ``self.kinematics``, refreshed."""
         q = self._check("q", q)
         dq = self._check("dq", dq)
-        model, data = self.model, self.data
+        model, data, kin = self.model, self.data, self.kinematics
         pin.computeAllTerms(model, data, q, dq)
         pin.updateFramePlacement(model, data, self.tool_frame_id)
-        J = pin.getFrameJacobian(model, data, self.tool_frame_id, pin.LOCAL_WORLD_ALIGNED)
-        M = np.where(self._upper_triangle, data.M, data.M.T)  # computeAllTerms fills the upper triangle
-        g = pin.computeGeneralizedGravity(model, data, q)
-        pose = data.oMf[self.tool_frame_id]
-        return TickKinematics(
-            position=pose.translation.copy(),
-            rotation=pose.rotation.copy(),
-            twist=J @ dq,
-            jacobian=J,
-            mass=M,
-            nle=data.nle.copy(),
-            gravity=g.copy(),
-        )
+        kin.jacobian = pin.getFrameJacobian(model, data, self.tool_frame_id, pin.LOCAL_WORLD_ALIGNED)
+        kin.dq = dq
+        return kin
 
     def tool_pose(self, q: ArrayLike) -> pin.SE3:
         """Forward kinematics of the tool frame at ``q``."""
         q = self._check("q", q)
-        pin.framesForwardKinematics(self.model, self.data, q)
-        return self.data.oMf[self.tool_frame_id].copy()
+        pin.framesForwardKinematics(self.model, self._scratch, q)
+        return self._scratch.oMf[self.tool_frame_id].copy()
 
     def forward_dynamics(self, q: ArrayLike, dq: ArrayLike, tau: ArrayLike) -> NDArray[np.float64]:
         """Joint accelerations under ``tau`` (articulated-body algorithm)."""
-        return pin.aba(self.model, self.data, self._check("q", q), self._check("dq", dq), self._check("tau", tau)).copy()
+        return pin.aba(self.model, self._scratch, self._check("q", q), self._check("dq", dq), self._check("tau", tau)).copy()
 
     def kinetic_energy(self, q: ArrayLike, dq: ArrayLike) -> float:
         """``1/2 dq^T M(q) dq``."""
-        return float(pin.computeKineticEnergy(self.model, self.data, self._check("q", q), self._check("dq", dq)))
+        return float(pin.computeKineticEnergy(self.model, self._scratch, self._check("q", q), self._check("dq", dq)))

@@ -19,6 +19,10 @@ light wrist joints, which the operational-space force alone accelerates past the
 limits; like every damping term it only removes energy.
 
 ``JointImogicLaw`` (the planar task): IMOGIC directly on joint positions, ``tau = f(q - q_g, dq) + g``.
+
+``torque`` and ``storage`` run the compiled kernels of ``rt_controller.kernels`` (the 1 kHz
+path); ``reference_torque`` and ``reference_storage`` are the numpy reference they are tested
+against.
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import lapack
 
-from rt_controller import imogic
+from rt_controller import imogic, kernels
 from rt_controller.panda_model import TickKinematics
 from rt_controller.params import ImogicParams
 
@@ -89,6 +93,9 @@ class CartesianImogicLaw:
         self.compensation = compensation
         self._lambda2_eye = gains.singularity_damping**2 * np.eye(6)
         self._joint_damping = np.asarray(gains.joint_damping, dtype=float)
+        self._gains = np.array([gains.orientation_stiffness, gains.orientation_damping, gains.nullspace_damping,
+                                gains.singularity_damping**2])
+        self._weights = np.empty(1)  # the kernels' K+1 component weights, grown to the largest K seen
 
     def state(self, kin: TickKinematics) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """The IMOGIC state ``(x, xdot)``: the tool's position and velocity in the goal frame."""
@@ -107,8 +114,24 @@ class CartesianImogicLaw:
         m -= self.gains.orientation_damping * kin.twist[3:]
         return np.concatenate((F, m))
 
-    def torque(self, theta: ImogicParams, kin: TickKinematics, dq: ArrayLike) -> NDArray[np.float64]:
-        """Joint torques for ``theta`` at the state summarised by ``kin`` with velocities ``dq``."""
+    def _scratch(self, theta: ImogicParams) -> NDArray[np.float64]:
+        if self._weights.shape[0] < theta.S.shape[0]:
+            self._weights = np.empty(theta.S.shape[0])
+        return self._weights
+
+    def torque(self, theta: ImogicParams, kin: TickKinematics, dq: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Joint torques for ``theta`` at the state summarised by ``kin`` with velocities ``dq``
+        (float64, shape (7,)): one call of the compiled ``kernels.cartesian_torque``."""
+        tau = np.empty(dq.shape[0])
+        h = kin.nle if self.compensation == "nle" else kin.gravity
+        goal = self.goal
+        kernels.cartesian_torque(theta.S, theta.D, theta.Sx_attractor, theta.l, kin.position, kin.rotation,
+                                 kin.jacobian, dq, h, goal.position, goal.rotation, self._gains, self._joint_damping,
+                                 self._scratch(theta), tau)
+        return tau
+
+    def reference_torque(self, theta: ImogicParams, kin: TickKinematics, dq: ArrayLike) -> NDArray[np.float64]:
+        """``torque`` in numpy: the reference implementation."""
         J = kin.jacobian
         dq = np.asarray(dq, dtype=float)
         _, task_dq, info = lapack.dposv(J @ J.T + self._lambda2_eye, J @ dq)  # Cholesky solve, SPD by the damping
@@ -119,7 +142,12 @@ class CartesianImogicLaw:
         return J.T @ self.wrench(theta, kin) - self.gains.nullspace_damping * null_dq - self._joint_damping * dq + h
 
     def storage(self, theta: ImogicParams, kin: TickKinematics) -> float:
-        """The potential part of the passivity storage: ``V_pot(x) + 1/2 k_o |log(R_g^T R)|^2``."""
+        """The potential part of the passivity storage: ``V_pot(x) + 1/2 k_o |log(R_g^T R)|^2`` (compiled)."""
+        return kernels.cartesian_storage(theta.S, theta.Sx_attractor, theta.l, kin.position, kin.rotation,
+                                         self.goal.position, self.goal.rotation, self.gains.orientation_stiffness)
+
+    def reference_storage(self, theta: ImogicParams, kin: TickKinematics) -> float:
+        """``storage`` in numpy: the reference implementation."""
         x, _ = self.state(kin)
         e = self.orientation_error(kin)
         return imogic.potential(theta, x) + 0.5 * self.gains.orientation_stiffness * float(e @ e)
@@ -133,8 +161,22 @@ class JointImogicLaw:
         if self.goal.ndim != 1 or not np.all(np.isfinite(self.goal)):
             raise ValueError(f"goal: expected a finite vector, got {goal!r}")
 
-    def torque(self, theta: ImogicParams, q: ArrayLike, dq: ArrayLike, gravity: ArrayLike | None = None) -> NDArray[np.float64]:
-        """Joint forces or torques at ``(q, dq)``; ``gravity`` the generalised gravity, if any."""
+        self._weights = np.empty(1)
+
+    def torque(self, theta: ImogicParams, q: NDArray[np.float64], dq: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Joint forces or torques at ``(q, dq)`` (float64, the goal's shape): the compiled
+        ``kernels.joint_torque``."""
+        if q.shape != self.goal.shape:
+            raise ValueError(f"q: expected shape {self.goal.shape}, got {q.shape}")
+        if self._weights.shape[0] < theta.S.shape[0]:
+            self._weights = np.empty(theta.S.shape[0])
+        tau = np.empty(q.shape[0])
+        kernels.joint_torque(theta.S, theta.D, theta.Sx_attractor, theta.l, q, self.goal, dq, self._weights, tau)
+        return tau
+
+    def reference_torque(self, theta: ImogicParams, q: ArrayLike, dq: ArrayLike,
+                         gravity: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Joint forces or torques at ``(q, dq)`` in numpy (the reference); ``gravity`` the generalised gravity, if any."""
         q = np.asarray(q, dtype=float)
         if q.shape != self.goal.shape:
             raise ValueError(f"q: expected shape {self.goal.shape}, got {q.shape}")

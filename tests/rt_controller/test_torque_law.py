@@ -80,7 +80,8 @@ def test_joint_space_law_is_imogic_on_joint_errors():
     law = JointImogicLaw([0.1, -0.2])
     q, dq = np.array([0.3, 0.1]), np.array([0.2, -0.1])
     np.testing.assert_allclose(law.torque(theta, q, dq), imogic.force(theta, q - [0.1, -0.2], dq))
-    np.testing.assert_allclose(law.torque(theta, q, dq, gravity=[0.0, 9.81]), imogic.force(theta, q - [0.1, -0.2], dq) + [0, 9.81])
+    np.testing.assert_allclose(law.reference_torque(theta, q, dq, gravity=[0.0, 9.81]),
+                               imogic.force(theta, q - [0.1, -0.2], dq) + [0, 9.81])
     with pytest.raises(ValueError, match=r"q: expected shape \(2,\)"):
         law.torque(theta, np.zeros(3), dq)
 
