@@ -1,0 +1,57 @@
+"""The compiled safety arithmetic equals its numpy reference (1e-12 relative) on random inputs,
+NaN, infinities and 1e308 included."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from safety import filter_kernel as fk
+from safety import load_limits
+
+PANDA = load_limits("panda")
+SOFT_LOWER = PANDA.position_lower + PANDA.position_soft_zone
+SOFT_UPPER = PANDA.position_upper - PANDA.position_soft_zone
+
+any_float = st.floats(allow_nan=True, allow_infinity=True, width=64)
+finite = st.floats(-1e308, 1e308, allow_nan=False)
+moderate = st.floats(-500.0, 500.0, allow_nan=False)
+
+
+def assert_close(actual, expected):
+    actual, expected = np.asarray(actual, float), np.asarray(expected, float)
+    assert np.array_equal(np.isnan(actual), np.isnan(expected))
+    scale = max(float(np.abs(expected[np.isfinite(expected)]).max(initial=0.0)), np.finfo(float).tiny)
+    both = np.isfinite(expected)
+    assert np.array_equal(actual[~both], expected[~both])
+    assert np.abs(actual[both] - expected[both]).max(initial=0.0) <= 1e-12 * scale
+
+
+@given(arrays(np.float64, 7, elements=any_float), arrays(np.float64, 7, elements=any_float))
+def test_check_state_equals_the_reference(q, dq):
+    args = (q, dq, SOFT_LOWER, SOFT_UPPER, PANDA.velocity_limit)
+    assert fk.check_state(*args) == fk.reference_check_state(*args)
+
+
+@given(st.sampled_from([fk.NORMAL, fk.DAMPING, fk.ZERO_TORQUE]), st.one_of(
+    arrays(np.float64, 7, elements=finite), arrays(np.float64, 7, elements=moderate)),
+    arrays(np.float64, 7, elements=any_float), st.one_of(arrays(np.float64, 7, elements=finite),
+                                                         arrays(np.float64, 7, elements=moderate)),
+    arrays(np.float64, 7, elements=st.floats(-87.0, 87.0)))
+def test_command_equals_the_reference(mode, tau, hold, dq, last):
+    """``tau`` and ``dq`` finite: the filter switches a non-finite command to damping and zeroes a
+    non-finite state's speeds before the kernel sees them."""
+    results = []
+    for kernel in (fk.command, fk.reference_command):
+        target, clipped, out = np.empty(7), np.empty(7), np.empty(7)
+        flags, largest = kernel(mode, tau, hold, dq, PANDA.damping_mode_gain, PANDA.torque_limit, last,
+                                PANDA.max_torque_step, target, clipped, out)
+        results.append((flags, largest, target, clipped, out))
+    (f1, l1, *arrays1), (f2, l2, *arrays2) = results
+    assert f1 == f2
+    assert_close(l1, l2)
+    for a, b in zip(arrays1, arrays2):
+        assert_close(a, b)
+    assert np.all(np.abs(arrays1[2] - last) <= PANDA.max_torque_step * (1 + 1e-12))
