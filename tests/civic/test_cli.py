@@ -40,3 +40,11 @@ def test_compare_needs_summaries(tmp_path):
 def test_train_rejects_bad_seeds(capsys):
     assert main(["train", "--task", "insertion2d", "--algo", "creps", "--seeds", "x", "--out", "unused"]) == 2
     assert "seeds: expected" in capsys.readouterr().err
+
+
+def test_bench_train_reports_rates_and_the_speedup():
+    out = civic("bench", "train", "--task", "insertion2d", "--workers", "1", "--batches", "1", "--rollouts", "2", "--json")
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout)
+    assert [r["workers"] for r in data["results"]] == [1] and data["speedup"] == 1.0
+    assert data["results"][0]["rollouts"] == 2 and data["results"][0]["steps"] > 0

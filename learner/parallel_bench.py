@@ -1,0 +1,60 @@
+"""``civic bench train``: rollouts per second of training batches on 1 and on N worker processes.
+
+Each worker count gets its own ``InProcessClient``; one warm-up batch pays the pool's start-up
+(spawning, imports, loading the compiled kernels, building the task's MuJoCo and Pinocchio
+models) and is not timed. Then ``batches`` batches of ``rollouts`` requests, drawn as a training
+iteration draws them (contexts from U[0.3, 1.5], parameters from the task family's initial
+search distribution), are timed; the speed-up is the rate's ratio against one worker.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from gateway.protocol import RolloutRequest
+from learner.clients import InProcessClient
+from learner.parameterization import family_for
+from sim_backend.tasks import CONTEXT_RANGE
+
+
+def _batches(task: str, batches: int, rollouts: int, init_std: float, seed: int) -> list[list[RolloutRequest]]:
+    family = family_for(task)
+    rng = np.random.default_rng(seed)
+    out = []
+    for b in range(batches + 1):
+        contexts = rng.uniform(*CONTEXT_RANGE, rollouts)
+        z = rng.normal(scale=init_std, size=(rollouts, family.size))
+        out.append([RolloutRequest(task=task, context=float(c), params=family.to_theta(zi).to_dict(),
+                                   request_id=f"bench-{b}-{i}", seed=seed) for i, (c, zi) in enumerate(zip(contexts, z))])
+    return out
+
+
+def run_train_benchmark(task: str, workers: tuple[int, ...] = (1, 2), batches: int = 10, rollouts: int = 10,
+                        init_std: float = 0.7, seed: int = 0) -> dict:
+    """Rollouts/s per worker count over the same batches (after one untimed warm-up batch each)."""
+    if batches < 1 or rollouts < 1:
+        raise ValueError(f"batches, rollouts: expected positive integers, got {batches}, {rollouts}")
+    if not workers or any(w < 1 for w in workers):
+        raise ValueError(f"workers: expected positive integers, got {list(workers)}")
+    requests = _batches(task, batches, rollouts, init_std, seed)
+    results = []
+    for w in workers:
+        t0 = time.perf_counter()
+        client = InProcessClient(w)
+        try:
+            client.run(requests[0])
+            warmup = time.perf_counter() - t0
+            t1 = time.perf_counter()
+            steps = sum(r.steps or 0 for batch in requests[1:] for r in client.run(batch))
+            wall = time.perf_counter() - t1
+        finally:
+            client.close()
+        results.append({"workers": w, "warmup_s": warmup, "wall_s": wall, "rollouts": batches * rollouts,
+                        "rollouts_per_s": batches * rollouts / wall, "steps": steps})
+    base = results[0]["rollouts_per_s"]
+    for r in results:
+        r["speedup"] = r["rollouts_per_s"] / base
+    return {"benchmark": "train", "task": task, "batches": batches, "rollouts_per_batch": rollouts,
+            "results": results, "speedup": results[-1]["speedup"]}
