@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from gateway.rollout import GOAL_ROTATION_PEG_DOWN, EpisodeRunner
+from gateway.rollout import EpisodeRunner
+from gateway.sim_benchmark import hold_controller
 from hal.backend import JointState
-from rt_controller.controllers import CartesianImogicController, JointImogicController, fixed_gain_params
+from rt_controller.controllers import fixed_gain_params
 from rt_controller.loop import ControlLoop, RealtimeClock
-from rt_controller.torque_law import Goal
 from safety import ParamsRejected, RobotLimits, SafetyFilter, SafetyMode, validate_params
 
 BACKENDS = ("mujoco",)
@@ -80,12 +80,7 @@ def run_preflight(backend: str = "mujoco", task: str = "insertion_panda", durati
     runner = EpisodeRunner(task)
     env = runner.backend.env
     runner.backend.reset(1.0)
-    if task == "insertion_panda":
-        pose = runner.controller.model.tool_pose(env.q)
-        controller = CartesianImogicController(fixed_gain_params(500.0, 2.0, 3), Goal(pose.translation, GOAL_ROTATION_PEG_DOWN),
-                                               runner.controller.model)
-    else:
-        controller = JointImogicController(fixed_gain_params(500.0, 1.0, 2), env.q)
+    controller = hold_controller(runner)
     runner.safety.reset(env.bias_forces())
     ticks = int(round(duration / env.dt))
     q_start = env.q

@@ -1,5 +1,12 @@
 """``civic bench sim``: environment steps per second with the IMOGIC controller in the loop,
-beside raw ``mj_step`` on the same scene in the same process."""
+beside raw ``mj_step`` on the same scene in the same process; and the loop's compute per tick
+on the simulated clock against the real-time clock.
+
+The clock comparison runs the preflight's hold loop (a fixed-gain impedance to the start pose)
+for ``clock_ticks`` ticks on each clock and reports the median compute (law and safety filter):
+on the real-time clock each tick starts after the wait for its deadline, with whatever caches
+the wait left it.
+"""
 
 from __future__ import annotations
 
@@ -9,8 +16,10 @@ import time
 import mujoco
 import numpy as np
 
-from gateway.rollout import EpisodeRunner
-from rt_controller.controllers import fixed_gain_params
+from gateway.rollout import GOAL_ROTATION_PEG_DOWN, EpisodeRunner
+from rt_controller.controllers import CartesianImogicController, Controller, JointImogicController, fixed_gain_params
+from rt_controller.loop import ControlLoop, RealtimeClock, SimulatedClock
+from rt_controller.torque_law import Goal
 
 
 def time_raw_steps(model: mujoco.MjModel, data: mujoco.MjData, steps: int) -> float:
@@ -22,8 +31,31 @@ def time_raw_steps(model: mujoco.MjModel, data: mujoco.MjData, steps: int) -> fl
     return steps / (time.perf_counter() - t0)
 
 
-def run_sim_benchmark(task: str, steps: int = 3000, repeats: int = 3) -> dict:
-    """Median over ``repeats`` of steps/s for raw physics and for full episodes through the loop."""
+def hold_controller(runner: EpisodeRunner) -> Controller:
+    """The preflight's controller: a fixed-gain impedance holding the start pose."""
+    q = runner.backend.env.q
+    if isinstance(runner.controller, CartesianImogicController):
+        model = runner.controller.model
+        return CartesianImogicController(fixed_gain_params(500.0, 2.0, 3),
+                                         Goal(model.tool_pose(q).translation, GOAL_ROTATION_PEG_DOWN), model)
+    return JointImogicController(fixed_gain_params(500.0, 1.0, runner.dim), q)
+
+
+def compare_clocks(runner: EpisodeRunner, ticks: int) -> dict:
+    """Median compute (us) of the same hold loop on the simulated and on the real-time clock."""
+    out = {}
+    for name, clock in (("simulated", SimulatedClock()), ("realtime", RealtimeClock())):
+        runner.backend.reset(1.0)
+        runner.safety.reset(runner.backend.env.bias_forces())
+        stats = ControlLoop(runner.backend, hold_controller(runner), runner.safety, clock=clock).run(ticks)
+        out[f"{name}_compute_us"] = stats.compute_us["median"]
+    out["realtime_over_simulated"] = out["realtime_compute_us"] / out["simulated_compute_us"]
+    return out
+
+
+def run_sim_benchmark(task: str, steps: int = 3000, repeats: int = 3, clock_ticks: int = 1000) -> dict:
+    """Median over ``repeats`` of steps/s for raw physics and for full episodes through the loop,
+    then the clock comparison over ``clock_ticks`` ticks (0: skipped)."""
     if steps < 100:
         raise ValueError(f"steps: expected at least 100, got {steps}")
     runner = EpisodeRunner(task)
@@ -31,6 +63,7 @@ def run_sim_benchmark(task: str, steps: int = 3000, repeats: int = 3) -> dict:
     theta = fixed_gain_params(env.spec.baseline_stiffness(0.9), env.spec.effective_mass, runner.dim)
     raw, loop = [], []
     gc.collect()
+    runner.run(theta, 0.9)  # first use: buffers sized, caches warm
     for _ in range(repeats):
         env.reset(0.9)
         raw.append(time_raw_steps(env.model, env.data, steps))
@@ -40,5 +73,8 @@ def run_sim_benchmark(task: str, steps: int = 3000, repeats: int = 3) -> dict:
             done += runner.run(theta, 0.9).info["steps"]
         loop.append(done / (time.perf_counter() - t0))
     raw_median, loop_median = float(np.median(raw)), float(np.median(loop))
-    return {"benchmark": "sim", "task": task, "steps": steps, "repeats": repeats,
-            "raw_steps_per_s": raw_median, "loop_steps_per_s": loop_median, "ratio": loop_median / raw_median}
+    result = {"benchmark": "sim", "task": task, "steps": steps, "repeats": repeats,
+              "raw_steps_per_s": raw_median, "loop_steps_per_s": loop_median, "ratio": loop_median / raw_median}
+    if clock_ticks > 0:
+        result |= {"clock_ticks": clock_ticks, **compare_clocks(runner, min(clock_ticks, env.spec.max_steps))}
+    return result
