@@ -16,7 +16,7 @@ import time
 import mujoco
 import numpy as np
 
-from gateway.rollout import GOAL_ROTATION_PEG_DOWN, EpisodeRunner
+from gateway.rollout import EpisodeRunner
 from rt_controller.controllers import CartesianImogicController, Controller, JointImogicController, fixed_gain_params
 from rt_controller.loop import ControlLoop, RealtimeClock, SimulatedClock
 from rt_controller.torque_law import Goal
@@ -36,8 +36,9 @@ def hold_controller(runner: EpisodeRunner) -> Controller:
     q = runner.backend.env.q
     if isinstance(runner.controller, CartesianImogicController):
         model = runner.controller.model
-        return CartesianImogicController(fixed_gain_params(500.0, 2.0, 3),
-                                         Goal(model.tool_pose(q).translation, GOAL_ROTATION_PEG_DOWN), model)
+        rotation = runner.robot.task(runner.task).goal_rotation
+        return CartesianImogicController(fixed_gain_params(500.0, 2.0, 3), Goal(model.tool_pose(q).translation, rotation),
+                                         model)
     return JointImogicController(fixed_gain_params(500.0, 1.0, runner.dim), q)
 
 
