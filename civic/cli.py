@@ -245,8 +245,8 @@ def _compare(args: argparse.Namespace) -> int:
 def _render(args: argparse.Namespace) -> int:
     import subprocess
 
-    # MuJoCo fixes its GL platform at import, so each try is a fresh interpreter (nothing here imports mujoco)
-    wanted = os.environ.get("MUJOCO_GL", "")
+    # MuJoCo fixes its GL platform at import, so each try is a fresh interpreter
+    wanted = _USER_GL if _USER_GL is not None else os.environ.get("MUJOCO_GL", "")
     failures = []
     for platform in dict.fromkeys(([wanted] if wanted in ("egl", "osmesa", "glfw") else []) + ["egl", "osmesa"]):
         env = {k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"} | {"MUJOCO_GL": platform}
@@ -367,7 +367,14 @@ def _quiet_stdout() -> None:
     os.dup2(devnull, sys.stdout.fileno())
 
 
+_USER_GL: str | None = None  # MUJOCO_GL as the user set it, for render's child interpreters
+
+
 def main(argv: list[str] | None = None) -> int:
+    global _USER_GL
+    if "mujoco" not in sys.modules:  # this process never renders (render runs children): no GL for mujoco here,
+        _USER_GL = os.environ.get("MUJOCO_GL", "")  # so a MUJOCO_GL it cannot load breaks no command
+        os.environ["MUJOCO_GL"] = "disable"
     try:
         args = build_parser().parse_args(argv)
         return args.func(args)
