@@ -132,6 +132,8 @@ class SafetyFilter:
         self._soft_upper = limits.position_upper - limits.position_soft_zone
         self._zero = np.zeros(n)
         self._active_trips: set[str] = set()
+        self._parsed_for: Any = None
+        self._parsed: tuple[str | None, NDArray | None, NDArray | None] = (None, None, None)
         self.reset(np.zeros(n))
 
     @property
@@ -216,6 +218,13 @@ class SafetyFilter:
         return self._parse_state(state)[0]
 
     def _parse_state(self, state: Any) -> tuple[str | None, NDArray | None, NDArray | None]:
+        if state is self._parsed_for:  # the loop checked this very sample a moment ago
+            return self._parsed
+        parsed = self._parse_new_state(state)
+        self._parsed_for, self._parsed = state, parsed
+        return parsed
+
+    def _parse_new_state(self, state: Any) -> tuple[str | None, NDArray | None, NDArray | None]:
         n = self.limits.n_joints
         try:
             t, q, dq, seq = state.t, state.q, state.dq, state.seq
