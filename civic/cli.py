@@ -17,7 +17,7 @@ import sys
 from rich.console import Console
 from rich.table import Table
 
-from civic.options import from_checker, integer, integer_list, number, png_file, writable_dir
+from civic.options import TASK_NAMES, from_checker, integer, integer_list, number, png_file, writable_dir
 
 SEED = integer(0, 2**63 - 1)
 
@@ -266,7 +266,6 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
-TASK_NAMES = ("insertion2d", "insertion_panda")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -10,6 +10,10 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
+# The tasks the commands offer (sim_backend.tasks.TASKS; named here so building the parser imports no
+# simulator: MuJoCo fixes its GL platform at import, and `civic render` chooses it per try)
+TASK_NAMES = ("insertion2d", "insertion_panda")
+
 
 def _shown(text: str) -> str:
     return f"{text!r:.60}"

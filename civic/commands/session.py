@@ -10,7 +10,7 @@ import json
 from rich.console import Console
 from rich.table import Table
 
-TASK_NAMES = ("insertion2d", "insertion_panda")
+from civic.options import TASK_NAMES
 
 
 def _friction_pairs(items: list[str]) -> dict[str, float]:

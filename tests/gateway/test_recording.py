@@ -7,6 +7,7 @@ from mcap_ros2.decoder import DecoderFactory
 
 from gateway.protocol import RolloutReply, RolloutRequest
 from gateway.recording import McapRecorder
+from rt_controller.controllers import fixed_gain_params
 
 
 @dataclass
@@ -17,7 +18,7 @@ class _Msg:
 
 def test_episode_reads_back_with_ros2_schemas(tmp_path):
     recorder = McapRecorder(tmp_path, "gw0", ("x", "y"))
-    recorder.start(RolloutRequest("insertion2d", 0.5, {}, "seed 0/it 1"))
+    recorder.start(RolloutRequest("insertion2d", 0.5, fixed_gain_params(1000.0, 1.0, 2).to_dict(), "seed 0/it 1"))
     for i in range(3):
         recorder.telemetry({"t": 0.01 * i, "q": [0.1 * i, 0.2], "dq": [1.0, -1.0], "tau_commanded": [3.0, 4.0],
                             "tau_safe": [2.5, 4.0], "stiffness_norm": 900.0 + i, "safety_mode": "normal"})
