@@ -266,8 +266,6 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="civic", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)

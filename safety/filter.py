@@ -80,7 +80,7 @@ def describe(err: BaseException, limit: int = 160) -> str:
 
 def _vector(value: Any, n: int) -> tuple[NDArray[np.float64] | None, str]:
     """``value`` as a float array of shape ``(n,)``, or ``(None, what was wrong)``; never broadcasts."""
-    if isinstance(value, np.ndarray) and value.dtype.kind == "f" and value.shape == (n,):
+    if isinstance(value, np.ndarray) and value.dtype == np.float64 and value.shape == (n,):
         return value, ""
     try:
         arr = np.asarray(value)
