@@ -21,11 +21,12 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from gateway.episode import Episode, measure_for
+from gateway.protocol import RolloutReply
 from hal.backend import Backend, Lifecycle, SimulatedScene
 from hal.registry import create_backend
 from robots import RobotConfig, load_robot
 from rt_controller.controllers import CartesianImogicController, Controller, JointImogicController, fixed_gain_params
-from rt_controller.loop import ControlLoop, TickRecord
+from rt_controller.loop import ControlLoop, RealtimeClock, SimulatedClock, TickRecord
 from rt_controller.panda_model import PandaModel
 from rt_controller.params import ImogicParams
 from rt_controller.torque_law import Goal
@@ -59,8 +60,19 @@ class RolloutResult:
         return {**self.info, "stiffness_trace": self.stiffness_trace, "trace_period_s": self.trace_period_s,
                 "safety_events": self.safety_events, "loop": self.loop}
 
+    def reply(self, request_id: str, error: str | None = None) -> RolloutReply:
+        """The ``RolloutReply`` of this episode (``error``: why the request was refused, for an
+        episode scored as aborted before it moved)."""
+        info = self.info
+        return RolloutReply(
+            request_id=request_id, error=error, return_=info["return"], success=info["success"],
+            insertion_time_s=info["insertion_time_s"], steps=info["steps"], aborted=info["aborted"],
+            peak_torque=info["peak_torque"], peak_contact_force=info["peak_contact_force"] or 0.0,
+            safety_events=self.safety_events, stiffness_trace=self.stiffness_trace, trace_period_s=self.trace_period_s,
+        )
 
-def task_controller(robot: RobotConfig, task: str, model: PandaModel | None = None) -> Controller:
+
+def task_controller(robot: RobotConfig, task: str) -> Controller:
     """The controller of ``task`` on ``robot``, its goal the robot file's seated pose: operational-space
     IMOGIC on the tool's translation for a URDF robot, joint-space IMOGIC for a 'point' robot.
     Its parameter set is a placeholder, replaced by every run's theta."""
@@ -69,30 +81,31 @@ def task_controller(robot: RobotConfig, task: str, model: PandaModel | None = No
     placeholder = fixed_gain_params(1.0, 1.0, dim)
     if robot.model.kind == "urdf":
         return CartesianImogicController(placeholder, Goal(poses.goal_position, poses.goal_rotation),
-                                         model or PandaModel(robot.model))
+                                         PandaModel(robot.model))
     return JointImogicController(placeholder, poses.goal_position, mass=robot.model.tool.mass)
 
 
 class EpisodeRunner:
     """Runs episodes of ``task`` on ``robot`` (default the task's robot) through ``backend``
     (default a new MuJoCo backend, built with ``options``); ``dim`` is the IMOGIC state dimension
-    (2 joints or 3-D translation). ``safety`` and ``model`` may be shared with a caller (the
-    gateway's homing uses the same filter)."""
+    (2 joints or 3-D translation); ``clock`` the loop's (default the simulated one).
+    ``runner.safety``, ``runner.model`` are shared with the gateway's homing."""
 
     def __init__(self, task: str, robot: RobotConfig | str | None = None, backend: Backend | None = None,
-                 safety: SafetyFilter | None = None, model: PandaModel | None = None, **options) -> None:
+                 clock: SimulatedClock | RealtimeClock | None = None, **options) -> None:
         self.spec = task_spec(task)
         self.robot = robot if isinstance(robot, RobotConfig) else load_robot(robot or self.spec.robot)
         self.robot.task(task)
         self.backend = backend if backend is not None else create_backend("mujoco", self.robot, task, **options)
         self.task = task
         self.limits = self.robot.limits
-        self.controller = task_controller(self.robot, task, model)
+        self.clock = clock or SimulatedClock()
+        self.controller = task_controller(self.robot, task)
         self.dim = self.controller.dim
         self.model = getattr(self.controller, "model", None)
         self.measure = measure_for(self.robot, self.model)
         self.episode = Episode(self.spec, self.robot, task, self.measure)
-        self.safety = safety or SafetyFilter(self.limits, getattr(self.controller, "tool_position", None))
+        self.safety = SafetyFilter(self.limits, getattr(self.controller, "tool_position", None))
         self.monitor = StabilityMonitor(self.limits.lyapunov_tolerance)
         if self.backend.state is not Lifecycle.ACTIVE:
             self.backend.configure()
@@ -161,7 +174,7 @@ class EpisodeRunner:
                 stopped.append(reason)
             return bool(reason)
 
-        loop = ControlLoop(backend, controller, safety, monitor=self.monitor)
+        loop = ControlLoop(backend, controller, safety, clock=self.clock, monitor=self.monitor)
         stats = loop.run(self.spec.max_steps + 1, until=until, on_tick=record, on_command=command, on_state=episode.observe)
         if safety.mode is not SafetyMode.NORMAL or stopped:
             cause = next((e.values.get("cause") for e in safety.events if e.kind.startswith("mode_")), safety.fault)

@@ -48,11 +48,4 @@ class Gateway:
             result = runner.run(theta, context)  # validates theta against the limits before anything moves
         except ParamsRejected as err:
             return self._refuse(runner, request, context, err)
-        info = result.info
-        return RolloutReply(
-            request_id=request.request_id, return_=info["return"], success=info["success"],
-            insertion_time_s=info["insertion_time_s"], steps=info["steps"], aborted=info["aborted"],
-            peak_torque=info["peak_torque"], peak_contact_force=info["peak_contact_force"],
-            safety_events=result.safety_events, stiffness_trace=result.stiffness_trace,
-            trace_period_s=result.trace_period_s,
-        )
+        return result.reply(request.request_id)

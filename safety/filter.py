@@ -82,6 +82,11 @@ class SafetyFilter:
         self._stale = 0
         self._active_trips.clear()
 
+    def trip(self, cause: str, **values) -> None:
+        """Enter the damping mode from the next command on, as a fault (zero torque after
+        ``damping_ticks``): an e-stop or the gateway's decision; latched until ``recover()``."""
+        self._enter(SafetyMode.DAMPING, cause, fault=True, **values)
+
     @property
     def last_command(self) -> NDArray[np.float64]:
         """The last command sent."""

@@ -69,6 +69,8 @@ class InsertionEnv(ABC):
         self.spec = spec
         self.model = model
         self.data = mujoco.MjData(model)
+        mujoco.mj_resetDataKeyframe(model, self.data, 0)  # the scene is built with the robot at its start
+        mujoco.mj_forward(model, self.data)
         self.robot_qpos = np.array([model.joint(j).qposadr[0] for j in robot_joints])
         self.robot_dof = np.array([model.joint(j).dofadr[0] for j in robot_joints])
         self.n_joints = len(robot_joints)

@@ -1,0 +1,134 @@
+"""Homing: the arm back to the task's start pose, between episodes on a robot.
+
+``plan_homing`` plans, with ruckig, jerk-limited joint trajectories from the current state
+through the robot file's ``home_via`` poses (the way out of the slot) to ``start_q``, each
+segment ending at rest, within ``homing.limit_scale`` of the robot's velocity, acceleration and
+jerk limits. ``JointImpedanceTracker`` follows it (or holds a pose) with the joint impedance of
+the robot file's ``[homing]`` gains and inverse-dynamics feed-forward,
+
+    tau = RNEA(q, dq, ddq_d) + K (q_d - q) + D (dq_d - dq)
+
+(for a 'point' robot ``m ddq_d + K e + D e_dot``), through the same safety filter as every
+episode. It is a loop ``Controller`` (the IMOGIC parameter verbs do not apply to it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+from ruckig import InputParameter, Result, Ruckig, Trajectory
+
+from hal.backend import JointState
+from robots import RobotConfig
+from rt_controller.panda_model import PandaModel
+from rt_controller.params import ImogicParams
+
+
+@dataclass(frozen=True)
+class HomingPlan:
+    """Ruckig trajectories one after another, each from rest (but the first) to rest; ``targets``
+    the pose each ends at (the last is the start pose), ``duration`` (s) the whole."""
+
+    segments: tuple[Trajectory, ...]
+    offsets: tuple[float, ...]
+    targets: tuple[NDArray[np.float64], ...]
+    duration: float
+
+    def sample(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Reference ``(q, dq, ddq)`` at ``t`` s from the plan's start (the goal at rest after its end)."""
+        if t >= self.duration:
+            target = self.targets[-1]
+            return target, np.zeros_like(target), np.zeros_like(target)
+        i = int(np.searchsorted(self.offsets, t, side="right")) - 1
+        q, dq, ddq = self.segments[i].at_time(max(0.0, t - self.offsets[i]))
+        return np.asarray(q), np.asarray(dq), np.asarray(ddq)
+
+
+def plan_homing(robot: RobotConfig, task: str, q: NDArray[np.float64], dq: NDArray[np.float64]) -> HomingPlan:
+    """A plan from ``(q, dq)`` through the task's ``home_via`` poses to its ``start_q``."""
+    limits, homing = robot.limits, robot.homing
+    if limits.acceleration_limit is None or limits.jerk_limit is None:
+        raise ValueError(f"{robot.path}: limits.acceleration_limit, limits.jerk_limit: homing needs both")
+    poses = robot.task(task)
+    n = robot.n_joints
+    scale = homing.limit_scale
+    otg = Ruckig(n)
+    segments, offsets, targets = [], [], []
+    position, velocity, t = np.asarray(q, dtype=float), np.asarray(dq, dtype=float), 0.0
+    for target in (*poses.home_via, poses.start_q):
+        inp = InputParameter(n)
+        inp.current_position, inp.current_velocity, inp.current_acceleration = position.tolist(), velocity.tolist(), [0.0] * n
+        inp.target_position, inp.target_velocity, inp.target_acceleration = target.tolist(), [0.0] * n, [0.0] * n
+        inp.max_velocity = (scale * limits.velocity_limit).tolist()
+        inp.max_acceleration = (scale * limits.acceleration_limit).tolist()
+        inp.max_jerk = (scale * limits.jerk_limit).tolist()
+        trajectory = Trajectory(n)
+        result = otg.calculate(inp, trajectory)
+        if result not in (Result.Working, Result.Finished):
+            raise ValueError(f"homing: ruckig could not plan from {position.round(4).tolist()} to {target.tolist()}: {result}")
+        segments.append(trajectory)
+        offsets.append(t)
+        targets.append(target)
+        t += trajectory.duration
+        position, velocity = target, np.zeros(n)
+    return HomingPlan(tuple(segments), tuple(offsets), tuple(targets), t)
+
+
+class JointImpedanceTracker:
+    """Joint impedance on a reference (a ``HomingPlan`` from ``t0``, or a pose to hold); see the module docstring."""
+
+    def __init__(self, robot: RobotConfig, model: PandaModel | None = None) -> None:
+        self.stiffness_gains = robot.homing.stiffness
+        self.damping_gains = robot.homing.damping
+        self.n = robot.n_joints
+        self.dim = self.n
+        self.theta: ImogicParams | None = None
+        self._pin = None
+        if robot.model.kind == "urdf":
+            model = model or PandaModel(robot.model)
+            self._pin = (model.model, model.model.createData())
+        self._mass = robot.model.tool.mass
+        self._hold = np.zeros(self.n)
+        self._stiffness = np.diag(self.stiffness_gains)
+        self.plan: HomingPlan | None = None
+        self.t0 = 0.0
+        self._pose = np.zeros(self.n)
+
+    def follow(self, plan: HomingPlan, t0: float) -> None:
+        """Track ``plan``, its time zero at backend time ``t0``."""
+        self.plan, self.t0 = plan, float(t0)
+
+    def hold(self, q: NDArray[np.float64]) -> None:
+        """Hold the pose ``q``."""
+        self.plan, self._pose = None, np.array(q, dtype=float)
+
+    def reference(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """``(q_d, dq_d, ddq_d)`` at backend time ``t``."""
+        if self.plan is None:
+            zero = np.zeros(self.n)
+            return self._pose, zero, zero
+        return self.plan.sample(t - self.t0)
+
+    def torque(self, state: JointState) -> NDArray[np.float64]:
+        q_d, dq_d, ddq_d = self.reference(float(state.t))
+        feedback = self.stiffness_gains * (q_d - state.q) + self.damping_gains * (dq_d - state.dq)
+        if self._pin is None:
+            return self._mass * ddq_d + feedback
+        model, data = self._pin
+        self._hold = pin.computeGeneralizedGravity(model, data, state.q).copy()
+        return pin.rnea(model, data, state.q, state.dq, ddq_d) + feedback
+
+    def hold_torque(self) -> NDArray[np.float64]:
+        return self._hold
+
+    def stiffness(self, state: JointState) -> NDArray[np.float64]:
+        return self._stiffness
+
+    def lyapunov(self, state: JointState) -> float:
+        raise NotImplementedError("the homing tracker is not monitored (it runs with no stability monitor)")
+
+    def set_params(self, theta: ImogicParams) -> None:
+        raise NotImplementedError("the homing tracker takes a plan (follow) or a pose (hold), not IMOGIC parameters")
