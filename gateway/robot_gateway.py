@@ -13,10 +13,10 @@ with the homing impedance. ``rollout`` (blocking, from any thread) is answered w
 reply when the gateway is busy, homing, in fault or estopped. ``estop(source)`` is thread-safe
 and takes effect at the loop's next tick: the safety filter trips (``SafetyFilter.trip``), damps,
 then commands zero torque after ``damping_ticks`` (then ramps to zero within its rate limit),
-and the backend is deactivated. ``reset="scene"`` (simulation's default) puts a
-``SimulatedScene`` back at the start for each episode; ``reset="home"`` homes the arm before each
-episode, as on a robot, the friction context set by the scene where it can be
-(``ContextScene``) or by the operator's part.
+and the backend is deactivated. ``reset="scene"`` (the default on a simulated scene) puts a
+``SimulatedScene`` back at the start for each episode; ``reset="home"`` (the default on any
+other backend) homes the arm before each episode, as on a robot, the friction context set by
+the scene where it can be (``ContextScene``) or by the operator's part.
 
 Callbacks ``on_status(dict)`` (every transition) and ``on_telemetry(dict)`` (every 10th tick:
 time, q, dq, commanded and safe torque, stiffness norm, safety mode, state) run on a publisher
@@ -41,7 +41,7 @@ import numpy as np
 from gateway.homing import JointImpedanceTracker, plan_homing
 from gateway.protocol import RolloutReply, RolloutRequest
 from gateway.rollout import EpisodeRunner
-from hal.backend import Backend, Lifecycle
+from hal.backend import Backend, Lifecycle, SimulatedScene
 from robots import RobotConfig
 from rt_controller.controllers import Controller
 from rt_controller.loop import ControlLoop, RealtimeClock, SimulatedClock, TickRecord
@@ -126,13 +126,14 @@ class TelemetryRing:
 
 class RobotGateway:
     """One robot (``robot``, running ``task``) through ``backend``; see the module docstring.
-    ``clock`` defaults to the simulated clock for a lockstep backend (MuJoCo) and the real-time
+    ``reset`` defaults to "scene" on a ``SimulatedScene`` backend, "home" otherwise; ``clock`` defaults to the simulated clock for a lockstep backend (MuJoCo) and the real-time
     clock otherwise; ``name`` is the gateway's name (default the robot's)."""
 
-    def __init__(self, robot: RobotConfig, task: str, backend: Backend, *, reset: str = "scene",
+    def __init__(self, robot: RobotConfig, task: str, backend: Backend, *, reset: str | None = None,
                  clock: SimulatedClock | RealtimeClock | None = None, name: str | None = None,
                  on_status: Callable[[dict], None] | None = None,
                  on_telemetry: Callable[[dict], None] | None = None, history: int = 50) -> None:
+        reset = reset or ("scene" if isinstance(backend, SimulatedScene) else "home")
         if reset not in RESET_MODES:
             raise ValueError(f"reset: expected one of {list(RESET_MODES)}, got {reset!r}")
         self.lockstep = bool(getattr(backend, "lockstep", False))
@@ -295,6 +296,10 @@ class RobotGateway:
                 self._stop_sequence(f"estop by {self._estop}", cause="estop")
             if self._closing:
                 self._stop_sequence("shutdown", cause="shutdown")
+                while not self._jobs.empty():  # nobody waits forever on a job that will not run
+                    _, future = self._jobs.get_nowait()
+                    if future is not None:
+                        future.set_exception(GatewayRefusal("the gateway is shutting down"))
                 log.info("%s: closed", self.name)
                 return
             try:

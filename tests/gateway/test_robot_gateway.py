@@ -13,9 +13,11 @@ from gateway.protocol import RolloutRequest
 from gateway.robot_gateway import GatewayState, RobotGateway
 from gateway.service import Gateway
 from hal.backend import Lifecycle
+from hal.fake_backend import FakeBackend
 from hal.registry import create_backend
 from robots import ROBOTS_DIR, load_robot
 from rt_controller.controllers import fixed_gain_params
+from rt_controller.loop import SimulatedClock
 
 TASKS = {"insertion2d": ("insertion2d", 4000.0, 1.0, 2), "panda": ("insertion_panda", 1500.0, 2.0, 3)}
 
@@ -194,3 +196,28 @@ def test_bad_requests_are_refused_and_telemetry_runs_at_100_hz():
     assert np.allclose(np.diff([s["t"] for s in running]), 0.01)
     assert set(running[0]) == {"t", "q", "dq", "tau_commanded", "tau_safe", "stiffness_norm", "safety_mode", "state"}
     assert running[0]["stiffness_norm"] == pytest.approx(4000.0) and running[0]["safety_mode"] == "normal"
+
+
+def test_a_backend_without_a_scene_homes_before_each_episode_and_holds_between():
+    """A backend that is neither a simulated scene nor lockstep (as a robot): reset defaults to
+    "home", the loop thread holds the pose between jobs, and an e-stop while holding stops it."""
+    robot = load_robot("insertion2d")
+    start = robot.task("insertion2d").start_q
+    backend = FakeBackend(2, q0=start + np.array([0.03, -0.02]), inertia=robot.model.tool.mass, position_limit=1.0)
+    gateway = RobotGateway(robot, "insertion2d", backend, clock=SimulatedClock())
+    try:
+        assert gateway.reset == "home"
+        reply = gateway.rollout(request())
+        assert reply.error is None and reply.success
+        assert gateway.status()["last_homing"]["reached"]
+        held_from = backend.tick
+        while backend.tick < held_from + 500:  # the loop thread holds the seated pose while idle
+            time.sleep(1e-3)
+        assert gateway.state is GatewayState.READY and np.abs(backend.q).max() <= 0.003
+        gateway.estop("operator")
+        while gateway.backend.state is Lifecycle.ACTIVE:
+            time.sleep(1e-3)
+        assert gateway.status()["last_stop"]["ticks_to_zero_torque"] <= robot.limits.damping_ticks + 2
+        assert np.all(backend.written[-1] == 0.0)
+    finally:
+        gateway.close()
