@@ -14,6 +14,21 @@ from sim_backend.can_board import BoardMotor, _Firmware
 from tests.hal.can_tables import panda_can, panda_robot
 
 
+class Hold:
+    """Gravity compensation read from the board's scene (a controller for the loop)."""
+
+    dim = 3
+
+    def __init__(self, env):
+        self.env = env
+
+    def torque(self, state):
+        return self.env.bias_forces()
+
+    def hold_torque(self):
+        return self.env.bias_forces()
+
+
 @pytest.fixture
 def backend():
     b = create_backend("can", panda_robot(), "insertion_panda")
@@ -123,16 +138,7 @@ def test_a_silenced_motor_freezes_seq_and_trips_the_watchdog_within_its_ticks(ba
     safety.reset(b.board.env.bias_forces())
     env = b.board.env
 
-    class Hold:
-        dim = 3
-
-        def torque(self, state):
-            return env.bias_forces()
-
-        def hold_torque(self):
-            return env.bias_forces()
-
-    loop = ControlLoop(b, Hold(), safety)
+    loop = ControlLoop(b, Hold(env), safety)
     loop.run(20)
     assert safety.mode is SafetyMode.NORMAL
     b.board.silence(5)
@@ -149,12 +155,18 @@ def test_a_silenced_motor_freezes_seq_and_trips_the_watchdog_within_its_ticks(ba
     assert b.read().seq > seq
 
 
-def test_a_motor_error_code_raises(backend):
+def test_a_motor_error_code_is_a_loop_fault_that_stops_the_motors(backend):
     b = active(backend)
     b.board.set_error(2, 1)
     b.write(np.zeros(7))
     with pytest.raises(OSError, match=r"motor error \['panda_joint3 \(id 3\): over-temperature'\]"):
         b.read()
+    env = b.board.env
+    safety = SafetyFilter(b.limits)
+    safety.reset(env.bias_forces())
+    stats = ControlLoop(b, Hold(env), safety).run(50)
+    assert stats.stopped_by == "fault" and "over-temperature" in stats.fault["error"]
+    assert b.state is Lifecycle.ERROR and {b.board.mode(j) for j in range(7)} == {"rest"}
 
 
 def test_the_firmware_goes_limp_without_commands_and_zeroing_is_explicit(backend):
