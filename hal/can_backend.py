@@ -142,7 +142,8 @@ class CanBackend(Backend):
     def quantisation(self) -> dict[str, Any]:
         """Joint-side resolution of one code step per joint: torque (12 bits over the range,
         N m), position (16 bits, rad), velocity (12 bits, rad/s). The host's packing truncates
-        as the firmware's ``float_to_uint`` does, so a torque arrives up to one step low."""
+        as the firmware's ``float_to_uint`` does, so a motor receives up to one step less torque
+        than asked, in its own sense; replies are read within half a step."""
         step = (self._hi - self._lo) / np.array([0xFFFF, 0xFFF, 0xFFF, 0xFFF, 0xFFF])
         return {
             "joints": list(self.info.joint_names),
@@ -233,9 +234,10 @@ class CanBackend(Backend):
         except can.CanError as err:
             raise OSError(f"{self.info.name}: send failed: {err}") from err
 
-    def _special_round(self, frame: bytes, timeout_s: float, which: NDArray[np.bool_] | None = None) -> NDArray[np.bool_]:
+    def _special_round(self, frame: bytes, timeout_s: float) -> NDArray[np.bool_]:
+        """``frame`` to every motor; who answered within ``timeout_s``."""
         self._send([frame] * len(self.settings.motors))
-        return self._collect(self._alive if which is None else which, timeout_s)
+        return self._collect(self._alive, timeout_s)
 
     def _missing(self, answered: NDArray[np.bool_]) -> list[str]:
         return [f"{m.joint} (bus {m.bus}, id {m.motor_id})" for m, ok in zip(self.settings.motors, answered) if not ok]
