@@ -229,6 +229,13 @@ class RosNode:
             key += f"/{mangle_name(topic)}/{mangle_type(msgtype)}/{type_hash(msgtype, self.distro)}/{DEFAULT_QOS}"
         return key
 
+    def publishers(self, topic: str, msgtype: str) -> "PublisherWatch":
+        """A watch on the liveliness tokens of every publisher of ``msgtype`` on ``topic`` (any node)."""
+        pattern = (f"@ros2_lv/{self.domain}/*/*/*/MP/*/*/*/{mangle_name(check_topic(topic))}/{mangle_type(msgtype)}/"
+                   f"{type_hash(msgtype, self.distro)}/*")
+        return PublisherWatch(self.session.liveliness().declare_subscriber(
+            pattern, zenoh.handlers.FifoChannel(256), history=True))
+
     def key(self, topic: str, msgtype: str) -> str:
         """The data key expression of ``topic`` on this node's domain."""
         return topic_key(self.domain, topic, msgtype, self.distro)
@@ -252,6 +259,32 @@ class RosNode:
         for token in self._tokens:
             token.undeclare()
         self._tokens.clear()
+
+
+class PublisherWatch:
+    """Which publishers of a topic are alive, from rmw_zenoh's graph liveliness tokens (a killed
+    node's tokens vanish when Zenoh loses its link). ``alive()`` is None until a token has been
+    seen (a publisher that declares none is not judged), then whether any is alive."""
+
+    def __init__(self, subscriber: zenoh.Subscriber) -> None:
+        self._subscriber = subscriber
+        self._alive: set[str] = set()
+        self._seen = False
+
+    def alive(self) -> bool | None:
+        """Drain the token changes (polled) and answer."""
+        while (sample := self._subscriber.try_recv()) is not None:
+            key = str(sample.key_expr)
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(key)
+                self._seen = True
+            else:
+                self._alive.discard(key)
+        return bool(self._alive) if self._seen else None
+
+    def undeclare(self) -> None:
+        """Stop watching."""
+        self._subscriber.undeclare()
 
 
 class RosPublisher:

@@ -35,7 +35,6 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import mujoco
 import numpy as np
 import zenoh
 from numpy.typing import NDArray
@@ -69,15 +68,15 @@ class SimDriver:
         self.damping_ticks = int(limits.damping_ticks)
         self.damping_gain = np.asarray(limits.damping_mode_gain, float)
         self.torque_limit = np.asarray(limits.torque_limit, float)
-        self.env = sim_backend.make(task)
+        self.env = sim_backend.make(task, robot)
         env = self.env
         names = self.settings.joint_names
         if sorted(names) != sorted(env.joint_names):
             raise ValueError(f"robot {robot.name}: joint_names {list(names)} are not the joints of task {task!r}'s "
                              f"model {list(env.joint_names)}")
-        self._ctrl = np.array([env.joint_names.index(j) for j in names])  # robot joint -> actuator
-        self._qpos = env.robot_qpos[self._ctrl]
-        self._dof = env.robot_dof[self._ctrl]
+        self._model_index = np.array([env.joint_names.index(j) for j in names])  # robot joint -> scene joint
+        self._qpos = env.robot_qpos[self._model_index]
+        self._dof = env.robot_dof[self._model_index]
         ros_names = self.settings.ros_joint_names
         self._from_command = np.array([ros_names.index(j) for j in self.settings.command_joints])
         env.reset(START_CONTEXT)
@@ -105,11 +104,12 @@ class SimDriver:
 
     def _step(self, tau: NDArray[np.float64]) -> None:
         """Apply joint torques ``tau`` (the robot's joint order) for one period, as the MuJoCo
-        backend does (the joints' motors), unless the brakes hold; publish."""
-        env = self.env
+        backend does, unless the brakes hold; publish. The physics runs on past the task's
+        episode length (a robot does not stop at the end of an episode)."""
         if not self._braked:
-            env.data.ctrl[self._ctrl] = tau
-            mujoco.mj_step(env.model, env.data)
+            scene_tau = np.empty_like(tau)
+            scene_tau[self._model_index] = tau
+            self.env.advance(scene_tau)
             self.steps += 1
         self._publish()
 

@@ -47,6 +47,7 @@ if TYPE_CHECKING:
     from robots import RobotConfig
 
 LATENCY_WINDOW = 1 << 16  # latency samples kept (the newest)
+LOCKSTEP_TIMEOUT_S = 1.0  # a lockstep sim driver's answer to a command, at the most
 SAMPLES_KEPT = 16  # joint states waiting between reads (the newest kept), each checked for freshness
 
 
@@ -190,6 +191,7 @@ class ZenohBackend(Backend):
             self._node = RosNode(self.session, s.node, s.domain, s.namespace, s.distro)
             self._sub = self._node.subscription(s.joint_states, JOINT_STATE, capacity=SAMPLES_KEPT)
             self._pub = self._node.publisher(s.commands, EFFORT_COMMAND)
+            self._robot_alive = self._node.publishers(s.joint_states, JOINT_STATE)
         self._reset_tracking()
         self._request_state()
         state = self._take(s.configure_timeout_s)
@@ -202,6 +204,10 @@ class ZenohBackend(Backend):
 
     def _request_state(self) -> None:
         """Hook: a robot streams its states; the lockstep sim driver is asked for one."""
+
+    def _state_timeout(self) -> float:
+        """How long a read after a write waits for the answering state."""
+        return self.settings.state_timeout_s
 
     def _on_deactivate(self) -> None:
         self._pub.put(self._node.codec.encode_effort(np.zeros(self.info.n_joints)))
@@ -218,6 +224,7 @@ class ZenohBackend(Backend):
         if self._node is not None:
             self._sub.undeclare()
             self._pub.undeclare()
+            self._robot_alive.undeclare()
             self._node.close()
             self._node = None
         if self._session is not None:
@@ -228,7 +235,8 @@ class ZenohBackend(Backend):
     def _read(self) -> JointState:
         state, self._unread = self._unread, None
         if state is None:
-            state = self._take(self.settings.state_timeout_s if self.wait_for_state and self._written else 0.0)
+            wait = self.wait_for_state and self._written and self._robot_alive.alive() is not False
+            state = self._take(self._state_timeout() if wait else 0.0)
         self._written = False
         if state is None:
             self.counts["missing"] += 1
@@ -254,7 +262,12 @@ class ZenohBackend(Backend):
 
 
 class SimZenohBackend(ZenohBackend):
-    """The Zenoh backend pointed at ``civic driver --sim``: also a ``SimulatedScene``."""
+    """The Zenoh backend pointed at ``civic driver --sim``: also a ``SimulatedScene``. A lockstep driver
+    answers each command with a state; a read waits up to ``LOCKSTEP_TIMEOUT_S`` for it (a shared
+    machine's stall must not make the episode differ from MuJoCo's), unless the driver's publisher
+    token has vanished (it was killed), then not at all."""
+
+    lockstep = False
 
     def _query(self, request: dict) -> dict:
         """The driver's answer to ``request``; asked again until ``configure_timeout_s`` while no driver
@@ -276,7 +289,11 @@ class SimZenohBackend(ZenohBackend):
             time.sleep(0.05)
 
     def _request_state(self) -> None:
+        self.lockstep = bool(self._query({"op": "info"}).get("lockstep"))
         self._query({"op": "state"})
+
+    def _state_timeout(self) -> float:
+        return max(self.settings.state_timeout_s, LOCKSTEP_TIMEOUT_S) if self.lockstep else self.settings.state_timeout_s
 
     def reset(self, context: float) -> None:
         """Set friction ``context`` and put the driver's scene at the task's start; the next read is

@@ -12,7 +12,7 @@ ros_joint_names = ["fr3_joint1", ...]          # the joints' names on the wire, 
 command_joints = ["fr3_joint1", ...]           # that controller's `joints` parameter (default: ros_joint_names)
 connect = ["tcp/127.0.0.1:7447"]               # the rmw_zenoh router (zenohd / ros2 run rmw_zenoh_cpp rmw_zenohd)
 node = "civic"                                 # civic's ROS node name in the graph
-state_timeout_s = 0.1                          # longest a read waits for a fresh joint state
+state_timeout_s = 0.02                         # longest a read after a write waits for a fresh joint state
 configure_timeout_s = 5.0                      # longest configure waits for the first joint state
 ```
 """
@@ -43,7 +43,7 @@ class ZenohSettings:
     connect: tuple[str, ...] = (DEFAULT_ROUTER,)
     node: str = "civic"
     namespace: str = ""
-    state_timeout_s: float = 0.1
+    state_timeout_s: float = 0.02
     configure_timeout_s: float = 5.0
 
     @classmethod
@@ -91,7 +91,7 @@ class ZenohSettings:
             raise ValueError(f"{prefix}.node: expected a ROS node name (letters, digits, '_'), got {node[:40]!r}")
         namespace = field("namespace", str, "")
         timeouts = {}
-        for name, default in (("state_timeout_s", 0.1), ("configure_timeout_s", 5.0)):
+        for name, default in (("state_timeout_s", 0.02), ("configure_timeout_s", 5.0)):
             value = field(name, float, default)
             if not 0 < value <= 60:
                 raise ValueError(f"{prefix}.{name}: expected seconds in (0, 60], got {value}")
