@@ -44,17 +44,19 @@ def _bench_sim(args: argparse.Namespace) -> int:
 
 
 def _rollout(args: argparse.Namespace) -> int:
+    from civic.commands.backend_args import opened_backend
     from gateway.rollout import EpisodeRunner
     from rt_controller.controllers import fixed_gain_params
     from sim_backend.tasks import check_context, task_spec
 
     spec = task_spec(args.task)
     context = check_context(args.context)
-    runner = EpisodeRunner(args.task)
-    stiffness = spec.baseline_stiffness(context) if args.fixed_stiffness is None else args.fixed_stiffness
-    theta = fixed_gain_params(stiffness, spec.effective_mass, runner.dim)
-    result = runner.run(theta, context).to_dict()
-    result = {"task": args.task, "fixed_stiffness": stiffness, "seed": args.seed, **result}
+    with opened_backend(args, args.task) as (robot, backend):
+        runner = EpisodeRunner(args.task, robot, backend=backend)
+        stiffness = spec.baseline_stiffness(context) if args.fixed_stiffness is None else args.fixed_stiffness
+        theta = fixed_gain_params(stiffness, spec.effective_mass, runner.dim)
+        result = runner.run(theta, context).to_dict()
+    result = {"task": args.task, "backend": args.backend, "fixed_stiffness": stiffness, "seed": args.seed, **result}
     if not args.json:
         result.pop("stiffness_trace")
         result["loop"] = {k: result["loop"][k] for k in ("ticks", "compute_us", "safety_counts")}
@@ -185,6 +187,8 @@ TASK_NAMES = ("insertion2d", "insertion_panda")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from civic.commands.backend_args import add_backend_arguments
+
     parser = argparse.ArgumentParser(prog="civic", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -209,6 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
     rollout.add_argument("--fixed-stiffness", type=float, help="N/m; default: the task's hand-tuned baseline")
     rollout.add_argument("--seed", type=int, default=0, help="recorded; the episode is deterministic")
     rollout.add_argument("--json", action="store_true")
+    add_backend_arguments(rollout)
     rollout.set_defaults(func=_rollout)
 
     landscape = sub.add_parser("landscape", help="fixed-stiffness returns over contexts (does friction matter?)")
@@ -273,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError) as err:
+    except (ValueError, FileNotFoundError, TimeoutError, ConnectionError) as err:
         print(f"civic: error: {err}", file=sys.stderr)
         return 2
 
