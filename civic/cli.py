@@ -120,9 +120,11 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _preflight(args: argparse.Namespace) -> int:
+    from civic.commands.backend_args import opened_backend
     from gateway.preflight import run_preflight
 
-    result = run_preflight(args.backend, args.task, args.duration)
+    with opened_backend(args, args.task) as (robot, backend):
+        result = run_preflight(args.backend, args.task, args.duration, robot=robot, backend=backend)
     if args.json:
         print(json.dumps(result))
         return 0 if result["all_passed"] else 1
@@ -136,6 +138,11 @@ def _preflight(args: argparse.Namespace) -> int:
         table.add_row(phase[:-3], f"{stats['median']:.1f}", f"{stats['p99']:.1f}", f"{stats['max']:.1f}")
     console.print(table)
     console.print(f"deadline overruns: {loop['overruns']} in {loop['ticks']} ticks; safety trips: {loop['safety_counts']}")
+    link = loop.get("backend") or {}
+    if "state_to_command_us" in link:
+        lat = link["state_to_command_us"]
+        console.print(f"{args.backend}: state received -> command published: median {lat.get('median', 0):.1f} us, "
+                      f"p99 {lat.get('p99', 0):.1f} us; samples {link.get('samples')}")
     checks = Table(title="safety checks")
     checks.add_column("check")
     checks.add_column("result")
@@ -248,10 +255,10 @@ def build_parser() -> argparse.ArgumentParser:
     compare.set_defaults(func=_compare)
 
     preflight = sub.add_parser("preflight", help="loop statistics and safety self-checks on a backend")
-    preflight.add_argument("--backend", default="mujoco", help="mujoco")
     preflight.add_argument("--task", choices=TASK_NAMES, default="insertion_panda")
     preflight.add_argument("--duration", type=float, default=3.0, help="seconds of real-time loop")
     preflight.add_argument("--json", action="store_true")
+    add_backend_arguments(preflight)
     preflight.set_defaults(func=_preflight)
 
     render = sub.add_parser("render", help="a PNG of a scene at its start pose (MUJOCO_GL=osmesa without a GPU)")

@@ -1,8 +1,10 @@
 """``civic preflight``: the check a deployer runs before letting the arm move.
 
-1. The loop runs on the backend with the real-time clock for ``duration`` seconds, holding the
-   robot where it is (fixed-gain impedance to its current pose), and reports where the
-   millisecond went: waiting, reading, computing, writing, deadline overruns.
+1. The loop runs on the backend (any ``hal.registry`` kind) with the real-time clock for
+   ``duration`` seconds, holding the robot where it is (fixed-gain impedance to its current pose),
+   and reports where the millisecond went: waiting, reading, computing, writing, deadline
+   overruns, and the backend's own statistics (``loop.backend``: for Zenoh the state-to-command
+   latency and the sample counts). A simulated scene is put at the task's start first.
 2. Each safety check is exercised on a filter with the robot's own limits, fed synthetic
    commands and states (nothing of it reaches the robot): torque and rate limits, NaN command,
    stale state, joint position and velocity limits, and parameter-set validation.
@@ -13,14 +15,14 @@ from __future__ import annotations
 import numpy as np
 
 from gateway.rollout import EpisodeRunner
-from hal.backend import JointState
+from hal.backend import Backend, JointState, Lifecycle, SimulatedScene
+from hal.registry import create_backend
+from robots import RobotConfig, load_robot
 from rt_controller.controllers import CartesianImogicController, JointImogicController, fixed_gain_params
 from rt_controller.loop import ControlLoop, RealtimeClock
 from rt_controller.torque_law import Goal
 from safety import ParamsRejected, RobotLimits, SafetyFilter, SafetyMode, validate_params
-
-BACKENDS = ("mujoco",)
-
+from sim_backend.tasks import task_spec
 
 def _safety_checks(limits: RobotLimits, q_ok: np.ndarray, dim: int) -> list[dict]:
     n = limits.n_joints
@@ -71,30 +73,32 @@ def _safety_checks(limits: RobotLimits, q_ok: np.ndarray, dim: int) -> list[dict
     return checks
 
 
-def run_preflight(backend: str = "mujoco", task: str = "insertion_panda", duration: float = 3.0) -> dict:
-    """Loop statistics on ``backend`` and the safety checks' results."""
-    if backend not in BACKENDS:
-        raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
+def run_preflight(kind: str = "mujoco", task: str = "insertion_panda", duration: float = 3.0, *,
+                  robot: RobotConfig | None = None, backend: Backend | None = None) -> dict:
+    """Loop statistics on a ``kind`` backend (``backend`` if given, else a new one for ``robot``,
+    default the task's robot) and the safety checks' results."""
     if not duration > 0:
         raise ValueError(f"duration: expected a positive number of seconds, got {duration}")
-    runner = EpisodeRunner(task)
-    env = runner.backend.env
-    runner.backend.reset(1.0)
-    if task == "insertion_panda":
-        pose = runner.controller.model.tool_pose(env.q)
+    robot = robot or load_robot(task_spec(task).robot)
+    backend = backend if backend is not None else create_backend(kind, robot, task)
+    runner = EpisodeRunner(task, robot, backend=backend)
+    if isinstance(backend, SimulatedScene):
+        backend.reset(1.0)
+    start = backend.read()
+    if runner.model is not None:
+        pose = runner.model.tool_pose(start.q)
         rotation = runner.robot.task(task).goal_rotation
         controller = CartesianImogicController(fixed_gain_params(500.0, 2.0, 3), Goal(pose.translation, rotation),
-                                               runner.controller.model)
+                                               runner.model)
     else:
-        controller = JointImogicController(fixed_gain_params(500.0, 1.0, 2), env.q)
-    runner.safety.reset(env.bias_forces())
-    ticks = int(round(duration / env.dt))
-    q_start = env.q
-    loop = ControlLoop(runner.backend, controller, runner.safety, clock=RealtimeClock())
-    stats = loop.run(min(ticks, env.spec.max_steps))
-    drift = float(np.abs(env.q - q_start).max())
-    checks = _safety_checks(runner.limits, env.q, runner.dim)
+        controller = JointImogicController(fixed_gain_params(500.0, 1.0, 2), start.q)
+    runner.safety.reset(runner.measure.bias(start.q, np.zeros_like(start.dq)))
+    period = backend.info.period
+    loop = ControlLoop(backend, controller, runner.safety, clock=RealtimeClock())
+    stats = loop.run(max(1, int(round(duration / period))))
+    drift = float(np.abs(backend.read().q - start.q).max()) if backend.state is Lifecycle.ACTIVE else float("nan")
+    checks = _safety_checks(runner.limits, start.q, runner.dim)
     return {
-        "backend": backend, "task": task, "duration_s": stats.ticks * env.dt, "loop": stats.to_dict(),
+        "backend": kind, "task": task, "duration_s": stats.ticks * period, "loop": stats.to_dict(),
         "hold_drift_rad": drift, "safety_checks": checks, "all_passed": all(c["passed"] for c in checks),
     }
