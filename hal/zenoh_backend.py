@@ -91,6 +91,7 @@ class ZenohBackend(Backend):
         self._node: RosNode | None = None
         self._sub: zenoh.Subscriber | None = None
         self._pub = None
+        self._locked = False
         names = settings.ros_joint_names
         self._command_index = np.array([names.index(j) for j in settings.command_joints])
         self._state_index: dict[tuple[str, ...], NDArray[np.intp]] = {}
@@ -192,6 +193,15 @@ class ZenohBackend(Backend):
             self._sub = self._node.subscription(s.joint_states, JOINT_STATE, capacity=SAMPLES_KEPT)
             self._pub = self._node.publisher(s.commands, EFFORT_COMMAND)
             self._robot_alive = self._node.publishers(s.joint_states, JOINT_STATE)
+        self._lock_on_robot()
+
+    def _on_activate(self) -> None:
+        if not self._locked:  # deactivated or errored since configure: the robot may be another process now
+            self._lock_on_robot()
+
+    def _lock_on_robot(self) -> None:
+        """Forget the last publisher and wait for the robot's first state (its GID is then the one)."""
+        s = self.settings
         self._reset_tracking()
         self._request_state()
         state = self._take(s.configure_timeout_s)
@@ -201,6 +211,7 @@ class ZenohBackend(Backend):
                                f"within {s.configure_timeout_s} s{problem}; is the robot's driver up and the router "
                                f"reachable at {self._session_args[2]}?")
         self._last = self._unread = state
+        self._locked = True
 
     def _request_state(self) -> None:
         """Hook: a robot streams its states; the lockstep sim driver is asked for one."""
@@ -210,9 +221,11 @@ class ZenohBackend(Backend):
         return self.settings.state_timeout_s
 
     def _on_deactivate(self) -> None:
+        self._locked = False
         self._pub.put(self._node.codec.encode_effort(np.zeros(self.info.n_joints)))
 
     def _on_error(self, reason: str) -> None:
+        self._locked = False
         if self._pub is not None:
             try:
                 self._pub.put(self._node.codec.encode_effort(np.zeros(self.info.n_joints)))
@@ -267,7 +280,9 @@ class SimZenohBackend(ZenohBackend):
     machine's stall must not make the episode differ from MuJoCo's), unless the driver's publisher
     token has vanished (it was killed), then not at all."""
 
-    lockstep = False
+    def __init__(self, *args: Any, lockstep: bool = False, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.lockstep = lockstep  # the gateway picks its clock by this: lockstep, the simulated one
 
     def _query(self, request: dict) -> dict:
         """The driver's answer to ``request``; asked again until ``configure_timeout_s`` while no driver
@@ -289,7 +304,6 @@ class SimZenohBackend(ZenohBackend):
             time.sleep(0.05)
 
     def _request_state(self) -> None:
-        self.lockstep = bool(self._query({"op": "info"}).get("lockstep"))
         self._query({"op": "state"})
 
     def _state_timeout(self) -> float:
@@ -333,7 +347,8 @@ def from_robot(robot: "RobotConfig", task: str, *, connect: Sequence[str] = (), 
                config_file: str | Path | None = None, wait_for_state: bool = True, sim: bool | None = None,
                **unknown: Any) -> ZenohBackend:
     """An unconfigured Zenoh backend for ``robot`` (``hal.registry`` factory). ``connect`` replaces the
-    file's router endpoints; ``sim`` None asks whether a sim driver answers (then ``reset`` works)."""
+    file's router endpoints; ``sim`` None asks whether a sim driver answers (then ``reset`` works), True
+    requires one, False does not ask."""
     del task  # the robot's topics are the same for every task
     if unknown:
         raise ValueError(f"zenoh backend options: unknown {sorted(unknown)}, expected some of "
@@ -346,11 +361,14 @@ def from_robot(robot: "RobotConfig", task: str, *, connect: Sequence[str] = (), 
                        velocity_limit=np.asarray(limits.velocity_limit, float),
                        effort_limit=np.asarray(limits.torque_limit, float), period=float(limits.period_s))
     session = open_backend_session(config_file, [] if listen is None else list(listen), list(connect or settings.connect))
-    if sim is None:
-        sim = probe_sim_driver(session, robot.name, settings.configure_timeout_s) is not None
-    kind = SimZenohBackend if sim else ZenohBackend
-    return kind(robot.name, settings, info, connect=connect, listen=listen, config_file=config_file,
-                wait_for_state=wait_for_state, session=session)
+    driver = probe_sim_driver(session, robot.name, settings.configure_timeout_s) if sim is not False else None
+    if sim and driver is None:
+        session.close()
+        raise TimeoutError(f"sim driver: none answers on {sim_key(robot.name)} through {list(connect or settings.connect)}")
+    common = dict(connect=connect, listen=listen, config_file=config_file, wait_for_state=wait_for_state, session=session)
+    if driver is not None:
+        return SimZenohBackend(robot.name, settings, info, lockstep=bool(driver.get("lockstep")), **common)
+    return ZenohBackend(robot.name, settings, info, **common)
 
 
 @contextmanager
