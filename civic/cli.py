@@ -46,12 +46,16 @@ def _bench_sim(args: argparse.Namespace) -> int:
 def _rollout(args: argparse.Namespace) -> int:
     from civic.commands.backend_args import opened_backend
     from gateway.rollout import EpisodeRunner
+    from hal.backend import SimulatedScene
     from rt_controller.controllers import fixed_gain_params
     from sim_backend.tasks import check_context, task_spec
 
     spec = task_spec(args.task)
     context = check_context(args.context)
     with opened_backend(args, args.task) as (robot, backend):
+        if not isinstance(backend, SimulatedScene):
+            raise ValueError(f"backend: {backend.info.name} is not a simulated scene; a robot is homed before an "
+                             f"episode: run it through `civic gateway --backend {args.backend}`")
         runner = EpisodeRunner(args.task, robot, backend=backend)
         stiffness = spec.baseline_stiffness(context) if args.fixed_stiffness is None else args.fixed_stiffness
         theta = fixed_gain_params(stiffness, spec.effective_mass, runner.dim)

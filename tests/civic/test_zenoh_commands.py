@@ -4,11 +4,14 @@
 from __future__ import annotations
 
 import json
+import threading
 
 import pytest
 
 from civic.cli import main
+from hal.rmw_zenoh import JOINT_STATE, RosNode
 from hal.ros2_sim_driver import free_endpoint, spawn_driver
+from hal.zenoh_session import open_session
 
 
 def _json(capsys, *argv: str) -> dict:
@@ -59,3 +62,30 @@ def test_unreachable_robot_is_a_one_line_error(capsys, monkeypatch):
                  "--connect", free_endpoint()])
     err = capsys.readouterr().err
     assert code == 2 and err.startswith("civic: error: zenoh:panda: no sensor_msgs/msg/JointState on 0/joint_states/")
+
+
+def test_rollout_refuses_a_robot_that_is_not_a_simulated_scene(capsys):
+    """A free-standing rmw_zenoh publisher (no sim queryable) is a robot: it must be homed first."""
+    endpoint = free_endpoint()
+    with open_session(listen=[endpoint]) as session:
+        node = RosNode(session, "robot")
+        states = node.publisher("/joint_states", JOINT_STATE)
+        stop = threading.Event()
+
+        def stream():
+            names = tuple(f"panda_joint{i}" for i in range(1, 8))
+            while not stop.is_set():
+                states.put(node.codec.encode_joint_state(0, names, [0.0] * 7, [0.0] * 7, [0.0] * 7))
+                stop.wait(0.001)
+
+        thread = threading.Thread(target=stream)
+        thread.start()
+        try:
+            code = main(["rollout", "--task", "insertion_panda", "--context", "0.9", "--backend", "zenoh",
+                         "--connect", endpoint])
+        finally:
+            stop.set()
+            thread.join()
+            node.close()
+    assert code == 2
+    assert "civic: error: backend: zenoh:panda is not a simulated scene" in capsys.readouterr().err
