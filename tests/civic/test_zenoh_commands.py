@@ -58,8 +58,7 @@ def test_bad_endpoint_is_a_one_line_error(capsys):
 
 def test_unreachable_robot_is_a_one_line_error(capsys, monkeypatch):
     monkeypatch.setenv("ZENOH_CONFIG", "")
-    code = main(["rollout", "--task", "insertion_panda", "--context", "0.9", "--backend", "zenoh",
-                 "--connect", free_endpoint()])
+    code = main(["preflight", "--backend", "zenoh", "--connect", free_endpoint()])
     err = capsys.readouterr().err
     assert code == 2 and err.startswith("civic: error: zenoh:panda: no sensor_msgs/msg/JointState on 0/joint_states/")
 
