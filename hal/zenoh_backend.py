@@ -127,6 +127,8 @@ class ZenohBackend(Backend):
             if missing:
                 raise ValueError(f"{self.settings.joint_states}: joints {missing} missing from name={list(names)[:12]}")
             index = np.array([where[j] for j in self.settings.ros_joint_names])
+            if len(self._state_index) >= 8:  # a publisher whose name lists keep changing: do not grow
+                self._state_index.clear()
             self._state_index[names] = index
         return index
 
