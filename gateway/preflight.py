@@ -15,12 +15,12 @@ from __future__ import annotations
 import numpy as np
 
 from gateway.rollout import EpisodeRunner
+from gateway.sim_benchmark import hold_controller
 from hal.backend import Backend, JointState, Lifecycle, SimulatedScene
 from hal.registry import create_backend
 from robots import RobotConfig, load_robot
-from rt_controller.controllers import CartesianImogicController, JointImogicController, fixed_gain_params
+from rt_controller.controllers import fixed_gain_params
 from rt_controller.loop import ControlLoop, RealtimeClock
-from rt_controller.torque_law import Goal
 from safety import ParamsRejected, RobotLimits, SafetyFilter, SafetyMode, validate_params
 from sim_backend.tasks import task_spec
 
@@ -85,13 +85,7 @@ def run_preflight(kind: str = "mujoco", task: str = "insertion_panda", duration:
     if isinstance(backend, SimulatedScene):
         backend.reset(1.0)
     start = backend.read()
-    if runner.model is not None:
-        pose = runner.model.tool_pose(start.q)
-        rotation = runner.robot.task(task).goal_rotation
-        controller = CartesianImogicController(fixed_gain_params(500.0, 2.0, 3), Goal(pose.translation, rotation),
-                                               runner.model)
-    else:
-        controller = JointImogicController(fixed_gain_params(500.0, 1.0, 2), start.q)
+    controller = hold_controller(runner, start.q)
     runner.safety.reset(runner.measure.bias(start.q, np.zeros_like(start.dq)))
     period = backend.info.period
     loop = ControlLoop(backend, controller, runner.safety, clock=RealtimeClock())
