@@ -87,21 +87,27 @@ def _bench_sim(args: argparse.Namespace) -> int:
 
 
 def _rollout(args: argparse.Namespace) -> int:
+    from civic.commands.backend_args import opened_backend
     from gateway.rollout import EpisodeRunner
+    from hal.backend import SimulatedScene
     from rt_controller.controllers import fixed_gain_params
     from safety import ParamsRejected
     from sim_backend.tasks import task_spec
 
     spec = task_spec(args.task)
     context = args.context
-    runner = EpisodeRunner(args.task)
-    stiffness = spec.baseline_stiffness(context) if args.fixed_stiffness is None else args.fixed_stiffness
-    theta = fixed_gain_params(stiffness, spec.effective_mass, runner.dim)
-    try:
-        result = runner.run(theta, context).to_dict()
-    except ParamsRejected as err:
-        raise ValueError(f"argument --fixed-stiffness: {stiffness:g} N/m is refused by the safety layer ({err})") from None
-    result = {"task": args.task, "fixed_stiffness": stiffness, "seed": args.seed, **result}
+    with opened_backend(args, args.task) as (robot, backend):
+        if not isinstance(backend, SimulatedScene):
+            raise ValueError(f"backend: {backend.info.name} is not a simulated scene; a robot is homed before an "
+                             f"episode: run it through `civic gateway --backend {args.backend}`")
+        runner = EpisodeRunner(args.task, robot, backend=backend)
+        stiffness = spec.baseline_stiffness(context) if args.fixed_stiffness is None else args.fixed_stiffness
+        theta = fixed_gain_params(stiffness, spec.effective_mass, runner.dim)
+        try:
+            result = runner.run(theta, context).to_dict()
+        except ParamsRejected as err:
+            raise ValueError(f"argument --fixed-stiffness: {stiffness:g} N/m is refused by the safety layer ({err})") from None
+    result = {"task": args.task, "backend": args.backend, "fixed_stiffness": stiffness, "seed": args.seed, **result}
     if not args.json:
         result.pop("stiffness_trace")
         result["loop"] = {k: result["loop"][k] for k in ("ticks", "compute_us", "safety_counts")}
@@ -193,9 +199,11 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _preflight(args: argparse.Namespace) -> int:
+    from civic.commands.backend_args import opened_backend
     from gateway.preflight import run_preflight
 
-    result = run_preflight(args.backend, args.task, args.duration)
+    with opened_backend(args, args.task) as (robot, backend):
+        result = run_preflight(args.backend, args.task, args.duration, robot=robot, backend=backend)
     if args.json:
         print(_json_line(result))
         return 0 if result["all_passed"] else 1
@@ -209,6 +217,11 @@ def _preflight(args: argparse.Namespace) -> int:
         table.add_row(phase[:-3], f"{stats['median']:.1f}", f"{stats['p99']:.1f}", f"{stats['max']:.1f}")
     console.print(table)
     console.print(f"deadline overruns: {loop['overruns']} in {loop['ticks']} ticks; safety trips: {loop['safety_counts']}")
+    link = loop.get("backend") or {}
+    if "state_to_command_us" in link:
+        lat = link["state_to_command_us"]
+        console.print(f"{args.backend}: state received -> command published: median {lat.get('median', 0):.1f} us, "
+                      f"p99 {lat.get('p99', 0):.1f} us; samples {link.get('samples')}")
     checks = Table(title="safety checks")
     checks.add_column("check")
     checks.add_column("result")
@@ -269,6 +282,8 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from civic.commands.backend_args import add_backend_arguments
+
     parser = _Parser(prog="civic", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -293,6 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
     rollout.add_argument("--fixed-stiffness", type=number(0.0, open_low=True), help="N/m; default: the task's hand-tuned baseline")
     rollout.add_argument("--seed", type=SEED, default=0, help="recorded; the episode is deterministic")
     rollout.add_argument("--json", action="store_true")
+    add_backend_arguments(rollout)
     rollout.set_defaults(func=_rollout)
 
     landscape = sub.add_parser("landscape", help="fixed-stiffness returns over contexts (does friction matter?)")
@@ -334,10 +350,10 @@ def build_parser() -> argparse.ArgumentParser:
     compare.set_defaults(func=_compare)
 
     preflight = sub.add_parser("preflight", help="loop statistics and safety self-checks on a backend")
-    preflight.add_argument("--backend", default="mujoco", help="mujoco")
     preflight.add_argument("--task", choices=TASK_NAMES, default="insertion_panda")
     preflight.add_argument("--duration", type=number(0.01, 60.0), default=3.0, help="seconds of real-time loop")
     preflight.add_argument("--json", action="store_true")
+    add_backend_arguments(preflight)
     preflight.set_defaults(func=_preflight)
 
     render = sub.add_parser("render", help="a PNG of a scene at its start pose (MUJOCO_GL=osmesa without a GPU)")

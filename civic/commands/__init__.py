@@ -6,6 +6,7 @@ and one line in ``MODULES``."""
 MODULES: tuple[str, ...] = (
     "bench_train",
     "driver",
+    "bench_backend",
     "session",
     "teach",
 )
