@@ -12,7 +12,7 @@ per part, running success, the prompt) and reads single keys: ``c`` confirm, ``s
 ``a`` abort; after a rollout ``k`` keep, ``j`` jammed, ``d`` dropped, ``t`` safety stop,
 ``x`` discard; ``r`` recover, ``e`` the e-stop, live at every prompt and while the arm moves
 (a reader thread sends it to the robot at once). Keys typed before a prompt is on screen are
-dropped, so a stray key cannot confirm the next mount.
+dropped, so a stray key cannot confirm the next mount; the e-stop key never is.
 """
 
 from __future__ import annotations
@@ -202,12 +202,15 @@ class TerminalOperator:
     def _ask(self, kind: str, text: str) -> str:
         keys = KEYS[kind]
         choices = "  ".join(f"[{k}] {v}" for k, v in keys.items())
-        self._prompt = Text(f"{text}\n{choices}")
-        while True:  # a key typed before the prompt was on screen answers nothing
+        stopped = False
+        while True:  # a key typed before the prompt was on screen answers nothing, but the e-stop's
             try:
-                self._keys.get_nowait()
+                stopped |= self._keys.get_nowait() == ESTOP_KEY
             except queue.Empty:
                 break
+        if stopped and ESTOP_KEY in keys:
+            self._keys.put(ESTOP_KEY)
+        self._prompt = Text(f"{text}\n{choices}")  # only now on screen (the key reader refreshes it too)
         self._refresh()
         while True:
             key = self._keys.get()

@@ -19,7 +19,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 CATALOGUE = '[[part]]\nname = "soft"\nfriction = 0.4\n\n[[part]]\nname = "hard"\nfriction = 1.2\n'
 
-MOUNT_KEYS = "[c] confirm  [s] skip  [a] abort  [e] estop"
+MOUNT_KEYS = "[c] confirm  [s] skip  [a] abort  [e] estop"  # on screen only while that prompt is open
+RECOVER_KEYS = "[r] recover  [a] abort"
 
 pytestmark = pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is not installed")
 
@@ -29,7 +30,9 @@ class Pane:
 
     def __init__(self, command: str) -> None:
         self.name = f"civic-test-{uuid.uuid4().hex[:8]}"
-        subprocess.run(["tmux", "new-session", "-d", "-s", self.name, "-x", "180", "-y", "50", command], check=True)
+        subprocess.run(["tmux", "new-session", "-d", "-s", self.name, "-x", "180", "-y", "50", f"sleep 0.3; {command}"],
+                       check=True)
+        subprocess.run(["tmux", "resize-window", "-t", self.name, "-x", "180", "-y", "50"], capture_output=True)
 
     def screen(self) -> str:
         return subprocess.run(["tmux", "capture-pane", "-p", "-t", self.name], capture_output=True, text=True).stdout
@@ -64,7 +67,7 @@ def test_the_terminal_protocol_as_a_person_drives_it(tmp_path):
         assert "k0 (N/m)" in screen and "running success" in screen and "iteration 1/1" in screen
         assert "1000" in screen  # the current policy's stiffness per part
         pane.keys("e")  # the e-stop at a prompt
-        pane.wait_for("E-STOPPED")
+        pane.wait_for("E-STOPPED", RECOVER_KEYS)
         pane.keys("r")
         pane.wait_for("-> recover")
         pane.wait_for(MOUNT_KEYS)
@@ -75,7 +78,7 @@ def test_the_terminal_protocol_as_a_person_drives_it(tmp_path):
         pane.keys("c")
         pane.wait_for("MOVING: 0-0-init-1")
         pane.keys("e")  # the e-stop while the arm moves
-        pane.wait_for("E-STOPPED")
+        pane.wait_for("E-STOPPED", RECOVER_KEYS)
         pane.keys("r")
         screen = pane.wait_for("RESULT of 0-0-init-1")
         assert "e-stopped" in screen
