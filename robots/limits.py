@@ -17,7 +17,10 @@ class RobotLimits:
     """Limits of one robot: per-joint torque (N m), torque rate (N m/s), position limits (rad)
     with a soft zone, velocity limits (rad/s), the damping mode's gains (N m s/rad), the
     watchdog (ticks without fresh state) and damping-before-zero-torque ticks, an optional
-    Cartesian workspace box (m), bounds on parameter sets and the stability monitor's tolerance (J);
+    Cartesian workspace box (m), bounds on parameter sets (largest stiffness and damping
+    eigenvalue, ``l^k`` in ``[length_scale_min, length_scale_max]``, at most ``max_components``
+    state-dependent components K, attractors ``x^k`` within ``attractor_distance_max`` (m or rad)
+    of the goal) and the stability monitor's tolerance (J);
     optional acceleration (rad/s^2) and jerk (rad/s^3) limits, which homing trajectories respect."""
 
     name: str
@@ -34,6 +37,9 @@ class RobotLimits:
     stiffness_max: float
     damping_max: float
     length_scale_max: float
+    length_scale_min: float
+    max_components: int
+    attractor_distance_max: float
     lyapunov_tolerance: float
     workspace_lower: NDArray[np.float64] | None = None
     workspace_upper: NDArray[np.float64] | None = None
@@ -83,14 +89,17 @@ class RobotLimits:
         if ("workspace_lower" in values) != ("workspace_upper" in values):
             raise ValueError(f"{source}.workspace_lower: expected workspace_lower and workspace_upper together")
         for key in ("period_s", "torque_rate_limit", "stiffness_max", "damping_max", "length_scale_max",
-                    "position_soft_zone", "lyapunov_tolerance"):
+                    "length_scale_min", "attractor_distance_max", "position_soft_zone", "lyapunov_tolerance"):
             value = values[key]
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{source}.{key}: expected a positive number, got {value!r:.60}")
-        for key in ("watchdog_ticks", "damping_ticks"):
+        if values["length_scale_min"] >= values["length_scale_max"]:
+            raise ValueError(f"{source}.length_scale_min: expected below length_scale_max, "
+                             f"got {values['length_scale_min']!r:.60}")
+        for key, least in (("watchdog_ticks", 1), ("damping_ticks", 1), ("max_components", 0)):
             value = values[key]
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{source}.{key}: expected a positive integer, got {value!r:.60}")
+            if isinstance(value, bool) or not isinstance(value, int) or value < least:
+                raise ValueError(f"{source}.{key}: expected an integer of at least {least}, got {value!r:.60}")
         if not isinstance(values["name"], str) or not values["name"]:
             raise ValueError(f"{source}.name: expected a non-empty string, got {values['name']!r:.60}")
         return cls(**values)
