@@ -3,7 +3,8 @@ the same against the embedded MuJoCo gateway and a robot gateway.
 
 ``SessionRobot``: ``home()`` before each rollout, ``rollout(request)`` (blocks; a refused request
 comes back as a reply with ``error``), ``estop(source)`` (thread-safe: callable from the
-operator's key listener while a rollout runs), ``recover(source)`` and ``status()``.
+operator's key listener while a rollout runs), ``recover(source)`` (``{"ok", "error"}``, as
+``gateway.zenoh_server.ServedGateway``) and ``status()``.
 ``SimulatedParts`` is the extra hook of a simulated robot: ``mount(friction)`` sets the true
 friction of the part in the slot (on a real robot the operator's hands do that).
 
@@ -37,7 +38,7 @@ class SessionRobot(Protocol):
 
     def estop(self, source: str) -> None: ...
 
-    def recover(self, source: str) -> None: ...
+    def recover(self, source: str) -> dict: ...
 
     def status(self) -> dict: ...
 
@@ -93,11 +94,12 @@ class InProcessRobot:
                 self._runner.safety.stop(source)
             self.state = "estopped"
 
-    def recover(self, source: str) -> None:
+    def recover(self, source: str) -> dict:
         with self._lock:
             if self.state == "estopped":
                 self._runner.safety.recover()
                 self.state = "ready"
+            return {"ok": True, "error": None}
 
     def status(self) -> dict:
         with self._lock:
@@ -156,8 +158,11 @@ class ZenohRobot:
                 pass
             time.sleep(0.02)
 
-    def recover(self, source: str) -> None:
-        self._query("recover", source[:80])
+    def recover(self, source: str) -> dict:
+        result = self._query("recover", source[:80])
+        if not result.get("ok", False):
+            raise RuntimeError(f"recover: gateway {self.name} refused: {str(result.get('error'))[:200]}")
+        return result
 
     def status(self) -> dict:
         return self._query("status")
