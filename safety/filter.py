@@ -174,11 +174,16 @@ class SafetyFilter:
         self._stale = 0
         self._active_trips.clear()
 
+    def trip(self, cause: str, **values) -> None:
+        """Enter the damping mode from the next command on, as a fault (zero torque after
+        ``damping_ticks``): an e-stop or the gateway's decision; latched until ``recover()``."""
+        self._enter(SafetyMode.DAMPING, cause, fault=True, **values)
+
     def stop(self, source: str) -> None:
         """An external stop (an e-stop, an operator): the damping mode, then zero torque after the
         configured ticks, latched until ``recover()``. Safe to call from another thread: it takes
         effect at the next ``filter`` call."""
-        self._enter(SafetyMode.DAMPING, "estop", fault=True, source=source)
+        self.trip("estop", source=source)
 
     @property
     def last_command(self) -> NDArray[np.float64]:
