@@ -47,12 +47,15 @@ def _ns(t: float) -> int:
 class McapRecorder:
     """Writes the episodes of gateway ``name`` into ``directory``; ``joint_names`` label the arrays.
 
-    ``start`` opens an episode's file, ``telemetry`` appends a sample (a dict with ``t``, ``q``,
-    ``dq``, ``tau_commanded``, ``tau_safe``, ``stiffness_norm``, ``safety_mode`` and the gateway's
-    ``state``), ``finish`` writes the reply's safety events and summary. The file stays open for
-    the episode's tail (an e-stop's damping and zero torque arrive after the reply): it closes at
-    the first sample from a ready or idle gateway, at the next ``start``, or at ``close``.
-    ``files`` lists what was written.
+    ``start(request)`` announces an episode, ``telemetry(sample)`` takes the gateway's samples (a
+    dict with ``t``, ``q``, ``dq``, ``tau_commanded``, ``tau_safe``, ``stiffness_norm``,
+    ``safety_mode`` and the gateway's ``state``), ``finish(reply)`` hands over its reply. The
+    gateway's telemetry thread and the thread that ran the episode do not keep step, so nothing
+    here depends on which arrives first: an announced episode's file opens with its first
+    running (or homing) sample, takes every later sample but a ready or idle gateway's (an
+    e-stop's damping and zero torque come after the reply), and is closed, with the reply's
+    safety events and summary, when the next episode's file opens or at ``close``. A refused
+    request (no sample ever runs) leaves no file. ``files`` lists what was written.
     """
 
     def __init__(self, directory: str | Path, name: str, joint_names: tuple[str, ...]) -> None:
@@ -68,12 +71,38 @@ class McapRecorder:
         self._schemas: dict[str, Any] = {}
         self._seq = 0
         self._last_t = 0.0
-        self._finished = False
+        self._reply: RolloutReply | None = None  # the open file's episode's reply, once it came
+        self._pending: RolloutRequest | None = None  # announced, no sample yet
+        self._pending_reply: RolloutReply | None = None
 
     def start(self, request: RolloutRequest) -> None:
-        """Open the episode's file (closing a previous one left open)."""
-        if self._writer is not None:
+        """Announce an episode (one announced before that never ran was refused: forgotten)."""
+        self._pending, self._pending_reply = request, None
+
+    def finish(self, reply: RolloutReply) -> None:
+        """The reply of the last announced episode (written when its file closes)."""
+        if self._pending is not None:
+            self._pending_reply = reply
+        elif self._writer is not None and self._reply is None:
+            self._reply = reply
+
+    def telemetry(self, sample: dict) -> None:
+        """One sample: opens the announced episode's file, or goes into the open one."""
+        state = sample.get("state")
+        if state in ("ready", "idle"):
+            return
+        if self._pending is not None and state in ("running", "homing"):
             self._close()
+            self._open(self._pending, self._pending_reply)
+            self._pending, self._pending_reply = None, None
+        if self._writer is not None:
+            self._write_sample(sample)
+
+    def close(self) -> None:
+        """Close the open file (the gateway stops)."""
+        self._close()
+
+    def _open(self, request: RolloutRequest, reply: RolloutReply | None) -> None:
         rid = _SAFE.sub("_", request.request_id)[:80] or "episode"
         path = self.directory / f"{self.name}_{len(self.files):04d}_{rid}.mcap"
         self._stream = path.open("wb")
@@ -81,7 +110,7 @@ class McapRecorder:
         self._schemas = {t: self._writer.register_msgdef(t, d) for t, d in self._msgdefs.items()}
         self._seq = 0
         self._last_t = 0.0
-        self._finished = False
+        self._reply = reply
         self.files.append(path)
 
     def _write(self, topic: str, datatype: str, message: dict, t: float) -> None:
@@ -90,13 +119,7 @@ class McapRecorder:
                                    sequence=self._seq)
         self._seq += 1
 
-    def telemetry(self, sample: dict) -> None:
-        """Append one telemetry sample (ignored outside an episode and its tail)."""
-        if self._writer is None:
-            return
-        if self._finished and sample.get("state") in ("ready", "idle"):
-            self._close()
-            return
+    def _write_sample(self, sample: dict) -> None:
         t = float(sample["t"])
         self._last_t = max(self._last_t, t)
         header = {"stamp": _stamp(t), "frame_id": ""}
@@ -110,10 +133,7 @@ class McapRecorder:
         self._write(f"{prefix}/stiffness_norm", "std_msgs/msg/Float64", {"data": float(sample["stiffness_norm"])}, t)
         self._write(f"{prefix}/safety_mode", "std_msgs/msg/String", {"data": str(sample["safety_mode"])}, t)
 
-    def finish(self, reply: RolloutReply) -> None:
-        """Write the episode's safety events and its reply (the file takes the episode's tail, see the class)."""
-        if self._writer is None:
-            return
+    def _write_reply(self, reply: RolloutReply) -> None:
         for event in reply.safety_events:
             t = float(event.get("t", self._last_t))
             kind = str(event.get("kind", "event"))
@@ -123,18 +143,13 @@ class McapRecorder:
                         {"header": {"stamp": _stamp(t), "frame_id": ""},
                          "status": [{"level": level, "name": f"civic/{self.name}/safety/{kind}",
                                      "message": kind, "hardware_id": self.name, "values": values}]}, t)
-        summary = reply.to_json()
-        self._write(f"/civic/{self.name}/episode", "std_msgs/msg/String", {"data": summary}, self._last_t)
-        self._finished = True
+        self._write(f"/civic/{self.name}/episode", "std_msgs/msg/String", {"data": reply.to_json()}, self._last_t)
 
     def _close(self) -> None:
-        assert self._writer is not None and self._stream is not None
+        if self._writer is None:
+            return
+        if self._reply is not None:
+            self._write_reply(self._reply)
         self._writer.finish()
         self._stream.close()
-        self._writer = None
-        self._stream = None
-
-    def close(self) -> None:
-        """Close the file left open (the last episode's, or one the gateway stopped in)."""
-        if self._writer is not None:
-            self._close()
+        self._writer, self._stream, self._reply = None, None, None

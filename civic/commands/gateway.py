@@ -32,6 +32,7 @@ def register(sub, bench_sub) -> None:
 def run_gateway(args: argparse.Namespace) -> int:
     from gateway.robot_gateway import RobotGateway
     from gateway.zenoh_server import GatewayServer, check_name
+    from hal.backend import SimulatedScene
     from hal.registry import create_backend
     from hal.zenoh_session import open_session
     from robots import load_robot
@@ -41,8 +42,8 @@ def run_gateway(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format=f"%(asctime)s civic gateway {name}: %(levelname)s %(message)s")
     backend = create_backend(args.backend, robot, args.task)
-    options = {} if args.reset is None else {"reset": args.reset}
-    gateway = RobotGateway(robot, args.task, backend, name=name, **options)
+    reset = args.reset or ("scene" if isinstance(backend, SimulatedScene) else "home")
+    gateway = RobotGateway(robot, args.task, backend, name=name, reset=reset)
     recorder = None
     if args.record:
         from gateway.recording import McapRecorder
@@ -54,8 +55,8 @@ def run_gateway(args: argparse.Namespace) -> int:
     session = open_session(args.zenoh_config, listen=args.listen)
     try:
         server = GatewayServer(gateway, session, name, recorder=recorder).start()
-        logging.getLogger("civic.gateway").info("ready: robot %s, task %s, backend %s, zenoh id %s",
-                                                robot.name, args.task, args.backend, session.zid())
+        logging.getLogger("civic.gateway").info("ready: robot %s, task %s, backend %s, reset %s, zenoh id %s",
+                                                robot.name, args.task, args.backend, reset, session.zid())
         print(f"ready {name}", flush=True)
         while not stop.wait(0.2):
             pass

@@ -1,4 +1,5 @@
-"""An episode's MCAP file reads back with its ROS 2 schemas: joint states, command, stiffness, safety events."""
+"""An episode's MCAP file reads back with its ROS 2 schemas: joint states, command, stiffness, safety
+events; telemetry that lags the reply, a stop's tail and a refused request land where they belong."""
 
 from dataclasses import dataclass
 
@@ -15,19 +16,33 @@ class _Msg:
     ros_msg: object
 
 
+def _sample(t: float, state: str, q0: float = 0.0, k: float = 0.0, mode: str = "normal") -> dict:
+    torque = [0.0, 0.0] if state == "estopped" else [2.5, 4.0]
+    return {"t": t, "q": [q0, 0.2], "dq": [1.0, -1.0], "tau_commanded": [3.0, 4.0] if state == "running" else torque,
+            "tau_safe": torque, "stiffness_norm": k, "safety_mode": mode, "state": state}
+
+
 def test_episode_reads_back_with_ros2_schemas(tmp_path):
     recorder = McapRecorder(tmp_path, "gw0", ("x", "y"))
-    recorder.start(RolloutRequest("insertion2d", 0.5, {}, "seed 0/it 1"))
-    for i in range(3):
-        recorder.telemetry({"t": 0.01 * i, "q": [0.1 * i, 0.2], "dq": [1.0, -1.0], "tau_commanded": [3.0, 4.0],
-                            "tau_safe": [2.5, 4.0], "stiffness_norm": 900.0 + i, "safety_mode": "normal"})
+    request = RolloutRequest("insertion2d", 0.5, {}, "seed 0/it 1")
     event = {"t": 0.02, "tick": 20, "kind": "torque_limit", "values": {"joint": 0, "tau": 3.0}}
+    recorder.start(request)
+    recorder.telemetry(_sample(-0.01, "ready"))  # the gateway's hold before the episode: not recorded
+    for i in range(2):
+        recorder.telemetry(_sample(0.01 * i, "running", q0=0.1 * i, k=900.0 + i))
     recorder.finish(RolloutReply("seed 0/it 1", return_=-4.5, success=True, safety_events=[event]))
-    recorder.telemetry({"t": 0.03, "q": [0.3, 0.2], "dq": [0.0, 0.0], "tau_commanded": [0.0, 0.0],  # the tail
-                        "tau_safe": [0.0, 0.0], "stiffness_norm": 0.0, "safety_mode": "zero_torque", "state": "estopped"})
-    recorder.telemetry({"t": 0.04, "q": [0.3, 0.2], "dq": [0.0, 0.0], "tau_commanded": [0.0, 0.0],  # closes it
-                        "tau_safe": [0.0, 0.0], "stiffness_norm": 0.0, "safety_mode": "normal", "state": "ready"})
-    (path,) = recorder.files
+    recorder.telemetry(_sample(0.02, "running", q0=0.2, k=902.0))  # telemetry lags the reply
+    recorder.telemetry(_sample(0.03, "estopped", q0=0.3, k=0.0, mode="zero_torque"))  # the stop's tail
+    recorder.start(request)  # asked again, refused: no file, and the tail still goes to the first one
+    recorder.telemetry(_sample(0.04, "estopped", q0=0.4, k=0.0, mode="zero_torque"))
+    recorder.finish(RolloutReply("seed 0/it 1", error="rollout: estopped by op; recover first"))
+    recorder.telemetry(_sample(0.05, "ready", q0=0.5))
+    assert len(recorder.files) == 1
+    recorder.start(RolloutRequest("insertion2d", 0.5, {}, "next"))
+    recorder.telemetry(_sample(0.0, "running"))  # the next episode's first sample closes the first file
+    recorder.close()
+    path, second = recorder.files
+    assert second.name == "gw0_0001_next.mcap"
     assert path.name == "gw0_0000_seed_0_it_1.mcap"
     by_topic: dict[str, list] = {}
     with path.open("rb") as stream:
@@ -35,10 +50,11 @@ def test_episode_reads_back_with_ros2_schemas(tmp_path):
             by_topic.setdefault(channel.topic, []).append(_Msg(schema.name, decoded))
     joints = by_topic["/civic/gw0/joint_states"]
     assert joints[0].schema == "sensor_msgs/msg/JointState"
-    assert [m.ros_msg.position[0] for m in joints] == [0.0, 0.1, 0.2, 0.3]
+    assert [m.ros_msg.position[0] for m in joints] == [0.0, 0.1, 0.2, 0.3, 0.4]
     assert joints[2].ros_msg.header.stamp.nanosec == 20_000_000 and list(joints[2].ros_msg.effort) == [2.5, 4.0]
     assert list(by_topic["/civic/gw0/commanded_effort"][0].ros_msg.effort) == [3.0, 4.0]
-    assert [m.ros_msg.data for m in by_topic["/civic/gw0/stiffness_norm"]] == [900.0, 901.0, 902.0, 0.0]
+    assert list(joints[-1].ros_msg.effort) == [0.0, 0.0]
+    assert [m.ros_msg.data for m in by_topic["/civic/gw0/stiffness_norm"]] == [900.0, 901.0, 902.0, 0.0, 0.0]
     assert by_topic["/civic/gw0/safety_mode"][-1].ros_msg.data == "zero_torque"
     (diag,) = by_topic["/diagnostics"]
     status = diag.ros_msg.status[0]

@@ -52,8 +52,8 @@ class GatewayProcess:
         return self
 
     def stop(self, signum: int = signal.SIGTERM, timeout: float = 30.0) -> tuple[int, str]:
-        """Send ``signum``; the exit status and the process's log."""
-        if self.proc.poll() is None:
+        """Send ``signum`` (0: none, it was sent); the exit status and the process's log."""
+        if self.proc.poll() is None and signum:
             self.proc.send_signal(signum)
         try:
             _, err = self.proc.communicate(timeout=timeout)
@@ -79,7 +79,7 @@ def stop_gateways(processes: list[GatewayProcess]) -> list[int]:
         if p.proc.poll() is None:
             p.proc.send_signal(signal.SIGCONT)
             p.proc.send_signal(signal.SIGTERM)
-    return [p.stop()[0] for p in processes]
+    return [p.stop(0)[0] for p in processes]
 
 
 def client_session(config: str | None, connect: list[str], **overrides) -> zenoh.Session:

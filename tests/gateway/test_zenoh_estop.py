@@ -1,0 +1,91 @@
+"""E-stop over Zenoh during an episode, in a gateway process of its own: zero torque within the
+configured ticks, only allowed identities stop or recover, telemetry at 100 Hz, the episode
+recorded as MCAP, and SIGTERM ends it all with status 0."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import numpy as np
+import zenoh
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from gateway.protocol import RolloutReply, RolloutRequest
+from robots import load_robot
+from rt_controller.controllers import fixed_gain_params
+from tests.gateway.zenoh_helpers import client_session, get_one, start_gateways, stop_gateways, wait_until
+
+
+def _status(session, name: str) -> dict:
+    replies = get_one(session, f"civic/{name}/status")
+    return json.loads(replies[0]) if replies else {}
+
+
+def _drain(channel, samples: list) -> list:
+    """``samples`` with whatever ``channel`` holds appended."""
+    while (sample := channel.try_recv()) is not None:
+        samples.append(json.loads(sample.payload.to_bytes()))
+    return samples
+
+
+def test_estop_during_an_episode_reaches_zero_torque_within_the_configured_ticks(tmp_path):
+    (gw,) = start_gateways(["gwe"], extra=("--record", str(tmp_path)))
+    limits = load_robot("insertion2d").limits
+    ramp = int(np.ceil(limits.torque_limit.max() / limits.max_torque_step))
+    soft = RolloutRequest("insertion2d", 1.5, fixed_gain_params(200.0, 1.0, 2).to_dict(), "soft")  # never seats: 3 s
+    try:
+        with client_session("learner.json5", [gw.endpoint]) as learner, \
+                client_session("operator.json5", [gw.endpoint]) as operator, \
+                client_session("viewer.json5", [gw.endpoint]) as viewer:
+            assert wait_until(lambda: _status(viewer, "gwe") and _status(operator, "gwe"), timeout=20)
+            telemetry = learner.declare_subscriber("civic/gwe/telemetry", zenoh.handlers.FifoChannel(100_000))
+            replies: list[bytes] = []
+
+            def ask() -> None:
+                replies.extend(get_one(learner, "civic/gwe/rollout", soft.to_json(), timeout=60.0))
+
+            asker = threading.Thread(target=ask)
+            asker.start()
+            samples: list[dict] = []
+            assert wait_until(lambda: any(s["state"] == "running" for s in _drain(telemetry, samples)), 30, 0.001), \
+                "the episode ended before its telemetry arrived"
+            viewer.put("civic/gwe/estop", "viewer")  # denied by the access control: never reaches the gateway
+            operator.put("civic/gwe/estop", "operator-7")
+            asker.join(60)
+            (raw,) = replies
+            reply = RolloutReply.from_json(raw)
+            assert reply.error is None and reply.aborted == "safety: estop" and reply.steps < 3000
+            status = _status(learner, "gwe")
+            assert status["state"] == "estopped" and status["estop_source"] == "zenoh estop: operator-7"
+            assert status["server"]["estops"] == 1  # the viewer's never arrived
+            stop = status["last_stop"]
+            assert stop["estop_tripped_after_tick"] - stop["estop_requested_after_tick"] <= 1  # the next tick
+            assert stop["ticks_to_zero_torque"] is not None and stop["ticks_to_zero_torque"] <= limits.damping_ticks + ramp
+            assert wait_until(lambda: _drain(telemetry, samples)[-1]["tau_safe"] == [0.0, 0.0], timeout=10)
+            assert samples[-1]["safety_mode"] == "zero_torque" and samples[-1]["state"] == "estopped"
+            steps = np.diff([s["t"] for s in samples if s["state"] == "running"]) / 0.01
+            assert np.isclose(np.median(steps), 1.0)  # 100 Hz of robot time
+            assert np.allclose(steps, np.round(steps))
+            refused = RolloutReply.from_json(get_one(learner, "civic/gwe/rollout", soft.to_json())[0])
+            assert refused.error.startswith("rollout: estopped")
+            assert get_one(viewer, "civic/gwe/recover", "viewer", timeout=2.0) == []  # a viewer may not recover
+            (answer,) = get_one(operator, "civic/gwe/recover", "operator-7", timeout=30.0)
+            assert json.loads(answer)["ok"] and _status(learner, "gwe")["state"] == "idle"
+            quick = RolloutRequest("insertion2d", 0.5, fixed_gain_params(5000.0, 1.0, 2).to_dict(), "after")
+            after = RolloutReply.from_json(get_one(learner, "civic/gwe/rollout", quick.to_json(), timeout=60.0)[0])
+            assert after.error is None and after.success
+            telemetry.undeclare()
+    finally:
+        codes = stop_gateways([gw])
+    assert codes == [0], gw.proc.stderr
+    files = sorted(tmp_path.glob("gwe_*.mcap"))
+    assert [f.name.split("_", 2)[2] for f in files] == ["soft.mcap", "after.mcap"]
+    with files[0].open("rb") as stream:
+        decoded = [(c.topic, m) for _, c, _, m in make_reader(stream, decoder_factories=[DecoderFactory()])
+                   .iter_decoded_messages()]
+    efforts = [m.effort for topic, m in decoded if topic == "/civic/gwe/joint_states"]
+    modes = [m.data for topic, m in decoded if topic == "/civic/gwe/safety_mode"]
+    assert len(efforts) >= reply.steps // 10 and list(efforts[-1]) == [0.0, 0.0] and modes[-1] == "zero_torque"
+    assert any(topic == "/diagnostics" and m.status[0].name.endswith("/estop") for topic, m in decoded)
