@@ -11,6 +11,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 
 
 def register(sub, bench_sub) -> None:
@@ -44,19 +45,23 @@ def run_bench_gateway(args: argparse.Namespace) -> int:
         command += ["--zenoh-config", args.gateway_config]
     env = dict(os.environ)
     env.pop("ZENOH_CONFIG", None)
-    processes = [subprocess.Popen([*command, "--name", n, "--listen", e], env=env, stdout=subprocess.PIPE, text=True)
-                 for n, e in zip(names, endpoints)]
+    logs = [tempfile.TemporaryFile("w+") for _ in names]  # the gateways' logs, shown if one fails to start
+    processes = [subprocess.Popen([*command, "--name", n, "--listen", e], env=env, stdout=subprocess.PIPE,
+                                  stderr=log, text=True) for n, e, log in zip(names, endpoints, logs)]
     try:
-        for name, process in zip(names, processes):
+        for name, process, log in zip(names, processes, logs):
             if not process.stdout.readline().startswith("ready"):
-                raise RuntimeError(f"bench: gateway {name} did not start (exit status {process.wait()})")
+                log.seek(0)
+                raise RuntimeError(f"bench: gateway {name} did not start (exit status {process.wait()}): "
+                                   f"{log.read()[-1000:]}")
         result = run_gateway_benchmark(args.task, names, args.rollouts, config_file=args.zenoh_config,
                                        connect=endpoints)
     finally:
         for process in processes:
             process.send_signal(signal.SIGTERM)
-        for process in processes:
+        for process, log in zip(processes, logs):
             process.wait(60)
+            log.close()
     result["robot"] = args.robot
     if args.json:
         print(json.dumps(result))
