@@ -30,6 +30,8 @@ def register(sub, bench_sub) -> None:
 
 
 def run_gateway(args: argparse.Namespace) -> int:
+    import zenoh
+
     from gateway.robot_gateway import RobotGateway
     from gateway.zenoh_server import GatewayServer, check_name
     from hal.backend import SimulatedScene
@@ -41,32 +43,38 @@ def run_gateway(args: argparse.Namespace) -> int:
     name = check_name(args.name or robot.name)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format=f"%(asctime)s civic gateway {name}: %(levelname)s %(message)s")
-    backend = create_backend(args.backend, robot, args.task)
-    reset = args.reset or ("scene" if isinstance(backend, SimulatedScene) else "home")
-    gateway = RobotGateway(robot, args.task, backend, name=name, reset=reset)
-    recorder = None
-    if args.record:
-        from gateway.recording import McapRecorder
-
-        recorder = McapRecorder(args.record, name, tuple(robot.joint_names))
+    log = logging.getLogger("civic.gateway")
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda s, _frame: stop.set())
-    session = open_session(args.zenoh_config, listen=args.listen)
     try:
+        session = open_session(args.zenoh_config, listen=args.listen)
+    except zenoh.ZError as err:
+        raise ValueError(f"zenoh: cannot open the session ({str(err)[:200]}); is the --listen port taken?") from None
+    gateway = server = recorder = None
+    try:
+        backend = create_backend(args.backend, robot, args.task)
+        reset = args.reset or ("scene" if isinstance(backend, SimulatedScene) else "home")
+        gateway = RobotGateway(robot, args.task, backend, name=name, reset=reset)
+        if args.record:
+            from gateway.recording import McapRecorder
+
+            recorder = McapRecorder(args.record, name, tuple(robot.joint_names))
         server = GatewayServer(gateway, session, name, recorder=recorder).start()
-        logging.getLogger("civic.gateway").info("ready: robot %s, task %s, backend %s, reset %s, zenoh id %s",
-                                                robot.name, args.task, args.backend, reset, session.zid())
+        log.info("ready: robot %s, task %s, backend %s, reset %s, zenoh id %s", robot.name, args.task, args.backend,
+                 reset, session.zid())
         print(f"ready {name}", flush=True)
         while not stop.wait(0.2):
             pass
-        logging.getLogger("civic.gateway").info("stopping (signal): loop through the safety layer, backend off")
-        gateway.close()
-        server.close()  # publishes the last status, withdraws the liveliness token, closes the session
+        log.info("stopping (signal): the loop through the safety layer, the backend off, the session closed")
     finally:
+        if gateway is not None:
+            gateway.close()  # damping, zero torque, backend deactivated
+        if server is not None:
+            server.close()  # the last status published, the liveliness token withdrawn, the session closed
         if recorder is not None:
             recorder.close()
         if not session.is_closed():
             session.close()
-    logging.getLogger("civic.gateway").info("stopped")
+    log.info("stopped")
     return 0
