@@ -34,12 +34,12 @@ from typing import Any, Protocol
 import zenoh
 
 from gateway.protocol import RolloutReply, RolloutRequest
+from safety.filter import describe
 
 log = logging.getLogger("civic.gateway")
 
 KINDS = ("rollout", "status", "telemetry", "estop", "recover", "alive")
 _NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
-_MAX_PAYLOAD = 1 << 20
 
 
 def check_name(name: str) -> str:
@@ -82,19 +82,14 @@ class EpisodeSink(Protocol):
 
 
 def parse_request(payload: bytes) -> RolloutRequest:
-    """A ``RolloutRequest`` from a query payload (UTF-8 JSON), or a ValueError naming the bad field."""
-    if len(payload) > _MAX_PAYLOAD:
-        raise ValueError(f"rollout request: expected at most {_MAX_PAYLOAD} bytes, got {len(payload)}")
+    """A ``RolloutRequest`` from a query payload (``gateway.protocol``'s strict, bounded parser),
+    or a ValueError naming the bad field; never another exception."""
     try:
-        text = payload.decode("utf-8")
-    except UnicodeDecodeError as err:
-        raise ValueError(f"rollout request: expected UTF-8 JSON, {err.reason} at byte {err.start}") from None
-    try:
-        return RolloutRequest.from_json(text)
+        return RolloutRequest.from_json(payload)
     except ValueError:
         raise
     except Exception as err:  # a payload the parser did not anticipate: still an error reply, never a crash
-        raise ValueError(f"rollout request: {type(err).__name__}: {str(err)[:200]}") from None
+        raise ValueError(f"rollout request: unreadable: {describe(err)}") from None
 
 
 class GatewayServer:

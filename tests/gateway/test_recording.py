@@ -8,6 +8,9 @@ from mcap_ros2.decoder import DecoderFactory
 
 from gateway.protocol import RolloutReply, RolloutRequest
 from gateway.recording import McapRecorder
+from rt_controller.controllers import fixed_gain_params
+
+THETA = fixed_gain_params(1000.0, 1.0, 2).to_dict()
 
 
 @dataclass
@@ -24,7 +27,7 @@ def _sample(t: float, state: str, q0: float = 0.0, k: float = 0.0, mode: str = "
 
 def test_episode_reads_back_with_ros2_schemas(tmp_path):
     recorder = McapRecorder(tmp_path, "gw0", ("x", "y"))
-    request = RolloutRequest("insertion2d", 0.5, {}, "seed 0/it 1")
+    request = RolloutRequest("insertion2d", 0.5, THETA, "seed 0/it 1")
     event = {"t": 0.02, "tick": 20, "kind": "torque_limit", "values": {"joint": 0, "tau": 3.0}}
     recorder.start(request)
     recorder.telemetry(_sample(-0.01, "ready"))  # the gateway's hold before the episode: not recorded
@@ -38,7 +41,7 @@ def test_episode_reads_back_with_ros2_schemas(tmp_path):
     recorder.finish(RolloutReply("seed 0/it 1", error="rollout: estopped by op; recover first"))
     recorder.telemetry(_sample(0.05, "ready", q0=0.5))
     assert len(recorder.files) == 1
-    recorder.start(RolloutRequest("insertion2d", 0.5, {}, "next"))
+    recorder.start(RolloutRequest("insertion2d", 0.5, THETA, "next"))
     recorder.telemetry(_sample(0.0, "running"))  # the next episode's first sample closes the first file
     recorder.close()
     path, second = recorder.files

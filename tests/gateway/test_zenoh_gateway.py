@@ -23,6 +23,7 @@ from tests.gateway.zenoh_helpers import ROOT, client_session, get_one, start_gat
 
 THETA = fixed_gain_params(5000.0, 1.0, 2).to_dict()
 _VALID_SENT = [0]  # valid rollout requests the tests of the module-scoped gateway sent
+_PARSED = [0]  # malformed ones that parse (a context out of range): the gateway refuses them, nothing runs
 VALID = {"schema": 1, "task": "insertion2d", "context": 0.7, "params": THETA, "request_id": "ok", "seed": 0}
 
 
@@ -67,26 +68,31 @@ def test_wrong_password_and_viewer_cannot_run_a_rollout(gateway, learner):
 _json = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
                      lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner, max_size=3),
                      max_leaves=6)
-_FIELDS = ("schema", "task", "context", "params")
+_FIELDS = ("schema", "task", "context", "params", "seed", "request_id")
 
 
 @st.composite
 def _malformed(draw):
     """A payload broken in one named field (``where``), or not a request object at all."""
-    kind = draw(st.sampled_from(("bytes", "not-object", "drop", "retype", "params-key")))
+    kind = draw(st.sampled_from(("bytes", "not-object", "drop", "retype", "params-key", "unknown")))
     if kind == "bytes":
         return draw(st.binary(max_size=64).filter(lambda b: not b.strip().startswith(b"{"))), "rollout request"
     if kind == "not-object":
         return json.dumps(draw(_json.filter(lambda v: not isinstance(v, dict)))).encode(), "rollout request"
     data = dict(VALID)
-    field = draw(st.sampled_from(_FIELDS))
-    if kind == "drop":
+    field = draw(st.sampled_from(_FIELDS[:4] if kind == "drop" else _FIELDS))  # seed and request_id are optional
+    if kind == "unknown":
+        field = draw(st.text("abcdefghijklmnopqrstuvwxyz_", min_size=1, max_size=8).filter(lambda k: k not in VALID))
+        data[field] = draw(_json)
+    elif kind == "drop":
         del data[field]
     elif kind == "retype":
         wrong = {"schema": _json.filter(lambda v: v != 1), "task": _json.filter(lambda v: not isinstance(v, str)),
                  "context": _json.filter(lambda v: not (isinstance(v, (int, float)) and not isinstance(v, bool)
                                                         and abs(v) < 1e300)),
-                 "params": _json.filter(lambda v: not isinstance(v, dict))}[field]
+                 "params": _json.filter(lambda v: not isinstance(v, dict)),
+                 "seed": _json.filter(lambda v: not (isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 2**63)),
+                 "request_id": _json.filter(lambda v: not isinstance(v, str))}[field]
         data[field] = draw(wrong)
     else:
         field, missing = "params", draw(st.sampled_from(("S", "D", "x", "l")))
@@ -102,13 +108,14 @@ def test_malformed_payloads_get_an_error_naming_the_field(learner, case):
     (raw,) = get_one(learner, "civic/gwt/rollout", payload, timeout=10.0)
     reply = RolloutReply.from_json(raw)
     assert reply.error is not None and where in reply.error, (payload[:200], reply.error)  # names the field
-    assert reply.steps == 0
+    assert reply.steps == 0 and reply.stiffness_trace == []  # no episode ran
+    _PARSED[0] += not reply.error.startswith("rollout request")
 
 
 def test_malformed_payloads_ran_no_episode_and_left_the_gateway_serving(gateway, learner):
     status = _status(learner, "gwt")
     assert status["server"]["malformed"] >= 1000
-    assert status["server"]["episodes"] == _VALID_SENT[0]  # malformed payloads reached no episode
+    assert status["server"]["episodes"] == _VALID_SENT[0] + _PARSED[0]  # the rest never reached the gateway
     assert gateway.proc.poll() is None
 
 
