@@ -5,7 +5,8 @@ The same batch of fixed-gain episodes (the task's hand-tuned baseline stiffness 
 spread across the range) runs on ``InProcessClient`` with as many worker processes as there are
 gateways, then on ``ZenohClient`` through the named gateways, each after a warm-up batch. A
 rollout's Zenoh overhead is its round trip as the learner sees it minus the wall time the
-gateway spent serving it (the reply's attachment): serialisation, transport and scheduling.
+gateway spent serving it (the reply's attachment, ``served_ms``: the episode with the gateway's
+state machine, telemetry and status publishing): serialisation, transport and scheduling.
 """
 
 from __future__ import annotations
@@ -59,6 +60,7 @@ def run_gateway_benchmark(task: str, gateways: Sequence[str], rollouts: int = 20
         zenoh_rate = _rate(remote, requests, [])
         overhead_ms = np.array([1e3 * (t["round_trip_s"] - t["served_s"]) for t in remote.timings])
         round_trip_ms = np.array([1e3 * t["round_trip_s"] for t in remote.timings])
+        served_ms = np.array([1e3 * t["served_s"] for t in remote.timings])
     finally:
         remote.close()
     return {
@@ -68,4 +70,5 @@ def run_gateway_benchmark(task: str, gateways: Sequence[str], rollouts: int = 20
         "zenoh_overhead_ms": {"median": float(np.median(overhead_ms)), "p99": float(np.percentile(overhead_ms, 99)),
                               "max": float(overhead_ms.max())},
         "round_trip_ms": {"median": float(np.median(round_trip_ms)), "p99": float(np.percentile(round_trip_ms, 99))},
+        "served_ms": {"median": float(np.median(served_ms)), "p99": float(np.percentile(served_ms, 99))},
     }

@@ -69,7 +69,7 @@ def run_bench_gateway(args: argparse.Namespace) -> int:
     from civic.cli import _print_result
 
     flat = {k: v for k, v in result.items() if not isinstance(v, dict)}
-    for group in ("zenoh_overhead_ms", "round_trip_ms"):
+    for group in ("zenoh_overhead_ms", "round_trip_ms", "served_ms"):
         flat.update({f"{group}.{k}": v for k, v in result[group].items()})
     _print_result(flat, False, "civic bench gateway")
     return 0
