@@ -15,6 +15,7 @@ import time
 
 import mujoco
 import numpy as np
+from numpy.typing import NDArray
 
 from gateway.rollout import EpisodeRunner
 from rt_controller.controllers import CartesianImogicController, Controller, JointImogicController, fixed_gain_params
@@ -31,9 +32,10 @@ def time_raw_steps(model: mujoco.MjModel, data: mujoco.MjData, steps: int) -> fl
     return steps / (time.perf_counter() - t0)
 
 
-def hold_controller(runner: EpisodeRunner) -> Controller:
-    """The preflight's controller: a fixed-gain impedance holding the start pose."""
-    q = runner.backend.env.q
+def hold_controller(runner: EpisodeRunner, q: NDArray[np.float64] | None = None) -> Controller:
+    """The preflight's controller: a fixed-gain impedance holding joint pose ``q`` (default the
+    MuJoCo scene's current one)."""
+    q = runner.backend.env.q if q is None else q
     if isinstance(runner.controller, CartesianImogicController):
         model = runner.controller.model
         rotation = runner.robot.task(runner.task).goal_rotation
