@@ -47,7 +47,7 @@ def write(tmp_path, text: str):
      r"tasks.insertion_panda.goal_rotation: expected a 3x3 rotation matrix"),
     ('mass = 0.05 ', 'mass = "heavy" ', r"robot.toml: model.tool.mass: expected a positive finite number, got 'heavy'"),
     ('kind = "urdf"', 'kind = "sdf"', r"model.kind: expected one of \['urdf', 'point'\], got 'sdf'"),
-    ('watchdog_ticks = 20 ', 'watchdog_ticks = 2.5 ', r"limits.watchdog_ticks: expected an integer of at least 1, got 2.5"),
+    ('watchdog_ticks = 20 ', 'watchdog_ticks = 2.5 ', r"limits.watchdog_ticks: expected a positive integer, got 2.5"),
     ('limit_scale = 0.2', 'limit_scale = 1.5', r"homing.limit_scale: expected a fraction in \(0, 1\]"),
     ('[homing]', '[homing]\nspeed = 3', r"robot.toml: homing: unknown fields \['speed'\]"),
     ('k0_ref = 1500.0', 'k0_ref = -1.0', r"tasks.insertion_panda.family.k0_ref: expected a positive finite number"),
