@@ -16,7 +16,8 @@ simulated board). The loop's own thread sends the commands and polls the buses f
   parses them by length (6, 7, 8 bytes). The sample's ``seq`` advances only when every motor
   answered the last command: a motor that stops replying freezes ``seq``, so the safety filter's
   watchdog trips within its ticks; the sample still carries the fresh values of the others.
-  After one missed reply the backend no longer waits for that motor (it keeps sending to it).
+  After one missed reply the backend no longer waits for that motor (it keeps sending to it)
+  until a reply of it turns up again, late or not.
   The protocol has no sequence number: a reply answers the latest command sent before it was
   received; replies queued when a command goes out are taken first, so one that comes later
   than a whole period lags by one tick, once, instead of for good.
@@ -219,8 +220,9 @@ class CanBackend(Backend):
         self._close_buses()
 
     def _new_round(self) -> None:
-        """Take the replies already queued (they answer the previous round), then expect new ones."""
-        self._collect(np.zeros(len(self.settings.motors), dtype=bool), 0.0)
+        """Take the replies already queued (they answer the previous round: a motor whose reply
+        came late is waited for again), then expect new ones."""
+        self._alive |= self._collect(np.zeros(len(self.settings.motors), dtype=bool), 0.0)
         self._table.answered[:] = False
         self._round += 1
         self._sent_ns = time.perf_counter_ns()

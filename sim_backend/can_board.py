@@ -22,6 +22,7 @@ after the step, the state the motor measures when it answers. ``advance(steps)``
 with no commands at all (the firmware watchdog's test). ``silence(joint)`` takes a motor off
 the bus (it neither hears nor answers; its watchdog runs on), now or, with ``after_steps``, once
 that many more physics steps have run (a fault at a known tick); ``restore(joint)`` puts it back.
+``delay_reply(joint)`` makes a motor answer one command a round late.
 
 The mechanism between motor and joint: ``q = zero_angle + direction * theta / gear_ratio``,
 ``tau_joint = direction * gear_ratio * tau_motor``, ``theta`` the motor's output angle relative
@@ -105,6 +106,8 @@ class _Firmware:
     torque: float = 0.0  # last applied, motor side
     zero: float = 0.0  # joint angle at the encoder's zero
     silent: bool = False
+    late: bool = False  # hold the next reply until the next frame arrives
+    held: list[can.Message] = field(default_factory=list)
     pending: list[can.Message] = field(default_factory=list)
     vbus: float = 24.0
     temperature: int = 30
@@ -241,6 +244,11 @@ class MotorBoard:
             fw.silent = True
             fw.pending.clear()
 
+    def delay_reply(self, joint: int) -> None:
+        """Joint ``joint``'s motor sends its next command reply a round late (when its next frame arrives)."""
+        with self._lock:
+            self.by_joint[joint].late = True
+
     def restore(self, joint: int) -> None:
         """Put joint ``joint``'s motor back on the bus."""
         with self._lock:
@@ -290,7 +298,12 @@ class MotorBoard:
         self._step()
         for fw in self.firmware.values():
             for _ in fw.pending:
-                self._send(fw, self._reply(fw))
+                reply = self._reply(fw)
+                if fw.late:
+                    fw.late = False
+                    fw.held.append(reply)
+                else:
+                    self._send(fw, reply)
             fw.pending.clear()
 
     def _on_frame(self, msg: can.Message) -> None:
@@ -301,6 +314,8 @@ class MotorBoard:
             if fw is None or fw.silent:
                 return
             self.frames_received += 1
+            while fw.held:
+                self._send(fw, fw.held.pop(0))
             data = bytes(msg.data)
             if len(data) == 8 and data[:7] == b"\xff" * 7 and data[7] in (0xFC, 0xFD, 0xFE):
                 self._special(fw, data[7])

@@ -226,3 +226,21 @@ def test_replies_are_matched_by_bus_and_id(backend):
         assert b.statistics()["foreign_frames"] >= 2
     finally:
         rogue.shutdown()
+
+
+def test_a_reply_that_comes_a_round_late_costs_a_stale_tick_not_the_motor():
+    table = panda_can(reply_timeout_s=0.05)
+    b = active(create_backend("can", panda_robot(table), "insertion_panda"))
+    try:
+        env = b.board.env
+        safety = SafetyFilter(b.limits)
+        safety.reset(env.bias_forces())
+        loop = ControlLoop(b, Hold(env), safety)
+        loop.run(5)
+        seq = b.read().seq
+        b.board.delay_reply(6)  # panda_joint7: the last reply of a round
+        stats = loop.run(40)
+        assert stats.stopped_by == "max_ticks" and safety.mode is SafetyMode.NORMAL
+        assert b.read().seq >= seq + 40 - 3  # one late reply: a tick or two without a fresh sample
+    finally:
+        b.close()
