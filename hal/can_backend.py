@@ -55,6 +55,7 @@ if TYPE_CHECKING:
 
 LATENCY_WINDOW = 1 << 16
 SPECIAL_REPLY_TIMEOUT_S = 0.05  # at least this long for the replies to lifecycle frames
+BOARD_STALL_S = 30.0  # lockstep: how long the simulated board may take to handle a round
 
 
 class _ReplyTable:
@@ -131,6 +132,7 @@ class CanBackend(Backend):
         self._table = _ReplyTable(settings)
         self._alive = np.ones(len(motors), dtype=bool)
         self._round = 0
+        self._frames_sent = 0
         self._read_round = -1
         self._seq = 0
         self._sent_ns = 0
@@ -233,6 +235,7 @@ class CanBackend(Backend):
         try:
             for m, frame in zip(self.settings.motors, frames):
                 self._buses[m.bus].send(can.Message(arbitration_id=m.motor_id, data=bytes(frame), is_extended_id=False))
+                self._frames_sent += 1
         except can.CanError as err:
             raise OSError(f"{self.info.name}: send failed: {err}") from err
 
@@ -300,6 +303,7 @@ class CanBackend(Backend):
         for m, chosen in zip(self.settings.motors, which):
             if chosen:
                 self._buses[m.bus].send(can.Message(arbitration_id=m.motor_id, data=SET_ZERO, is_extended_id=False))
+                self._frames_sent += 1
         answered = self._collect(which, self._patient_s)
         if not answered[which].all():
             raise OSError(f"{self.info.name}: no reply to set-zero from {self._missing(answered | ~which)}")
@@ -341,8 +345,12 @@ class SimulatedCanBackend(CanBackend):
     """A ``CanBackend`` on virtual buses with the simulated motor board ``board`` answering
     (``sim_backend.can_board``); ``reset(context)`` puts the board's scene at the task's start,
     ``set_context(context)`` only sets the friction (``hal.SimulatedScene``, ``gateway.rollout.ContextScene``).
+
     ``lockstep``: the board steps its physics once per command round, so time is the count of
-    fresh samples times the period."""
+    fresh samples times the period, and the host waits for the board to have handled every frame
+    it sent (``MotorBoard.wait_seen``) before taking the replies: whatever has not answered then
+    never will, so a silent motor costs no timeout and a stalled simulator thread (a loaded
+    machine) no stale sample. The reply timeout of the robot file is for a real bus."""
 
     lockstep = True
 
@@ -357,6 +365,11 @@ class SimulatedCanBackend(CanBackend):
         self.board.reset(context)
         if self.state is Lifecycle.ACTIVE:
             self._special_round(ENTER_MOTOR_MODE, self._patient_s)
+
+    def _collect(self, which: NDArray[np.bool_], timeout_s: float) -> NDArray[np.bool_]:
+        if not self.board.wait_seen(self._frames_sent, BOARD_STALL_S):
+            raise TimeoutError(f"{self.info.name}: the simulated board did not take its frames within {BOARD_STALL_S} s")
+        return super()._collect(which, 0.0)
 
     def set_context(self, context: float) -> None:
         """Friction ``context`` from now on, the robot where it is (an episode after homing)."""

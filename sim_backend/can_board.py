@@ -186,9 +186,10 @@ class MotorBoard:
         self.channels = tuple(dict.fromkeys(m.channel for m in motors))
         self.ticks_per_step = int(round(env.dt * PWM_HZ))
         self.steps = 0
-        self.frames_received = 0
+        self.frames_seen = 0
         self._silence_at: dict[int, int] = {}
         self._lock = threading.RLock()
+        self._seen = threading.Condition(self._lock)
         self._buses: dict[str, can.BusABC] = {}
         self._notifier: can.Notifier | None = None
 
@@ -306,30 +307,44 @@ class MotorBoard:
                     self._send(fw, reply)
             fw.pending.clear()
 
+    def wait_seen(self, frames: int, timeout_s: float) -> bool:
+        """Wait until the board has handled ``frames`` frames since it started (answered, or
+        ignored as a silent motor's); False after ``timeout_s``. A lockstep host that counts what
+        it sent knows from this that every reply the board will send is on the bus."""
+        with self._seen:
+            return self._seen.wait_for(lambda: self.frames_seen >= frames, timeout_s)
+
     def _on_frame(self, msg: can.Message) -> None:
+        with self._seen:
+            try:
+                self._handle(msg)
+            finally:
+                self.frames_seen += 1
+                self._seen.notify_all()
+
+    def _handle(self, msg: can.Message) -> None:
+        """The RX interrupt: special frames, commands, a reply for every frame."""
         if msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
             return
-        with self._lock:
-            fw = self.firmware.get((msg.channel, msg.arbitration_id))
-            if fw is None or fw.silent:
-                return
-            self.frames_received += 1
-            while fw.held:
-                self._send(fw, fw.held.pop(0))
-            data = bytes(msg.data)
-            if len(data) == 8 and data[:7] == b"\xff" * 7 and data[7] in (0xFC, 0xFD, 0xFE):
-                self._special(fw, data[7])
-                self._send(fw, self._reply(fw))
-                return
-            if len(data) != 8:
-                self._send(fw, self._reply(fw))
-                return
-            if fw.pending:
-                self._close_round()
-            fw.unpack_cmd(data)
-            fw.pending.append(msg)
-            if all(f.pending for f in self.firmware.values() if not f.silent):
-                self._close_round()
+        fw = self.firmware.get((msg.channel, msg.arbitration_id))
+        if fw is None or fw.silent:
+            return
+        while fw.held:
+            self._send(fw, fw.held.pop(0))
+        data = bytes(msg.data)
+        if len(data) == 8 and data[:7] == b"\xff" * 7 and data[7] in (0xFC, 0xFD, 0xFE):
+            self._special(fw, data[7])
+            self._send(fw, self._reply(fw))
+            return
+        if len(data) != 8:
+            self._send(fw, self._reply(fw))
+            return
+        if fw.pending:
+            self._close_round()
+        fw.unpack_cmd(data)
+        fw.pending.append(msg)
+        if all(f.pending for f in self.firmware.values() if not f.silent):
+            self._close_round()
 
     def _special(self, fw: _Firmware, code: int) -> None:
         if code == 0xFC:  # from rest only; in motor mode the firmware ignores it (but answers)

@@ -4,13 +4,15 @@ import can
 import numpy as np
 import pytest
 
+import sim_backend
 from hal.backend import Lifecycle, LifecycleError
-from hal.can_backend import SimulatedCanBackend
+from hal.can_backend import CanBackend, SimulatedCanBackend, board_motors
+from hal.can_settings import parse_can_settings
 from hal.mit_protocol import EXIT_MOTOR_MODE, SPECIAL_FRAMES
 from hal.registry import create_backend
 from rt_controller.loop import ControlLoop
 from safety import SafetyFilter, SafetyMode
-from sim_backend.can_board import BoardMotor, _Firmware
+from sim_backend.can_board import BoardMotor, MotorBoard, _Firmware
 from tests.hal.can_tables import panda_can, panda_robot
 
 
@@ -228,19 +230,30 @@ def test_replies_are_matched_by_bus_and_id(backend):
         rogue.shutdown()
 
 
-def test_a_reply_that_comes_a_round_late_costs_a_stale_tick_not_the_motor():
-    table = panda_can(reply_timeout_s=0.05)
-    b = active(create_backend("can", panda_robot(table), "insertion_panda"))
-    try:
-        env = b.board.env
-        safety = SafetyFilter(b.limits)
-        safety.reset(env.bias_forces())
-        loop = ControlLoop(b, Hold(env), safety)
-        loop.run(5)
-        seq = b.read().seq
-        b.board.delay_reply(6)  # panda_joint7: the last reply of a round
-        stats = loop.run(40)
-        assert stats.stopped_by == "max_ticks" and safety.mode is SafetyMode.NORMAL
-        assert b.read().seq >= seq + 40 - 3  # one late reply: a tick or two without a fresh sample
-    finally:
-        b.close()
+def test_on_a_real_bus_the_reply_timeout_decides_late_and_silent_motors():
+    """The plain ``CanBackend`` (what drives real motors: no lockstep wait, replies awaited up to
+    ``reply_timeout_s``) against the board: a reply a round late costs a stale tick and the motor
+    rejoins; a silent motor is waited for once, then the loop keeps its pace until the watchdog."""
+    robot = panda_robot()
+    settings = parse_can_settings(panda_can(reply_timeout_s=0.5), robot.joint_names, "panda.toml")
+    env = sim_backend.make("insertion_panda", robot)
+    with MotorBoard(env, board_motors(settings, env.joint_names)) as board:
+        b = CanBackend(settings, robot.limits, robot.joint_names)
+        try:
+            b.configure()
+            b.activate()
+            env.reset(0.9)
+            safety = SafetyFilter(b.limits)
+            safety.reset(env.bias_forces())
+            loop = ControlLoop(b, Hold(env), safety)
+            loop.run(5)
+            seq = b.read().seq
+            board.delay_reply(6)  # panda_joint7
+            stats = loop.run(40)
+            assert stats.stopped_by == "max_ticks" and safety.mode is SafetyMode.NORMAL
+            assert b.read().seq >= seq + 40 - 3  # a tick or two without a fresh sample
+            board.silence(2)
+            stats = loop.run(100, until=lambda: safety.mode is not SafetyMode.NORMAL)
+            assert stats.ticks <= b.limits.watchdog_ticks + 1 and safety.fault == "stale_state"
+        finally:
+            b.close()
