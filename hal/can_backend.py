@@ -161,7 +161,8 @@ class CanBackend(Backend):
                  "arithmetic": b.arithmetic()} for b in self.settings.bus_loads(1.0 / self.info.period)]
 
     def reply_latency_us(self) -> dict[str, float]:
-        """Percentiles of command-to-last-reply time over the recent fresh rounds (us)."""
+        """Percentiles over the recent fresh rounds of the time from sending a round's commands to
+        taking its last reply (us): the round trip plus whatever the loop did before it read."""
         n = min(self._latencies, LATENCY_WINDOW)
         if n == 0:
             return {}
@@ -169,8 +170,8 @@ class CanBackend(Backend):
         return {"median": float(p50), "p99": float(p99), "max": float(p100), "rounds": int(n)}
 
     def statistics(self) -> dict[str, Any]:
-        """What the backend measured and implies: bus loads, quantisation, the command-to-reply round
-        trip, frames that matched no motor."""
+        """What the backend measured and implies: bus loads, quantisation, the command-to-reply
+        times, frames that matched no motor."""
         return {"buses": self.bus_report(), "quantisation": self.quantisation(),
                 "reply_latency_us": self.reply_latency_us(), "foreign_frames": self._table.foreign}
 
