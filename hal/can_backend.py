@@ -16,7 +16,8 @@ simulated board). The loop's own thread sends the commands and polls the buses f
   parses them by length (6, 7, 8 bytes). The sample's ``seq`` advances only when every motor
   answered the last command: a motor that stops replying freezes ``seq``, so the safety filter's
   watchdog trips within its ticks; the sample still carries the fresh values of the others.
-  After one missed reply the backend no longer waits for that motor (it keeps sending to it).
+  After one missed reply the backend no longer waits for that motor (it keeps sending to it)
+  until a reply of it turns up again, late or not.
   The protocol has no sequence number: a reply answers the latest command sent before it was
   received; replies queued when a command goes out are taken first, so one that comes later
   than a whole period lags by one tick, once, instead of for good.
@@ -54,6 +55,7 @@ if TYPE_CHECKING:
 
 LATENCY_WINDOW = 1 << 16
 SPECIAL_REPLY_TIMEOUT_S = 0.05  # at least this long for the replies to lifecycle frames
+BOARD_STALL_S = 30.0  # lockstep: how long the simulated board may take to handle a round
 
 
 class _ReplyTable:
@@ -130,6 +132,7 @@ class CanBackend(Backend):
         self._table = _ReplyTable(settings)
         self._alive = np.ones(len(motors), dtype=bool)
         self._round = 0
+        self._frames_sent = 0
         self._read_round = -1
         self._seq = 0
         self._sent_ns = 0
@@ -158,7 +161,8 @@ class CanBackend(Backend):
                  "arithmetic": b.arithmetic()} for b in self.settings.bus_loads(1.0 / self.info.period)]
 
     def reply_latency_us(self) -> dict[str, float]:
-        """Percentiles of command-to-last-reply time over the recent fresh rounds (us)."""
+        """Percentiles over the recent fresh rounds of the time from sending a round's commands to
+        taking its last reply (us): the round trip plus whatever the loop did before it read."""
         n = min(self._latencies, LATENCY_WINDOW)
         if n == 0:
             return {}
@@ -166,8 +170,8 @@ class CanBackend(Backend):
         return {"median": float(p50), "p99": float(p99), "max": float(p100), "rounds": int(n)}
 
     def statistics(self) -> dict[str, Any]:
-        """What the backend measured and implies: bus loads, quantisation, the command-to-reply round
-        trip, frames that matched no motor."""
+        """What the backend measured and implies: bus loads, quantisation, the command-to-reply
+        times, frames that matched no motor."""
         return {"buses": self.bus_report(), "quantisation": self.quantisation(),
                 "reply_latency_us": self.reply_latency_us(), "foreign_frames": self._table.foreign}
 
@@ -219,8 +223,9 @@ class CanBackend(Backend):
         self._close_buses()
 
     def _new_round(self) -> None:
-        """Take the replies already queued (they answer the previous round), then expect new ones."""
-        self._collect(np.zeros(len(self.settings.motors), dtype=bool), 0.0)
+        """Take the replies already queued (they answer the previous round: a motor whose reply
+        came late is waited for again), then expect new ones."""
+        self._alive |= self._collect(np.zeros(len(self.settings.motors), dtype=bool), 0.0)
         self._table.answered[:] = False
         self._round += 1
         self._sent_ns = time.perf_counter_ns()
@@ -231,6 +236,7 @@ class CanBackend(Backend):
         try:
             for m, frame in zip(self.settings.motors, frames):
                 self._buses[m.bus].send(can.Message(arbitration_id=m.motor_id, data=bytes(frame), is_extended_id=False))
+                self._frames_sent += 1
         except can.CanError as err:
             raise OSError(f"{self.info.name}: send failed: {err}") from err
 
@@ -298,6 +304,7 @@ class CanBackend(Backend):
         for m, chosen in zip(self.settings.motors, which):
             if chosen:
                 self._buses[m.bus].send(can.Message(arbitration_id=m.motor_id, data=SET_ZERO, is_extended_id=False))
+                self._frames_sent += 1
         answered = self._collect(which, self._patient_s)
         if not answered[which].all():
             raise OSError(f"{self.info.name}: no reply to set-zero from {self._missing(answered | ~which)}")
@@ -339,8 +346,12 @@ class SimulatedCanBackend(CanBackend):
     """A ``CanBackend`` on virtual buses with the simulated motor board ``board`` answering
     (``sim_backend.can_board``); ``reset(context)`` puts the board's scene at the task's start,
     ``set_context(context)`` only sets the friction (``hal.SimulatedScene``, ``gateway.rollout.ContextScene``).
+
     ``lockstep``: the board steps its physics once per command round, so time is the count of
-    fresh samples times the period."""
+    fresh samples times the period, and the host waits for the board to have handled every frame
+    it sent (``MotorBoard.wait_seen``) before taking the replies: whatever has not answered then
+    never will, so a silent motor costs no timeout and a stalled simulator thread (a loaded
+    machine) no stale sample. The reply timeout of the robot file is for a real bus."""
 
     lockstep = True
 
@@ -355,6 +366,11 @@ class SimulatedCanBackend(CanBackend):
         self.board.reset(context)
         if self.state is Lifecycle.ACTIVE:
             self._special_round(ENTER_MOTOR_MODE, self._patient_s)
+
+    def _collect(self, which: NDArray[np.bool_], timeout_s: float) -> NDArray[np.bool_]:
+        if not self.board.wait_seen(self._frames_sent, BOARD_STALL_S):
+            raise TimeoutError(f"{self.info.name}: the simulated board did not take its frames within {BOARD_STALL_S} s")
+        return super()._collect(which, 0.0)
 
     def set_context(self, context: float) -> None:
         """Friction ``context`` from now on, the robot where it is (an episode after homing)."""
