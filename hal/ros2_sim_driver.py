@@ -92,7 +92,6 @@ class SimDriver:
         self._missing = 0
         self._tau = np.zeros(len(names))
         self.problems: list[str] = []
-        self.steps = 0
 
     # -- physics and publication (under the lock) ------------------------------------------------
     def _publish(self) -> int:
@@ -110,7 +109,6 @@ class SimDriver:
             scene_tau = np.empty_like(tau)
             scene_tau[self._model_index] = tau
             self.env.advance(scene_tau)
-            self.steps += 1
         self._publish()
 
     def _decode_command(self, sample: zenoh.Sample) -> NDArray[np.float64] | None:
