@@ -8,16 +8,14 @@ from __future__ import annotations
 import threading
 import time
 
-import pytest
-
 from gateway.protocol import RolloutRequest
+from gateway.robot_gateway import RobotGateway
 from hal.registry import create_backend
 from hal.ros2_sim_driver import free_endpoint, spawn_driver
 from robots import load_robot
 from rt_controller.controllers import fixed_gain_params
 from sim_backend.tasks import task_spec
 
-RobotGateway = pytest.importorskip("gateway.robot_gateway", reason="RobotGateway lands with the gwcore branch").RobotGateway
 TASK = "insertion_panda"
 
 
