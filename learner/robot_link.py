@@ -9,23 +9,21 @@ operator's key listener while a rollout runs), ``recover(source)`` (``{"ok", "er
 friction of the part in the slot (on a real robot the operator's hands do that).
 
 ``ZenohRobot`` is a robot gateway over Zenoh (``civic gateway``). ``InProcessRobot`` is the
-embedded one: a ``gateway.service.Gateway`` (MuJoCo) in this process,
-a state (ready / running / estopped), and the part's true friction: once a simulated operator
-has mounted a part the episode's physics run at its friction, whatever context the learner
-believes the part has; before that (a person at the terminal driving a simulation) the simulated
-part is the one the learner asked for.
+embedded one: a ``RobotGateway`` (state machine, e-stop through the safety layer) on MuJoCo in
+this process, and the part's true friction: once a simulated operator has mounted a part the
+episode's physics run at its friction, whatever context the learner believes the part has;
+before that (a person at the terminal driving a simulation) the simulated part is the one the
+learner asked for.
 """
 
 from __future__ import annotations
 
 import json
-import threading
 import time
 from dataclasses import replace
 from typing import Protocol, runtime_checkable
 
 from gateway.protocol import RolloutReply, RolloutRequest
-from gateway.service import Gateway
 from sim_backend.tasks import check_context
 
 
@@ -51,59 +49,64 @@ class SimulatedParts(Protocol):
 
 
 class InProcessRobot:
-    """The embedded MuJoCo robot for ``task`` (module docstring); it can be served over Zenoh
-    (``gateway.zenoh_server.GatewayServer``: ``on_status``/``on_telemetry`` are its callbacks)."""
+    """The embedded robot for ``task``: a ``gateway.robot_gateway.RobotGateway`` on a MuJoCo
+    backend of the task's robot (``reset`` "scene": each episode starts from the scene's start
+    pose; "home": the gateway homes the arm first, as on a robot), with the part's true friction
+    (module docstring). It is itself servable over Zenoh (``GatewayServer``)."""
 
-    on_status = None
-    on_telemetry = None
+    def __init__(self, task: str, reset: str = "scene") -> None:
+        from gateway.robot_gateway import RobotGateway
+        from hal.registry import create_backend
+        from robots import load_robot
+        from sim_backend.tasks import task_spec
 
-    def __init__(self, task: str) -> None:
+        robot = load_robot(task_spec(task).robot)
         self.task = task
-        self._gateway = Gateway()
-        self._runner = self._gateway.runner(task)
-        self._lock = threading.Lock()
-        self.state = "ready"
+        self.gateway = RobotGateway(robot, task, create_backend("mujoco", robot, task), reset=reset)
         self.friction: float | None = None
         self.estops: list[str] = []
+
+    @property
+    def on_status(self):
+        return self.gateway.on_status
+
+    @on_status.setter
+    def on_status(self, callback) -> None:
+        self.gateway.on_status = callback
+
+    @property
+    def on_telemetry(self):
+        return self.gateway.on_telemetry
+
+    @on_telemetry.setter
+    def on_telemetry(self, callback) -> None:
+        self.gateway.on_telemetry = callback
 
     def mount(self, friction: float) -> None:
         self.friction = check_context(friction)
 
     def home(self) -> None:
-        """The scene is reset at the start of every episode; homing is a state change here."""
-        with self._lock:
-            if self.state == "estopped":
-                raise RuntimeError("home: the robot is e-stopped; recover first")
+        """Refuses while estopped or in fault; the gateway homes before each episode itself when
+        its reset is "home", and puts the scene back when it is "scene"."""
+        state = self.gateway.status()["state"]
+        if state in ("estopped", "fault"):
+            raise RuntimeError(f"home: the robot is {state}; recover first")
 
     def rollout(self, request: RolloutRequest) -> RolloutReply:
-        with self._lock:
-            if self.state != "ready":
-                return RolloutReply(request_id=request.request_id, error=f"robot is {self.state}")
-            self.state = "running"
-        try:
-            return self._gateway.handle(request if self.friction is None else replace(request, context=self.friction))
-        finally:
-            with self._lock:
-                if self.state == "running":
-                    self.state = "ready"
+        return self.gateway.rollout(request if self.friction is None else replace(request, context=self.friction))
 
     def estop(self, source: str) -> None:
-        with self._lock:
-            self.estops.append(source)
-            if self.state == "running":
-                self._runner.safety.stop(source)
-            self.state = "estopped"
+        self.estops.append(source)
+        self.gateway.estop(source)
 
     def recover(self, source: str) -> dict:
-        with self._lock:
-            if self.state == "estopped":
-                self._runner.safety.recover()
-                self.state = "ready"
-            return {"ok": True, "error": None}
+        return self.gateway.recover(source)
 
     def status(self) -> dict:
-        with self._lock:
-            return {"state": self.state, "friction": self.friction, "estops": len(self.estops)}
+        return self.gateway.status()
+
+    def close(self) -> None:
+        self.gateway.close()
 
 
 class ZenohRobot:

@@ -302,12 +302,24 @@ class Session:
         if not self.replaying():
             self.robot.estop(f"operator at {where}")
         self._record("estop", where=where)
-        answer = self._ask("recover", {"where": where}, ("recover", "abort"), self.operator.after_estop)
-        if answer == "abort":
-            self._abort(f"aborted after the e-stop at {where}")
-        if not self.replaying():
-            self.robot.recover("operator")
-        self._record("recovered", where=where)
+        self._recover(where)
+
+    def _recover(self, where: str, on_abort: str | None = None) -> None:
+        """Ask to recover (or abort) until the robot has recovered; ``on_abort`` is the rollout
+        to discard first if the operator aborts."""
+        while True:
+            answer = self._ask("recover", {"where": where}, ("recover", "abort"), self.operator.after_estop)
+            if answer == "abort":
+                if on_abort is not None:
+                    self._record("outcome", rollout=on_abort, label="discard", reason="e-stopped")
+                self._abort(f"aborted after the e-stop at {where}")
+            result = {"ok": True, "error": None}
+            if not self.replaying():
+                result = self.robot.recover("operator")
+            if result.get("ok", False):
+                self._record("recovered", where=where)
+                return
+            self._record("recover_refused", where=where, error=str(result.get("error"))[:300])
 
     def _abort(self, reason: str) -> None:
         self.journal.write("end", status="aborted", reason=reason)
@@ -408,14 +420,7 @@ class Session:
             return "discard", None
         if result["estopped"]:
             self._record("estop", where=f"rollout {rollout}")
-            answer = self._ask("recover", {"where": f"rollout {rollout}"}, ("recover", "abort"),
-                               self.operator.after_estop)
-            if answer == "abort":
-                self._record("outcome", rollout=rollout, label="discard", reason="e-stopped")
-                self._abort(f"aborted after the e-stop during {rollout}")
-            if not self.replaying():
-                self.robot.recover("operator")
-            self._record("recovered", where=f"rollout {rollout}")
+            self._recover(f"rollout {rollout}", on_abort=rollout)
         if result["error"] and result["aborted"] is None:
             self._record("outcome", rollout=rollout, label="discard", reason=f"not run: {result['error']}")
             return "discard", None

@@ -179,12 +179,6 @@ class SafetyFilter:
         ``damping_ticks``): an e-stop or the gateway's decision; latched until ``recover()``."""
         self._enter(SafetyMode.DAMPING, cause, fault=True, **values)
 
-    def stop(self, source: str) -> None:
-        """An external stop (an e-stop, an operator): the damping mode, then zero torque after the
-        configured ticks, latched until ``recover()``. Safe to call from another thread: it takes
-        effect at the next ``filter`` call."""
-        self.trip("estop", source=source)
-
     @property
     def last_command(self) -> NDArray[np.float64]:
         """The last command sent."""

@@ -64,9 +64,8 @@ def _print_summary(summary: dict, out: str) -> None:
 
 def _session(args: argparse.Namespace) -> int:
     from learner.catalogue import load_catalogue
-    from learner.operator import SimulatedOperator, TerminalOperator
     from learner.policy import load_policy
-    from learner.session import Session, SessionAborted, SessionConfig, journaled_config
+    from learner.session import SessionConfig, journaled_config
     from learner.trainer import TrainConfig
 
     if args.resume:
@@ -84,6 +83,16 @@ def _session(args: argparse.Namespace) -> int:
                             prior_strength=args.prior_strength, k0_ref=args.init_k0)
         config = SessionConfig(train=train, catalogue=load_catalogue(args.catalogue), init=init)
     robot = _robot(args, config.train.task)
+    try:
+        return _run(args, out, config, robot)
+    finally:
+        robot.close()
+
+
+def _run(args: argparse.Namespace, out: str, config, robot) -> int:
+    from learner.operator import SimulatedOperator, TerminalOperator
+    from learner.session import Session, SessionAborted
+
     if args.operator == "sim":
         operator = SimulatedOperator(robot, config.catalogue, true_friction=_friction_pairs(args.sim_friction),
                                      delay_s=args.sim_delay, unavailable=tuple(args.sim_skip),
