@@ -313,13 +313,16 @@ class Session:
                 if on_abort is not None:
                     self._record("outcome", rollout=on_abort, label="discard", reason="e-stopped")
                 self._abort(f"aborted after the e-stop at {where}")
-            result = {"ok": True, "error": None}
-            if not self.replaying():
+            nxt = self._peek()
+            if nxt is None:
                 result = self.robot.recover("operator")
-            if result.get("ok", False):
+                ok, error = bool(result.get("ok", False)), str(result.get("error"))[:300]
+            else:  # replay: what the robot said then
+                ok, error = nxt["type"] != "recover_refused", nxt.get("error")
+            if ok:
                 self._record("recovered", where=where)
                 return
-            self._record("recover_refused", where=where, error=str(result.get("error"))[:300])
+            self._record("recover_refused", where=where, error=error)
 
     def _abort(self, reason: str) -> None:
         self.journal.write("end", status="aborted", reason=reason)

@@ -101,3 +101,44 @@ def test_resume_refuses_a_journal_that_disagrees_with_the_protocol(tmp_path):
     again = subprocess.run(civic("session", "--task", "insertion2d", "--catalogue", str(catalogue), "--operator", "sim",
                                  "--out", str(out)), cwd=ROOT, env=env(), capture_output=True, text=True, timeout=600)
     assert again.returncode == 2 and "already holds a journal; use --resume" in again.stderr
+
+
+def test_an_estop_and_a_refused_recover_replay_from_the_journal(tmp_path):
+    from learner.catalogue import parse_catalogue
+    from learner.operator import SimulatedOperator
+    from learner.robot_link import InProcessRobot
+    from learner.session import Session, SessionConfig
+    from learner.trainer import TrainConfig
+
+    class StubbornRobot(InProcessRobot):
+        """A gateway that refuses the first recover (the fault is still there)."""
+
+        refused = False
+
+        def recover(self, source):
+            if not self.refused:
+                self.refused = True
+                return {"ok": False, "error": "recover: the stop sequence has not finished"}
+            return super().recover(source)
+
+    class EstopFirst(SimulatedOperator):
+        pressed = False
+
+        def mount(self, prompt):
+            if not self.pressed:
+                self.pressed = True
+                return "estop"
+            return super().mount(prompt)
+
+    robot = StubbornRobot("insertion2d")
+    try:
+        catalogue = parse_catalogue({"part": [{"name": "felt", "friction": 0.4}, {"name": "rubber", "friction": 1.3}]})
+        config = SessionConfig(TrainConfig(task="insertion2d", algo="creps", seed=5, iterations=1, rollouts=2), catalogue)
+        first = Session(tmp_path, robot, EstopFirst(robot, catalogue, seed=5), config).run()
+        kinds = [r["type"] for r in records(tmp_path)]
+        assert kinds.count("recover_refused") == 1 and kinds.count("recovered") == 1
+        again = Session(tmp_path, robot, SimulatedOperator(robot, catalogue, seed=5), resume=True).run()
+        assert again == first  # the whole protocol replayed from the journal, nothing run twice
+        assert sum(r["type"] == "rollout_result" for r in records(tmp_path)) == kinds.count("rollout_result")
+    finally:
+        robot.close()
