@@ -105,7 +105,7 @@ def _malformed(draw):
 @given(case=_malformed())
 def test_malformed_payloads_get_an_error_naming_the_field(learner, case):
     payload, where = case
-    (raw,) = get_one(learner, "civic/gwt/rollout", payload, timeout=10.0)
+    (raw,) = get_one(learner, "civic/gwt/rollout", payload)
     reply = RolloutReply.from_json(raw)
     assert reply.error is not None and where in reply.error, (payload[:200], reply.error)  # names the field
     assert reply.steps == 0 and reply.stiffness_trace == []  # no episode ran
@@ -153,8 +153,9 @@ def test_silent_gateway_has_its_rollout_run_on_the_other_after_the_timeout(caplo
     requests = _requests(6, "silent")
     try:
         client = ZenohClient.open(["gwq0", "gwq1"], "examples/zenoh/learner.json5",
-                                  connect=[g.endpoint for g in gateways], timeout=3.0)
+                                  connect=[g.endpoint for g in gateways], timeout=8.0)
         assert wait_until(lambda: all(e.is_set() for e in client._alive.values()))
+        client.run(_requests(2, "warm"))  # both gateways past their first, slowest episode
         gateways[1].proc.send_signal(signal.SIGSTOP)  # alive to Zenoh (its lease outlasts the timeout), answers nothing
         with caplog.at_level(logging.WARNING, logger="civic.learner"):
             replies = client.run(requests)

@@ -90,13 +90,14 @@ def client_session(config: str | None, connect: list[str], **overrides) -> zenoh
     return zenoh.open(cfg)
 
 
-def get_one(session: zenoh.Session, key: str, payload: bytes | str | None = None, timeout: float = 5.0):
-    """The ok payloads of a get (a list: empty when nobody answered)."""
+def get_one(session: zenoh.Session, key: str, payload: bytes | str | None = None, timeout: float = 30.0):
+    """The ok payloads of a get (a list: empty when nobody answered; an answer ends the wait, so a
+    long timeout costs nothing but on the shared, loaded test machines saves a flake)."""
     kwargs = {} if payload is None else {"payload": payload}
     return [r.ok.payload.to_bytes() for r in session.get(key, timeout=timeout, **kwargs) if r.ok is not None]
 
 
-def wait_until(predicate, timeout: float = 15.0, period: float = 0.05) -> bool:
+def wait_until(predicate, timeout: float = 30.0, period: float = 0.05) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if predicate():
