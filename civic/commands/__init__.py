@@ -4,8 +4,10 @@
 and one line in ``MODULES``."""
 
 MODULES: tuple[str, ...] = (
+    "bench_gateway",
     "bench_train",
     "driver",
+    "gateway",
     "bench_backend",
     "session",
     "teach",

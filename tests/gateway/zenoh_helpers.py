@@ -30,10 +30,10 @@ class GatewayProcess:
     """``civic gateway`` in a process of its own, serving ``name`` on ``endpoint``."""
 
     def __init__(self, name: str, endpoint: str, *, config: str | None = "gateway.json5", extra: tuple[str, ...] = (),
-                 env: dict[str, str] | None = None):
+                 env: dict[str, str] | None = None, robot: str = "insertion2d", task: str = "insertion2d"):
         self.name = name
         self.endpoint = endpoint
-        command = [sys.executable, str(ROOT / "tests" / "gateway" / "serve_service.py"), "--name", name,
+        command = [sys.executable, "-m", "civic", "gateway", "--robot", robot, "--task", task, "--name", name,
                    "--listen", endpoint, *extra]
         if config is not None:
             command += ["--zenoh-config", str(EXAMPLES / config)]
