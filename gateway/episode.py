@@ -20,11 +20,11 @@ step, so a controller cannot save effort by tripping the safety layer. The const
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
-import pinocchio as pin
 from numpy.typing import NDArray
 
 from hal.backend import JointState
@@ -44,21 +44,19 @@ class ToolMeasure(Protocol):
 
 
 class PinocchioMeasure:
-    """A URDF robot's tool point and bias torques from Pinocchio (its own data, so a controller
-    sharing the model is not disturbed)."""
+    """A URDF robot's tool point and bias torques from Pinocchio. Sharing the controller's model,
+    a state the controller has already computed (the very arrays of its ``JointState``) costs
+    nothing more: its forward kinematics and ``nle`` are reused (``PandaModel.current``); any
+    other state is computed on the model's scratch data, leaving the controller's terms alone."""
 
     def __init__(self, model: PandaModel) -> None:
-        self.model = model.model
-        self.data = self.model.createData()
-        self.frame = model.tool_frame_id
-        self._zero = np.zeros(self.model.nv)
+        self.model = model
 
     def tool_point(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
-        pin.forwardKinematics(self.model, self.data, q)
-        return pin.updateFramePlacement(self.model, self.data, self.frame).translation.copy()
+        return self.model.tool_position(q)
 
     def bias(self, q: NDArray[np.float64], dq: NDArray[np.float64]) -> NDArray[np.float64]:
-        return pin.rnea(self.model, self.data, q, dq, self._zero).copy()
+        return self.model.bias(q, dq)
 
 
 class PointMeasure:
@@ -132,7 +130,8 @@ class Episode:
 
     def distance_at(self, q: NDArray[np.float64]) -> float:
         """Distance (m) of the tool point at ``q`` from the seated pose."""
-        return float(np.linalg.norm(self.measure.tool_point(q) - self.goal))
+        d = self.measure.tool_point(q) - self.goal
+        return math.sqrt(float(d @ d))
 
     def start(self, context: float, state: JointState | None = None) -> None:
         """Begin with friction ``context`` from ``state`` (None: from the task's start pose,
@@ -156,17 +155,21 @@ class Episode:
             return True
         err = self._to_goal @ (self.measure.tool_point(state.q) - self.goal)
         tol = self.spec.success_tolerance
-        if self.steps > 0 and abs(float(err[-1])) <= tol and float(np.linalg.norm(err[:-1])) <= tol:
+        axial = float(err[-1])
+        distance2 = float(err @ err)
+        # one pass: the distance (the next reward's) and the seating check from the same error
+        if self.steps > 0 and abs(axial) <= tol and math.sqrt(max(distance2 - axial * axial, 0.0)) <= tol:
             self.success = True
             self.insertion_time = float(state.t) - self._t0
-        self.distance = float(np.linalg.norm(err))
+        self.distance = math.sqrt(distance2)
         return self.done
 
     def charge(self, state: JointState, commanded: NDArray[np.float64], sent: NDArray[np.float64]) -> float:
         """The reward of this tick's command at ``state`` (the state ``observe`` saw): thesis 4.1 on
         ``commanded`` (``sent``, the filtered torque, where the controller produced no finite command)."""
         action = commanded if np.isfinite(commanded).all() else sent
-        effort = float(np.linalg.norm(action - self.measure.bias(state.q, state.dq)))
+        d = action - self.measure.bias(state.q, state.dq)
+        effort = math.sqrt(float(d @ d))
         r = self._reward
         dist = self.distance
         reward = -(r.alpha * dist + (r.beta * effort if dist <= r.eps else 0.0))

@@ -137,13 +137,22 @@ class EpisodeRunner:
         self.monitor.events.clear()
         self.monitor.reset()
         episode.start(context, state)
-        trace: list[float] = []
+        trace = np.empty(self.spec.max_steps // trace_every + 2)  # one value every trace_every ticks
+        n_trace = 0
         records_command = hasattr(backend, "commanded")  # MuJoCo's own measurement charges the controller's command
+        refresh = getattr(controller, "kinematics", None)  # model terms once per state, shared with the measure
+
+        def observe(state) -> bool:
+            if refresh is not None:
+                refresh(state)
+            return episode.observe(state)
 
         def record(tick: TickRecord) -> None:
+            nonlocal n_trace
             episode.charge(tick.state, tick.tau_law, tick.tau)
             if tick.tick % trace_every == 0:
-                trace.append(float(np.linalg.norm(controller.stiffness(tick.state), 2)))
+                trace[n_trace] = controller.stiffness_norm(tick.state)
+                n_trace += 1
             if on_tick is not None:
                 on_tick(tick)
 
@@ -162,7 +171,7 @@ class EpisodeRunner:
             return bool(reason)
 
         loop = ControlLoop(backend, controller, safety, monitor=self.monitor)
-        stats = loop.run(self.spec.max_steps + 1, until=until, on_tick=record, on_command=command, on_state=episode.observe)
+        stats = loop.run(self.spec.max_steps + 1, until=until, on_tick=record, on_command=command, on_state=observe)
         if safety.mode is not SafetyMode.NORMAL or stopped:
             cause = next((e.values.get("cause") for e in safety.events if e.kind.startswith("mode_")), safety.fault)
             reason = f"safety: {cause}" if safety.mode is not SafetyMode.NORMAL else stopped[0]
@@ -173,4 +182,4 @@ class EpisodeRunner:
             episode.abort(reason, last)
         loop_dict = stats.to_dict()
         events = loop_dict.pop("events")
-        return self._result(trace, trace_every, events, loop_dict)
+        return self._result(trace[:n_trace].tolist(), trace_every, events, loop_dict)

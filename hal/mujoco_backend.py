@@ -1,11 +1,12 @@
 """The MuJoCo backend: a ``sim_backend`` insertion environment behind ``hal.Backend``.
 
 Lockstep with the simulated clock: each ``write`` applies the torques and steps the physics
-by one period, and the next ``read`` returns the new state with a new sequence number. While an
-episode runs, MuJoCo measures it itself too (``env.info()``: the cross-check of the gateway's
-episode, which is computed above hal); a caller that filters commands may set ``commanded`` (the
-controller's own action) before a write, for that measurement's reward. Outside an episode a
-write only steps the physics. The measured torque is MuJoCo's actuator force on the robot joints.
+by one period, and the next ``read`` returns the new state with a new sequence number. The
+episode is measured above hal (``gateway.episode``); with ``cross_check`` MuJoCo measures it
+itself too (``env.info()``, the check that the two agree), for which a caller that filters
+commands may set ``commanded`` (the controller's own action) before a write. Without it a write
+is one ``mj_step`` and the peg's peak contact force. The measured torque is MuJoCo's actuator
+force on the robot joints.
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ class MujocoBackend(Backend):
 
     lockstep = True
 
-    def __init__(self, env: InsertionEnv, effort_limit: NDArray[np.float64] | None = None) -> None:
+    def __init__(self, env: InsertionEnv, effort_limit: NDArray[np.float64] | None = None,
+                 cross_check: bool = False) -> None:
         model = env.model
         joints = [model.joint(name) for name in env.joint_names]
         lower = np.array([j.range[0] if model.jnt_limited[j.id] else -np.inf for j in joints])
@@ -40,6 +42,7 @@ class MujocoBackend(Backend):
             period=env.dt,
         ))
         self.env = env
+        self.cross_check = cross_check
         self._seq = 0
         self.commanded: NDArray[np.float64] | None = None
 
@@ -65,12 +68,12 @@ class MujocoBackend(Backend):
 
     def _read(self) -> JointState:
         env = self.env
-        tau = env.data.qfrc_actuator[env.robot_dof].copy()
+        tau = env.data.qfrc_actuator[env.dof_index].copy()
         return JointState(t=env.time, q=env.q, dq=env.dq, tau_measured=tau, seq=self._seq, contact=env.data.ncon > 0)
 
     def _write(self, tau: NDArray[np.float64]) -> None:
         env = self.env
-        if env.context is not None and not env.done:
+        if self.cross_check and env.context is not None and not env.done:
             env.step(tau, commanded=self.commanded)
         else:
             env.advance(tau)
@@ -81,12 +84,12 @@ class MujocoBackend(Backend):
         self.env.data.ctrl[:] = 0.0
 
 
-def from_robot(robot: RobotConfig, task: str, **options: Any) -> MujocoBackend:
+def from_robot(robot: RobotConfig, task: str, cross_check: bool = False, **options: Any) -> MujocoBackend:
     """A MuJoCo backend (``hal.registry`` kind ``mujoco``) on a new scene of ``task`` built from
-    ``robot``'s file (model, start and goal pose, ``[backends.mujoco]``); ``options`` override
-    fields of the scene's design (``sim_backend.make``)."""
+    ``robot``'s file (model, start and goal pose, ``[backends.mujoco]``); ``cross_check``: MuJoCo
+    measures the episode too; ``options`` override fields of the scene's design (``sim_backend.make``)."""
     env = sim_backend.make(task, robot, **options)
     if tuple(env.joint_names) != robot.joint_names:
         raise ValueError(f"{robot.path}: joint_names: expected the scene's joints {list(env.joint_names)}, "
                          f"got {list(robot.joint_names)}")
-    return MujocoBackend(env, effort_limit=robot.limits.torque_limit)
+    return MujocoBackend(env, effort_limit=robot.limits.torque_limit, cross_check=cross_check)

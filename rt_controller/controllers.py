@@ -34,6 +34,9 @@ class Controller(Protocol):
     def stiffness(self, state: JointState) -> NDArray[np.float64]:
         """The state-varying stiffness ``S_bar`` at ``state`` (thesis Fig. 4.4)."""
 
+    def stiffness_norm(self, state: JointState) -> float:
+        """``||S_bar||_2`` at ``state``: the stiffness trace's value (thesis Fig. 4.4)."""
+
     def lyapunov(self, state: JointState) -> float:
         """The storage function of the closed loop at ``state`` (thesis 2.3.2)."""
 
@@ -70,6 +73,10 @@ class JointImogicController:
         kernels.imogic_stiffness(theta.S, theta.Sx_attractor, theta.l, state.q - self.law.goal, self._weights, S_bar)
         return S_bar
 
+    def stiffness_norm(self, state: JointState) -> float:
+        theta = self.theta
+        return kernels.imogic_stiffness_norm(theta.S, theta.Sx_attractor, theta.l, state.q - self.law.goal, self._weights)
+
     def lyapunov(self, state: JointState) -> float:
         theta = self.theta
         V = kernels.imogic_potential(theta.S, theta.Sx_attractor, theta.l, state.q - self.law.goal)
@@ -84,8 +91,8 @@ class JointImogicController:
 class CartesianImogicController:
     """Operational-space IMOGIC on the Panda (``rt_controller.torque_law.CartesianImogicLaw``).
 
-    The model terms of the state last passed to ``torque`` are kept, so ``stiffness``,
-    ``lyapunov`` and ``tool_position`` for that same tick reuse them instead of recomputing.
+    The model terms of a state are computed once (``PandaModel.current``): ``torque``,
+    ``stiffness``, ``lyapunov`` and ``tool_position`` for that same tick share them.
     """
 
     def __init__(self, theta: ImogicParams, goal: Goal, model: PandaModel | None = None,
@@ -95,18 +102,14 @@ class CartesianImogicController:
         self.dim = 3
         self.theta = _check_dim(theta, 3)
         self._hold = np.zeros(self.model.nq)
-        self._state: JointState | None = None
-        self._kin: TickKinematics | None = None
         self._weights = np.empty(self.theta.S.shape[0])
 
-    def _kinematics(self, state: JointState) -> TickKinematics:
-        if state is not self._state:
-            self._kin = self.model.update(state.q, state.dq)
-            self._state = state
-        return self._kin
+    def kinematics(self, state: JointState) -> TickKinematics:
+        """The model terms at ``state``, computed once per state (``PandaModel.current``)."""
+        return self.model.current(state.q, state.dq)
 
     def torque(self, state: JointState) -> NDArray[np.float64]:
-        kin = self._kinematics(state)
+        kin = self.kinematics(state)
         self._hold = kin.gravity
         return self.law.torque(self.theta, kin, state.dq)
 
@@ -115,20 +118,24 @@ class CartesianImogicController:
 
     def tool_position(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
         """The tool frame's position at ``q`` (from this tick's model terms when ``q`` is theirs)."""
-        if self._state is not None and q is self._state.q:
-            return self._kin.position
-        return self.model.tool_pose(q).translation
+        return self.model.tool_position(q)
+
+    def _x(self, state: JointState) -> NDArray[np.float64]:
+        goal = self.law.goal
+        return goal.rotation.T @ (self.kinematics(state).position - goal.position)
 
     def stiffness(self, state: JointState) -> NDArray[np.float64]:
-        kin = self._kinematics(state)
         theta = self.theta
-        x = self.law.goal.rotation.T @ (kin.position - self.law.goal.position)
         S_bar = np.empty((3, 3))
-        kernels.imogic_stiffness(theta.S, theta.Sx_attractor, theta.l, x, self._weights, S_bar)
+        kernels.imogic_stiffness(theta.S, theta.Sx_attractor, theta.l, self._x(state), self._weights, S_bar)
         return S_bar
 
+    def stiffness_norm(self, state: JointState) -> float:
+        theta = self.theta
+        return kernels.imogic_stiffness_norm(theta.S, theta.Sx_attractor, theta.l, self._x(state), self._weights)
+
     def lyapunov(self, state: JointState) -> float:
-        kin = self._kinematics(state)
+        kin = self.kinematics(state)
         return 0.5 * kernels.upper_quadratic(kin.mass_upper, state.dq) + self.law.storage(self.theta, kin)
 
     def set_params(self, theta: ImogicParams) -> None:

@@ -302,4 +302,14 @@ def cartesian_storage(S: np.ndarray, Sxa: np.ndarray, l: np.ndarray, position: n
     return imogic_potential(S, Sxa, l, x) + 0.5 * k_o * (e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
 
 
+@nb.njit(_f8(_T, _M, _V, _V, _V), cache=True, nogil=True)
+def imogic_stiffness_norm(S: np.ndarray, Sxa: np.ndarray, l: np.ndarray, x: np.ndarray, w: np.ndarray) -> float:
+    """``||S_bar(x)||_2``, the largest eigenvalue of the symmetric positive-definite stiffness
+    (thesis Fig. 4.4's trace); ``w`` (K+1,) scratch."""
+    d = S.shape[1]
+    S_bar = np.empty((d, d))
+    imogic_stiffness(S, Sxa, l, x, w, S_bar)
+    return np.abs(np.linalg.eigvalsh(S_bar)).max()
+
+
 compile_seconds = time.perf_counter() - _t0

@@ -86,6 +86,8 @@ class PandaModel:
         self.effort_limit = model.effortLimit.copy()
         self._scratch = model.createData()  # tool_pose and the dynamics queries leave ``kinematics`` alone
         self.kinematics = TickKinematics(self.data, self.tool_frame_id, model.nv)
+        self._zero = np.zeros(model.nv)
+        self._at: tuple[object, object] = (None, None)  # the arrays the last update was given
 
     def _check(self, name: str, value: ArrayLike) -> NDArray[np.float64]:
         arr = np.asarray(value, dtype=float)
@@ -103,7 +105,28 @@ class PandaModel:
         pin.updateFramePlacement(model, data, self.tool_frame_id)
         kin.jacobian = pin.getFrameJacobian(model, data, self.tool_frame_id, pin.LOCAL_WORLD_ALIGNED)
         kin.dq = dq
+        self._at = (q, dq)
         return kin
+
+    def current(self, q: NDArray[np.float64], dq: NDArray[np.float64]) -> TickKinematics:
+        """``update(q, dq)``, unless the last update was given these very arrays (a ``JointState``'s,
+        whose arrays nobody modifies): then its terms, so one tick computes them once for the
+        controller, the safety filter's workspace check and the episode's measurement."""
+        if q is self._at[0] and dq is self._at[1]:
+            return self.kinematics
+        return self.update(q, dq)
+
+    def tool_position(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The tool frame's position at ``q`` (a copy; from the last update's terms if it was given ``q``)."""
+        if q is self._at[0]:
+            return self.kinematics.position.copy()
+        return self.tool_pose(q).translation
+
+    def bias(self, q: NDArray[np.float64], dq: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``C(q, dq) dq + g(q)`` (a copy; the last update's ``nle`` if it was given ``q`` and ``dq``)."""
+        if q is self._at[0] and dq is self._at[1]:
+            return self.kinematics.nle.copy()
+        return pin.rnea(self.model, self._scratch, self._check("q", q), self._check("dq", dq), self._zero).copy()
 
     def tool_pose(self, q: ArrayLike) -> pin.SE3:
         """Forward kinematics of the tool frame at ``q``."""

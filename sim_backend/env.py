@@ -61,6 +61,13 @@ class EpisodeInfo:
         }
 
 
+def _as_slice(index: NDArray[np.intp]) -> slice | NDArray[np.intp]:
+    """``index`` as the equivalent slice when its entries are consecutive, else itself."""
+    if index.size and np.array_equal(index, np.arange(index[0], index[0] + index.size)):
+        return slice(int(index[0]), int(index[0]) + index.size)
+    return index
+
+
 class InsertionEnv(ABC):
     """One insertion task in MuJoCo. ``reset(context)`` then ``step(tau)`` until an episode ends."""
 
@@ -71,6 +78,9 @@ class InsertionEnv(ABC):
         self.data = mujoco.MjData(model)
         self.robot_qpos = np.array([model.joint(j).qposadr[0] for j in robot_joints])
         self.robot_dof = np.array([model.joint(j).dofadr[0] for j in robot_joints])
+        # robot_qpos and robot_dof as slices where the joints are contiguous (one copy per read, not two)
+        self.qpos_index = _as_slice(self.robot_qpos)
+        self.dof_index = _as_slice(self.robot_dof)
         self.n_joints = len(robot_joints)
         self.joint_names = robot_joints
         self.goal = goal
@@ -131,23 +141,26 @@ class InsertionEnv(ABC):
         return self.q, self.dq
 
     def advance(self, tau: ArrayLike) -> None:
-        """Step the physics one period under joint forces ``tau``, outside an episode (nothing is
-        measured: homing, holding, stopping)."""
+        """Step the physics one period under joint forces ``tau`` without measuring the episode
+        (homing, holding, stopping, and the episodes the gateway measures itself above hal): only
+        the peg's peak contact force, which only the simulator sees, is kept up to date."""
         tau = np.asarray(tau, dtype=float)
-        if tau.shape != (self.n_joints,) or not np.all(np.isfinite(tau)):
+        if tau.shape != (self.n_joints,) or not np.isfinite(tau).all():
             raise ValueError(f"tau: expected {self.n_joints} finite values, got {tau.tolist()}")
         self.data.ctrl[:] = tau
         mujoco.mj_step(self.model, self.data)
+        if self.data.ncon:
+            self.peak_contact_force = max(self.peak_contact_force, self._peg_contact_force())
 
     @property
     def q(self) -> NDArray[np.float64]:
         """Robot joint positions."""
-        return self.data.qpos[self.robot_qpos].copy()
+        return self.data.qpos[self.qpos_index].copy()
 
     @property
     def dq(self) -> NDArray[np.float64]:
         """Robot joint velocities."""
-        return self.data.qvel[self.robot_dof].copy()
+        return self.data.qvel[self.dof_index].copy()
 
     @property
     def time(self) -> float:
@@ -165,7 +178,7 @@ class InsertionEnv(ABC):
 
     def bias_forces(self) -> NDArray[np.float64]:
         """MuJoCo's bias forces on the robot joints (gravity and Coriolis)."""
-        return self.data.qfrc_bias[self.robot_dof].copy()
+        return self.data.qfrc_bias[self.dof_index].copy()
 
     def _peg_contact_force(self) -> float:
         """Sum of the normal forces of the peg's contacts (the first constraint row of each

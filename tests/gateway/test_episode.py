@@ -14,7 +14,7 @@ from rt_controller.controllers import fixed_gain_params
 
 @pytest.fixture(scope="module")
 def runners():
-    return {task: EpisodeRunner(task) for task in ("insertion2d", "insertion_panda")}
+    return {task: EpisodeRunner(task, cross_check=True) for task in ("insertion2d", "insertion_panda")}
 
 
 @pytest.mark.parametrize("task, context, stiffness", [

@@ -48,6 +48,8 @@ def test_imogic_kernels_equal_the_numpy_reference(dim):
         kernels.imogic_damping(theta.S, theta.D, theta.Sx_attractor, theta.l, x, w, D_bar)
         assert_close(D_bar, imogic.damping(theta, x))
         assert_close(kernels.imogic_potential(theta.S, theta.Sx_attractor, theta.l, x), imogic.potential(theta, x))
+        assert_close(kernels.imogic_stiffness_norm(theta.S, theta.Sx_attractor, theta.l, x, w),
+                     np.linalg.norm(imogic.stiffness(theta, x), 2))
         law = JointImogicLaw(rng.normal(size=dim))
         q = law.goal + x
         assert_close(law.torque(theta, q, xdot), law.reference_torque(theta, q, xdot))
