@@ -22,8 +22,10 @@ Per tick, in order:
    down as a whole, so a ramping command keeps its direction (clipping each joint on its own
    lets the light wrist joints take the load first and spin up).
 
-Steps 1-5 turn whatever came in into well-formed float arrays and a mode; step 6
-(``bound_command``) is arithmetic on those arrays only. So the output is always finite, of
+Steps 1-5 turn whatever came in into well-formed float arrays and a mode; the per-tick
+arithmetic (the limit checks of steps 2 and 4, the mode's target and step 6) runs in the
+compiled kernels of ``safety.filter_kernel``, whose numpy reference (``bound_command``) the
+tests hold them to; Python is left with the events. So the output is always finite, of
 shape ``(n_joints,)``, within the torque limits and within one rate step of the last output,
 whatever the input, and ``filter`` never raises. Every trip is a ``SafetyEvent`` (on its first
 tick; the counts keep the ticks). Call ``reset`` at the start of every run: the watchdog's
@@ -40,6 +42,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from safety import filter_kernel as fk
 from safety.events import SafetyEvent, SafetyMode
 from safety.limits import RobotLimits
 
@@ -80,7 +83,7 @@ def describe(err: BaseException, limit: int = 160) -> str:
 
 def _vector(value: Any, n: int) -> tuple[NDArray[np.float64] | None, str]:
     """``value`` as a float array of shape ``(n,)``, or ``(None, what was wrong)``; never broadcasts."""
-    if isinstance(value, np.ndarray) and value.dtype.kind == "f" and value.shape == (n,):
+    if isinstance(value, np.ndarray) and value.dtype == np.float64 and value.shape == (n,):
         return value, ""
     try:
         arr = np.asarray(value)
@@ -97,26 +100,7 @@ def _is_real(value: Any) -> bool:
     return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
 
 
-def bound_command(target: NDArray[np.float64], hold: NDArray[np.float64], last: NDArray[np.float64],
-                  limit: NDArray[np.float64], step: float) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
-    """The arithmetic of step 6 on well-formed float arrays of one shape: ``target`` within the
-    torque ``limit`` (the part beyond ``hold`` scaled as a whole, keeping the commanded wrench's
-    direction, then each joint clipped as a backstop), then the change from ``last`` scaled as a
-    whole to at most ``step`` on any joint. Returns ``(command, saturated target, largest change
-    before rate limiting)``; ``saturated is target`` when no torque limit was hit."""
-    clipped = target
-    if not (np.abs(target) <= limit).all():
-        hold = np.clip(hold, -limit, limit)
-        extra = target - hold
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            room = np.where(extra > 0, (limit - hold) / extra, np.where(extra < 0, (-limit - hold) / extra, np.inf))
-        scale = float(np.clip(np.min(room), 0.0, 1.0))
-        clipped = np.clip(hold + scale * extra, -limit, limit)
-    delta = clipped - last
-    largest = float(np.abs(delta).max())
-    # scale the whole change, so the command keeps its direction while it ramps
-    command = last + delta * (step / largest) if largest > step else clipped
-    return command, clipped, largest
+_MODE_CODES = {SafetyMode.NORMAL: fk.NORMAL, SafetyMode.DAMPING: fk.DAMPING, SafetyMode.ZERO_TORQUE: fk.ZERO_TORQUE}
 
 
 class SafetyFilter:
@@ -131,6 +115,8 @@ class SafetyFilter:
         self._soft_lower = limits.position_lower + limits.position_soft_zone
         self._soft_upper = limits.position_upper - limits.position_soft_zone
         self._zero = np.zeros(n)
+        self._target, self._clipped = np.empty(n), np.empty(n)  # the kernel's per-tick buffers
+        self._parsed: tuple[Any, tuple] = (None, (None, None, None))
         self._active_trips: set[str] = set()
         self.reset(np.zeros(n))
 
@@ -216,6 +202,14 @@ class SafetyFilter:
         return self._parse_state(state)[0]
 
     def _parse_state(self, state: Any) -> tuple[str | None, NDArray | None, NDArray | None]:
+        # the loop asks state_problem, then filter, of the same (frozen) sample: parsed once
+        if state is self._parsed[0]:
+            return self._parsed[1]
+        parsed = self._parse(state)
+        self._parsed = (state, parsed)
+        return parsed
+
+    def _parse(self, state: Any) -> tuple[str | None, NDArray | None, NDArray | None]:
         n = self.limits.n_joints
         try:
             t, q, dq, seq = state.t, state.q, state.dq, state.seq
@@ -256,15 +250,16 @@ class SafetyFilter:
         if parsed is None:
             return None
         q, dq = parsed
-        if not (np.isfinite(q).all() and np.isfinite(dq).all()):
+        flags = fk.check_state(q, dq, self._soft_lower, self._soft_upper, lim.velocity_limit)
+        if flags & fk.STATE_NONFINITE:
             self._enter(SafetyMode.DAMPING, "nonfinite_state", fault=True, q=q.tolist(), dq=dq.tolist())
             return np.nan_to_num(q), np.nan_to_num(dq, nan=0.0, posinf=0.0, neginf=0.0)
-        outside = (q < self._soft_lower) | (q > self._soft_upper)
-        if outside.any():
+        if flags & fk.STATE_POSITION:
+            outside = (q < self._soft_lower) | (q > self._soft_upper)
             self._enter(SafetyMode.DAMPING, "position_limit", fault=False, joints=np.flatnonzero(outside).tolist(),
                         q=q[outside].tolist())
-        fast = np.abs(dq) > lim.velocity_limit
-        if fast.any():
+        if flags & fk.STATE_VELOCITY:
+            fast = np.abs(dq) > lim.velocity_limit
             self._enter(SafetyMode.DAMPING, "velocity_limit", fault=False, joints=np.flatnonzero(fast).tolist(),
                         dq=dq[fast].tolist())
         if self.tool_position is not None and lim.workspace_lower is not None:
@@ -320,24 +315,18 @@ class SafetyFilter:
             if self._fault_ticks > lim.damping_ticks and self.mode is not SafetyMode.ZERO_TORQUE:
                 self.mode = SafetyMode.ZERO_TORQUE
                 self.events.append(SafetyEvent(self._last_t, self._tick, "mode_zero_torque", {"cause": self.fault}))
-        if self.mode is SafetyMode.DAMPING:
-            dq = checked[1] if checked is not None else self._zero
-            with np.errstate(over="ignore", invalid="ignore"):  # absurd speeds saturate at the clip below
-                target = np.nan_to_num(hold_arr - lim.damping_mode_gain * dq)
-        elif self.mode is SafetyMode.ZERO_TORQUE:
-            target = self._zero
-        else:
-            target = tau_arr
-
-        limited, clipped, largest = bound_command(target, hold_arr, self._last, lim.torque_limit, lim.max_torque_step)
-        if clipped is not target:
-            over = np.flatnonzero(clipped != target)
-            self._trip("torque_limit", joints=over.tolist(), tau=target[over].tolist())
+        dq = checked[1] if checked is not None else self._zero
+        out = np.empty(lim.n_joints)
+        flags, largest = fk.command(_MODE_CODES[self.mode], tau_arr, hold_arr, dq, lim.damping_mode_gain,
+                                    lim.torque_limit, self._last, lim.max_torque_step, self._target, self._clipped, out)
+        if flags & fk.CMD_TORQUE_LIMIT:
+            over = np.flatnonzero(self._clipped != self._target)
+            self._trip("torque_limit", joints=over.tolist(), tau=self._target[over].tolist())
         else:
             self._clear("torque_limit")
-        if largest > lim.max_torque_step:
+        if flags & fk.CMD_TORQUE_RATE:
             self._trip("torque_rate", max_delta=largest)
         else:
             self._clear("torque_rate")
-        self._last = limited
-        return limited.copy()
+        self._last = out
+        return out.copy()

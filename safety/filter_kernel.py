@@ -14,8 +14,8 @@ mode changes, the watchdog's counter) and hands the arithmetic of every tick to 
   target and the output; ``flags`` has ``CMD_TORQUE_LIMIT`` when saturation changed the
   target, ``CMD_TORQUE_RATE`` when the rate step did; ``largest`` is the largest change asked.
 
-``reference_check_state`` and ``reference_command`` are the same in numpy, the reference the
-tests hold the kernels to. Both kernels have explicit signatures: they compile or load from
+``reference_check_state`` and ``reference_command`` (the mode's target, then ``bound_command``)
+are the same in numpy, the reference the tests hold the kernels to. Both kernels have explicit signatures: they compile or load from
 the cache at import, never inside the loop.
 """
 
@@ -39,7 +39,7 @@ _V = nb.float64[:]
 _R = nb.types.Array(nb.float64, 1, "A", readonly=True)
 
 
-@nb.njit(nb.int64(_R, _R, _V, _V, _V), cache=True, nogil=True)
+@nb.njit(nb.int64(_R, _R, _R, _R, _R), cache=True, nogil=True)
 def check_state(q: NDArray, dq: NDArray, soft_lower: NDArray, soft_upper: NDArray, velocity_limit: NDArray) -> int:
     """Flags of a state sample (module docstring); position and speed are only checked when finite."""
     n = q.shape[0]
@@ -81,7 +81,7 @@ def _finite_or_zero(v: float) -> float:
     return v if math.isfinite(v) else 0.0
 
 
-@nb.njit(nb.types.Tuple((nb.int64, nb.float64))(nb.int64, _R, _R, _R, _V, _V, _V, nb.float64, _V, _V, _V),
+@nb.njit(nb.types.Tuple((nb.int64, nb.float64))(nb.int64, _R, _R, _R, _R, _R, _R, nb.float64, _V, _V, _V),
          cache=True, nogil=True)
 def command(mode: int, tau: NDArray, hold: NDArray, dq: NDArray, damping_gain: NDArray, torque_limit: NDArray,
             last: NDArray, max_step: float, target: NDArray, clipped: NDArray, out: NDArray) -> tuple[int, float]:
@@ -140,10 +140,32 @@ def command(mode: int, tau: NDArray, hold: NDArray, dq: NDArray, damping_gain: N
     return flags, largest
 
 
+def bound_command(target: NDArray[np.float64], hold: NDArray[np.float64], last: NDArray[np.float64],
+                  limit: NDArray[np.float64], step: float) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    """The limit arithmetic in numpy, on well-formed float arrays of one shape: ``target`` within
+    the torque ``limit`` (the part beyond ``hold`` scaled as a whole, keeping the commanded
+    wrench's direction, then each joint clipped as a backstop), then the change from ``last``
+    scaled as a whole to at most ``step`` on any joint. Returns ``(command, saturated target,
+    largest change before rate limiting)``; ``saturated is target`` when no torque limit was hit."""
+    clipped = target
+    if not (np.abs(target) <= limit).all():
+        hold = np.clip(hold, -limit, limit)
+        extra = target - hold
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            room = np.where(extra > 0, (limit - hold) / extra, np.where(extra < 0, (-limit - hold) / extra, np.inf))
+        scale = float(np.clip(np.min(room), 0.0, 1.0))
+        clipped = np.clip(hold + scale * extra, -limit, limit)
+    delta = clipped - last
+    largest = float(np.abs(delta).max())
+    # scale the whole change, so the command keeps its direction while it ramps
+    command = last + delta * (step / largest) if largest > step else clipped
+    return command, clipped, largest
+
+
 def reference_command(mode: int, tau: NDArray, hold: NDArray, dq: NDArray, damping_gain: NDArray,
                       torque_limit: NDArray, last: NDArray, max_step: float, target: NDArray, clipped: NDArray,
                       out: NDArray) -> tuple[int, float]:
-    """``command`` in numpy."""
+    """``command`` in numpy: the mode's target, then ``bound_command``."""
     if not np.isfinite(hold).all():
         hold = np.nan_to_num(hold, nan=0.0, posinf=0.0, neginf=0.0)
     if mode == DAMPING:
@@ -153,26 +175,10 @@ def reference_command(mode: int, tau: NDArray, hold: NDArray, dq: NDArray, dampi
         target[:] = 0.0
     else:
         target[:] = tau
-    flags = 0
-    if (np.abs(target) <= torque_limit).all():
-        clipped[:] = target
-    else:
-        flags |= CMD_TORQUE_LIMIT
-        h = np.clip(hold, -torque_limit, torque_limit)
-        extra = target - h
-        with np.errstate(divide="ignore", invalid="ignore"):
-            room = np.where(extra > 0, (torque_limit - h) / extra,
-                            np.where(extra < 0, (-torque_limit - h) / extra, np.inf))
-        scale = float(np.clip(np.min(room), 0.0, 1.0))
-        clipped[:] = np.clip(h + scale * extra, -torque_limit, torque_limit)
-    delta = clipped - last
-    largest = float(np.abs(delta).max())
-    if largest > max_step:
-        flags |= CMD_TORQUE_RATE
-        out[:] = last + delta * (max_step / largest)
-    else:
-        out[:] = clipped
-    return flags, largest
+    command_, clipped_, largest = bound_command(target, hold, last, torque_limit, max_step)
+    clipped[:] = clipped_
+    out[:] = command_
+    return (CMD_TORQUE_LIMIT if clipped_ is not target else 0) | (CMD_TORQUE_RATE if largest > max_step else 0), largest
 
 
 compile_seconds = time.perf_counter() - _t0
