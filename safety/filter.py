@@ -284,7 +284,7 @@ class SafetyFilter:
         if arr is None:
             self._enter(SafetyMode.DAMPING, "bad_command", fault=True, problem=f"tau: {problem}")
             return self._zero
-        if not np.isfinite(arr).all():
+        if not fk.all_finite(arr):
             self._enter(SafetyMode.DAMPING, "nonfinite_command", fault=True, tau=arr.tolist())
         return arr
 
@@ -295,7 +295,7 @@ class SafetyFilter:
         if arr is None:
             self._enter(SafetyMode.DAMPING, "bad_hold", fault=True, field="hold", problem=problem)
             return self._zero
-        if not np.isfinite(arr).all():
+        if not fk.all_finite(arr):
             self._enter(SafetyMode.DAMPING, "bad_hold", fault=True, field="hold", problem="non-finite values")
             return self._zero
         return arr

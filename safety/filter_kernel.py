@@ -55,6 +55,15 @@ def check_state(q: NDArray, dq: NDArray, soft_lower: NDArray, soft_upper: NDArra
     return flags
 
 
+@nb.njit(nb.boolean(_R), cache=True, nogil=True)
+def all_finite(a: NDArray) -> bool:
+    """Whether every entry of ``a`` is finite (``np.isfinite(a).all()`` without its temporaries)."""
+    for i in range(a.shape[0]):
+        if not math.isfinite(a[i]):
+            return False
+    return True
+
+
 def reference_check_state(q: NDArray, dq: NDArray, soft_lower: NDArray, soft_upper: NDArray,
                           velocity_limit: NDArray) -> int:
     """``check_state`` in numpy."""

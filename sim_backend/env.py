@@ -12,6 +12,7 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import mujoco
+import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -59,6 +60,21 @@ class EpisodeInfo:
             "return": self.return_, "steps": self.steps, "depth": self.depth, "distance": self.distance,
             "peak_contact_force": self.peak_contact_force, "peak_torque": self.peak_torque,
         }
+
+
+_I4 = nb.types.Array(nb.int32, 1, "A", readonly=True)
+_F8 = nb.types.Array(nb.float64, 1, "A", readonly=True)
+
+
+@nb.njit(nb.float64(_I4, _I4, _I4, _F8, nb.int64), cache=True, nogil=True)
+def _contact_normal_force(geom1: NDArray, geom2: NDArray, efc_address: NDArray, efc_force: NDArray, geom: int) -> float:
+    """Sum of the normal forces of the contacts of ``geom``: the first constraint row of each
+    elliptic-cone contact is its normal force (compiled: in contact this runs every step)."""
+    total = 0.0
+    for i in range(geom1.shape[0]):
+        if geom1[i] == geom or geom2[i] == geom:
+            total += abs(efc_force[efc_address[i]])
+    return total
 
 
 def _as_slice(index: NDArray[np.intp]) -> slice | NDArray[np.intp]:
@@ -181,14 +197,12 @@ class InsertionEnv(ABC):
         return self.data.qfrc_bias[self.dof_index].copy()
 
     def _peg_contact_force(self) -> float:
-        """Sum of the normal forces of the peg's contacts (the first constraint row of each
-        elliptic-cone contact is its normal force)."""
-        d, n = self.data, self.data.ncon
-        if n == 0:
+        """Sum of the normal forces of the peg's contacts."""
+        d = self.data
+        if d.ncon == 0:
             return 0.0
         contact = d.contact
-        on_peg = (contact.geom1[:n] == self._peg_geom) | (contact.geom2[:n] == self._peg_geom)
-        return float(np.abs(d.efc_force[contact.efc_address[:n][on_peg]]).sum())
+        return _contact_normal_force(contact.geom1, contact.geom2, contact.efc_address, d.efc_force, self._peg_geom)
 
     def step(self, tau: ArrayLike, commanded: ArrayLike | None = None) -> StepResult:
         """Apply joint forces/torques ``tau`` for one step (thesis 4.1 reward on the pre-step state,

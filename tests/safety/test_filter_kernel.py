@@ -33,6 +33,7 @@ def assert_close(actual, expected):
 def test_check_state_equals_the_reference(q, dq):
     args = (q, dq, SOFT_LOWER, SOFT_UPPER, PANDA.velocity_limit)
     assert fk.check_state(*args) == fk.reference_check_state(*args)
+    assert fk.all_finite(q) == bool(np.isfinite(q).all())
 
 
 @given(st.sampled_from([fk.NORMAL, fk.DAMPING, fk.ZERO_TORQUE]), st.one_of(
