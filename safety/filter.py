@@ -111,7 +111,7 @@ class SafetyFilter:
         self.tool_position = tool_position
         self.events: list[SafetyEvent] = []
         self.counts: Counter[str] = Counter()
-        n = limits.n_joints
+        n = self._n = limits.n_joints
         self._soft_lower = limits.position_lower + limits.position_soft_zone
         self._soft_upper = limits.position_upper - limits.position_soft_zone
         self._zero = np.zeros(n)
@@ -210,7 +210,7 @@ class SafetyFilter:
         return parsed
 
     def _parse(self, state: Any) -> tuple[str | None, NDArray | None, NDArray | None]:
-        n = self.limits.n_joints
+        n = self._n
         try:
             t, q, dq, seq = state.t, state.q, state.dq, state.seq
         except Exception:
@@ -279,7 +279,7 @@ class SafetyFilter:
             self._enter(SafetyMode.DAMPING, "workspace", fault=False, position=p.tolist())
 
     def _check_command(self, tau: Any) -> NDArray[np.float64]:
-        n = self.limits.n_joints
+        n = self._n
         arr, problem = _vector(tau, n)
         if arr is None:
             self._enter(SafetyMode.DAMPING, "bad_command", fault=True, problem=f"tau: {problem}")
@@ -291,7 +291,7 @@ class SafetyFilter:
     def _check_hold(self, hold: Any) -> NDArray[np.float64]:
         if hold is None:
             return self._zero
-        arr, problem = _vector(hold, self.limits.n_joints)
+        arr, problem = _vector(hold, self._n)
         if arr is None:
             self._enter(SafetyMode.DAMPING, "bad_hold", fault=True, field="hold", problem=problem)
             return self._zero
@@ -316,7 +316,7 @@ class SafetyFilter:
                 self.mode = SafetyMode.ZERO_TORQUE
                 self.events.append(SafetyEvent(self._last_t, self._tick, "mode_zero_torque", {"cause": self.fault}))
         dq = checked[1] if checked is not None else self._zero
-        out = np.empty(lim.n_joints)
+        out = np.empty(self._n)
         flags, largest = fk.command(_MODE_CODES[self.mode], tau_arr, hold_arr, dq, lim.damping_mode_gain,
                                     lim.torque_limit, self._last, lim.max_torque_step, self._target, self._clipped, out)
         if flags & fk.CMD_TORQUE_LIMIT:
