@@ -86,6 +86,10 @@ class InProcessClient:
             return [self._gateway.handle(r) for r in requests]
         return [RolloutReply.from_json(text) for text in self._pool.map(_run_in_worker, [r.to_json() for r in requests])]
 
+    def worker_pids(self) -> list[int]:
+        """Process ids of the pool's workers (empty with ``workers=1``: rollouts run in this process)."""
+        return [] if self._pool is None else list(self._pool._processes)  # the executor's live workers
+
     def close(self) -> None:
         if self._pool is not None:
             self._pool.shutdown()

@@ -4,11 +4,15 @@ Each worker count gets its own ``InProcessClient``; one warm-up batch pays the p
 (spawning, imports, loading the compiled kernels, building the task's MuJoCo and Pinocchio
 models) and is not timed. Then ``batches`` batches of ``rollouts`` requests, drawn as a training
 iteration draws them (contexts from U[0.3, 1.5], parameters from the task family's initial
-search distribution), are timed; the speed-up is the rate's ratio against one worker.
+search distribution), are timed; the speed-up is the rate's ratio against one worker. The CPU
+time the timed part got (this process and the workers, from ``/proc``) over its wall time is
+the parallelism the machine actually granted: on a shared machine whose cores are busy, two
+workers may get no more CPU than one, and then no speed-up is possible.
 """
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -31,6 +35,20 @@ def _batches(task: str, batches: int, rollouts: int, init_std: float, seed: int)
     return out
 
 
+def _cpu_seconds(pids: list[int]) -> float | None:
+    """User plus system CPU seconds of this process and of ``pids`` (None where /proc cannot tell)."""
+    own = os.times()
+    total = own.user + own.system
+    tick = os.sysconf("SC_CLK_TCK")
+    for pid in pids:
+        try:
+            fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+        except OSError:
+            return None
+        total += (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+    return total
+
+
 def run_train_benchmark(task: str, workers: tuple[int, ...] = (1, 2), batches: int = 10, rollouts: int = 10,
                         init_std: float = 0.7, seed: int = 0) -> dict:
     """Rollouts/s per worker count over the same batches (after one untimed warm-up batch each)."""
@@ -46,13 +64,17 @@ def run_train_benchmark(task: str, workers: tuple[int, ...] = (1, 2), batches: i
         try:
             client.run(requests[0])
             warmup = time.perf_counter() - t0
-            t1 = time.perf_counter()
+            pids = client.worker_pids()
+            cpu0, t1 = _cpu_seconds(pids), time.perf_counter()
             steps = sum(r.steps or 0 for batch in requests[1:] for r in client.run(batch))
             wall = time.perf_counter() - t1
+            cpu1 = _cpu_seconds(pids)
         finally:
             client.close()
+        cpu = None if cpu0 is None or cpu1 is None else cpu1 - cpu0
         results.append({"workers": w, "warmup_s": warmup, "wall_s": wall, "rollouts": batches * rollouts,
-                        "rollouts_per_s": batches * rollouts / wall, "steps": steps})
+                        "rollouts_per_s": batches * rollouts / wall, "steps": steps, "cpu_s": cpu,
+                        "cpu_per_wall": None if cpu is None else cpu / wall})
     base = results[0]["rollouts_per_s"]
     for r in results:
         r["speedup"] = r["rollouts_per_s"] / base
