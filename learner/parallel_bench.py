@@ -7,7 +7,8 @@ iteration draws them (contexts from U[0.3, 1.5], parameters from the task family
 search distribution), are timed; the speed-up is the rate's ratio against one worker. The CPU
 time the timed part got (this process and the workers, from ``/proc``) over its wall time is
 the parallelism the machine actually granted: on a shared machine whose cores are busy, two
-workers may get no more CPU than one, and then no speed-up is possible.
+workers may get no more CPU than one, and then no speed-up is possible. ``balance_bound`` is
+the speed-up the batches' uneven episode lengths allow on idle cores (``_balance_bound``).
 """
 
 from __future__ import annotations
@@ -49,6 +50,19 @@ def _cpu_seconds(pids: list[int]) -> float | None:
     return total
 
 
+def _balance_bound(steps: list[list[int]], workers: int) -> float:
+    """The speed-up ``workers`` could reach on idle cores if a rollout's cost is its step count:
+    each batch handed out in order to the first free worker (as the pool does), batches one
+    after the other (the learner waits for a whole batch)."""
+    makespan = 0
+    for batch in steps:
+        loads = [0] * workers
+        for n in batch:
+            loads[loads.index(min(loads))] += n
+        makespan += max(loads)
+    return sum(map(sum, steps)) / makespan if makespan else 1.0
+
+
 def run_train_benchmark(task: str, workers: tuple[int, ...] = (1, 2), batches: int = 10, rollouts: int = 10,
                         init_std: float = 0.7, seed: int = 0) -> dict:
     """Rollouts/s per worker count over the same batches (after one untimed warm-up batch each)."""
@@ -66,15 +80,16 @@ def run_train_benchmark(task: str, workers: tuple[int, ...] = (1, 2), batches: i
             warmup = time.perf_counter() - t0
             pids = client.worker_pids()
             cpu0, t1 = _cpu_seconds(pids), time.perf_counter()
-            steps = sum(r.steps or 0 for batch in requests[1:] for r in client.run(batch))
+            steps = [[r.steps or 0 for r in client.run(batch)] for batch in requests[1:]]
             wall = time.perf_counter() - t1
             cpu1 = _cpu_seconds(pids)
         finally:
             client.close()
         cpu = None if cpu0 is None or cpu1 is None else cpu1 - cpu0
         results.append({"workers": w, "warmup_s": warmup, "wall_s": wall, "rollouts": batches * rollouts,
-                        "rollouts_per_s": batches * rollouts / wall, "steps": steps, "cpu_s": cpu,
-                        "cpu_per_wall": None if cpu is None else cpu / wall})
+                        "rollouts_per_s": batches * rollouts / wall, "steps": sum(map(sum, steps)), "cpu_s": cpu,
+                        "cpu_per_wall": None if cpu is None else cpu / wall,
+                        "balance_bound": _balance_bound(steps, w)})
     base = results[0]["rollouts_per_s"]
     for r in results:
         r["speedup"] = r["rollouts_per_s"] / base
