@@ -116,8 +116,9 @@ class SafetyFilter:
         self._soft_upper = limits.position_upper - limits.position_soft_zone
         self._zero = np.zeros(n)
         self._target, self._clipped = np.empty(n), np.empty(n)  # the kernel's per-tick buffers
-        self._parsed: tuple[Any, tuple] = (None, (None, None, None))
         self._active_trips: set[str] = set()
+        self._parsed_for: Any = None
+        self._parsed: tuple[str | None, NDArray | None, NDArray | None] = (None, None, None)
         self.reset(np.zeros(n))
 
     @property
@@ -158,11 +159,16 @@ class SafetyFilter:
         self._stale = 0
         self._active_trips.clear()
 
+    def trip(self, cause: str, **values) -> None:
+        """Enter the damping mode from the next command on, as a fault (zero torque after
+        ``damping_ticks``): an e-stop or the gateway's decision; latched until ``recover()``."""
+        self._enter(SafetyMode.DAMPING, cause, fault=True, **values)
+
     def stop(self, source: str) -> None:
         """An external stop (an e-stop, an operator): the damping mode, then zero torque after the
         configured ticks, latched until ``recover()``. Safe to call from another thread: it takes
         effect at the next ``filter`` call."""
-        self._enter(SafetyMode.DAMPING, "estop", fault=True, source=source)
+        self.trip("estop", source=source)
 
     @property
     def last_command(self) -> NDArray[np.float64]:
@@ -202,14 +208,13 @@ class SafetyFilter:
         return self._parse_state(state)[0]
 
     def _parse_state(self, state: Any) -> tuple[str | None, NDArray | None, NDArray | None]:
-        # the loop asks state_problem, then filter, of the same (frozen) sample: parsed once
-        if state is self._parsed[0]:
-            return self._parsed[1]
-        parsed = self._parse(state)
-        self._parsed = (state, parsed)
+        if state is self._parsed_for:  # the loop checked this very sample a moment ago
+            return self._parsed
+        parsed = self._parse_new_state(state)
+        self._parsed_for, self._parsed = state, parsed
         return parsed
 
-    def _parse(self, state: Any) -> tuple[str | None, NDArray | None, NDArray | None]:
+    def _parse_new_state(self, state: Any) -> tuple[str | None, NDArray | None, NDArray | None]:
         n = self._n
         try:
             t, q, dq, seq = state.t, state.q, state.dq, state.seq
