@@ -12,6 +12,7 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import mujoco
+import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -61,6 +62,28 @@ class EpisodeInfo:
         }
 
 
+_I4 = nb.types.Array(nb.int32, 1, "A", readonly=True)
+_F8 = nb.types.Array(nb.float64, 1, "A", readonly=True)
+
+
+@nb.njit(nb.float64(_I4, _I4, _I4, _F8, nb.int64), cache=True, nogil=True)
+def _contact_normal_force(geom1: NDArray, geom2: NDArray, efc_address: NDArray, efc_force: NDArray, geom: int) -> float:
+    """Sum of the normal forces of the contacts of ``geom``: the first constraint row of each
+    elliptic-cone contact is its normal force (compiled: in contact this runs every step)."""
+    total = 0.0
+    for i in range(geom1.shape[0]):
+        if geom1[i] == geom or geom2[i] == geom:
+            total += abs(efc_force[efc_address[i]])
+    return total
+
+
+def _as_slice(index: NDArray[np.intp]) -> slice | NDArray[np.intp]:
+    """``index`` as the equivalent slice when its entries are consecutive, else itself."""
+    if index.size and np.array_equal(index, np.arange(index[0], index[0] + index.size)):
+        return slice(int(index[0]), int(index[0]) + index.size)
+    return index
+
+
 class InsertionEnv(ABC):
     """One insertion task in MuJoCo. ``reset(context)`` then ``step(tau)`` until an episode ends."""
 
@@ -73,6 +96,9 @@ class InsertionEnv(ABC):
         mujoco.mj_forward(model, self.data)
         self.robot_qpos = np.array([model.joint(j).qposadr[0] for j in robot_joints])
         self.robot_dof = np.array([model.joint(j).dofadr[0] for j in robot_joints])
+        # robot_qpos and robot_dof as slices where the joints are contiguous (one copy per read, not two)
+        self.qpos_index = _as_slice(self.robot_qpos)
+        self.dof_index = _as_slice(self.robot_dof)
         self.n_joints = len(robot_joints)
         self.joint_names = robot_joints
         self.goal = goal
@@ -133,23 +159,26 @@ class InsertionEnv(ABC):
         return self.q, self.dq
 
     def advance(self, tau: ArrayLike) -> None:
-        """Step the physics one period under joint forces ``tau``, outside an episode (nothing is
-        measured: homing, holding, stopping)."""
+        """Step the physics one period under joint forces ``tau`` without measuring the episode
+        (homing, holding, stopping, and the episodes the gateway measures itself above hal): only
+        the peg's peak contact force, which only the simulator sees, is kept up to date."""
         tau = np.asarray(tau, dtype=float)
-        if tau.shape != (self.n_joints,) or not np.all(np.isfinite(tau)):
+        if tau.shape != (self.n_joints,) or not np.isfinite(tau).all():
             raise ValueError(f"tau: expected {self.n_joints} finite values, got {tau.tolist()}")
         self.data.ctrl[:] = tau
         mujoco.mj_step(self.model, self.data)
+        if self.data.ncon:
+            self.peak_contact_force = max(self.peak_contact_force, self._peg_contact_force())
 
     @property
     def q(self) -> NDArray[np.float64]:
         """Robot joint positions."""
-        return self.data.qpos[self.robot_qpos].copy()
+        return self.data.qpos[self.qpos_index].copy()
 
     @property
     def dq(self) -> NDArray[np.float64]:
         """Robot joint velocities."""
-        return self.data.qvel[self.robot_dof].copy()
+        return self.data.qvel[self.dof_index].copy()
 
     @property
     def time(self) -> float:
@@ -167,17 +196,15 @@ class InsertionEnv(ABC):
 
     def bias_forces(self) -> NDArray[np.float64]:
         """MuJoCo's bias forces on the robot joints (gravity and Coriolis)."""
-        return self.data.qfrc_bias[self.robot_dof].copy()
+        return self.data.qfrc_bias[self.dof_index].copy()
 
     def _peg_contact_force(self) -> float:
-        """Sum of the normal forces of the peg's contacts (the first constraint row of each
-        elliptic-cone contact is its normal force)."""
-        d, n = self.data, self.data.ncon
-        if n == 0:
+        """Sum of the normal forces of the peg's contacts."""
+        d = self.data
+        if d.ncon == 0:
             return 0.0
         contact = d.contact
-        on_peg = (contact.geom1[:n] == self._peg_geom) | (contact.geom2[:n] == self._peg_geom)
-        return float(np.abs(d.efc_force[contact.efc_address[:n][on_peg]]).sum())
+        return _contact_normal_force(contact.geom1, contact.geom2, contact.efc_address, d.efc_force, self._peg_geom)
 
     def step(self, tau: ArrayLike, commanded: ArrayLike | None = None) -> StepResult:
         """Apply joint forces/torques ``tau`` for one step (thesis 4.1 reward on the pre-step state,
