@@ -99,7 +99,8 @@ class RobotLimits:
         for key, least in (("watchdog_ticks", 1), ("damping_ticks", 1), ("max_components", 0)):
             value = values[key]
             if isinstance(value, bool) or not isinstance(value, int) or value < least:
-                raise ValueError(f"{source}.{key}: expected an integer of at least {least}, got {value!r:.60}")
+                kind = "a positive integer" if least == 1 else "a non-negative integer"
+                raise ValueError(f"{source}.{key}: expected {kind}, got {value!r:.60}")
         if not isinstance(values["name"], str) or not values["name"]:
             raise ValueError(f"{source}.name: expected a non-empty string, got {values['name']!r:.60}")
         return cls(**values)

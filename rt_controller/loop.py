@@ -322,7 +322,7 @@ class ControlLoop:
         kind = FAULT_KINDS[stage]
         message = str(err) if isinstance(err, _MalformedState) else describe(err)
         fault = {"kind": kind, "stage": stage, "error": message, "tick": self._tick}
-        safety.enter_fault(kind, stage=stage, error=message)
+        safety.trip(kind, stage=stage, error=message)
         try:
             hold = controller.hold_torque()
         except Exception:

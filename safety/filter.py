@@ -161,7 +161,8 @@ class SafetyFilter:
 
     def trip(self, cause: str, **values) -> None:
         """Enter the damping mode from the next command on, as a fault (zero torque after
-        ``damping_ticks``): an e-stop or the gateway's decision; latched until ``recover()``."""
+        ``damping_ticks``): an e-stop, the gateway's decision or a loop fault (a backend, controller
+        or callback failed); ``values`` go in the event; latched until ``recover()``."""
         self._enter(SafetyMode.DAMPING, cause, fault=True, **values)
 
     @property
@@ -187,11 +188,6 @@ class SafetyFilter:
         if self.mode is SafetyMode.NORMAL:
             self.mode = mode
             self.events.append(SafetyEvent(self._last_t, self._tick, f"mode_{mode.value}", {"cause": kind}))
-
-    def enter_fault(self, kind: str, **values) -> None:
-        """A fault found outside the filter (the loop's: a backend, controller or callback
-        failed): damping now, zero torque after ``damping_ticks``; ``values`` go in the event."""
-        self._enter(SafetyMode.DAMPING, kind, fault=True, **values)
 
     # -- input checks ---------------------------------------------------------------------
     def state_problem(self, state: Any) -> str | None:
