@@ -42,10 +42,10 @@ KINDS = ("rollout", "status", "telemetry", "estop", "recover", "alive")
 _NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 
 
-def check_name(name: str) -> str:
-    """``name`` if it can be one chunk of a key expression, else a ValueError naming the field."""
+def check_name(name: str, field: str = "name") -> str:
+    """``name`` if it can be one chunk of a key expression, else a ValueError naming ``field``."""
     if not isinstance(name, str) or not _NAME.match(name):
-        raise ValueError(f"name: expected 1-64 letters, digits, '_', '.' or '-' (one key chunk), got {str(name)[:80]!r}")
+        raise ValueError(f"{field}: expected 1-64 letters, digits, '_', '.' or '-' (one key chunk), got {str(name)[:80]!r}")
     return name
 
 

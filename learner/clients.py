@@ -114,7 +114,7 @@ class ZenohClient:
 
         if not gateways:
             raise ValueError("gateway: expected at least one gateway name")
-        self.gateways = tuple(check_name(g) for g in gateways)
+        self.gateways = tuple(check_name(g, "gateway") for g in gateways)
         if len(set(self.gateways)) != len(self.gateways):
             raise ValueError(f"gateway: expected distinct names, got {','.join(self.gateways)}")
         if not timeout > 0:
