@@ -25,6 +25,7 @@ import zenoh
 
 from gateway.protocol import RolloutReply, RolloutRequest
 from gateway.service import Gateway
+from gateway.zenoh_server import check_name
 
 _log = logging.getLogger("civic.learner")
 # Replies that say "not now, not here" (gateway.robot_gateway's refusals, gateway.zenoh_server's
@@ -110,8 +111,6 @@ class ZenohClient:
 
     def __init__(self, gateways: Sequence[str], session: "zenoh.Session", *, timeout: float = 120.0,
                  discover_timeout: float = 15.0) -> None:
-        from gateway.zenoh_server import check_name
-
         if not gateways:
             raise ValueError("gateway: expected at least one gateway name")
         self.gateways = tuple(check_name(g, "gateway") for g in gateways)
