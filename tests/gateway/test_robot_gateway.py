@@ -180,7 +180,8 @@ def test_bad_requests_are_refused_and_telemetry_runs_at_100_hz():
     samples = []
     gateway = make_gateway("insertion2d", on_telemetry=samples.append)
     try:
-        assert gateway.rollout(RolloutRequest(task="insertion_panda", context=0.6, params={})).error == \
+        wrong_task = RolloutRequest(task="insertion_panda", context=0.6, params=fixed_gain_params(1500.0, 2.0, 3).to_dict())
+        assert gateway.rollout(wrong_task).error == \
             "task: this gateway runs 'insertion2d', got 'insertion_panda'"
         assert "context: expected a friction coefficient" in gateway.rollout(request(context=3.0)).error
         bad = fixed_gain_params(100.0, 1.0, 2).to_dict()
