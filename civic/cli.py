@@ -69,8 +69,16 @@ def _landscape(args: argparse.Namespace) -> int:
 
     from gateway.landscape import measure_landscape
 
+    from gateway.rollout import ROBOT_LIMITS
+    from safety import load_limits
+
     contexts = [float(c) for c in args.contexts.split(",")]
-    stiffnesses = list(args.k_min * args.k_step ** np.arange(args.k_count))
+    k_max = load_limits(ROBOT_LIMITS[args.task]).stiffness_max if args.k_max is None else args.k_max
+    if not (args.k_min > 0 and args.k_step > 1 and k_max >= args.k_min):
+        raise ValueError(f"landscape grid: expected 0 < --k-min <= --k-max and --k-step > 1, got "
+                         f"{args.k_min}, {k_max}, {args.k_step}")
+    count = args.k_count or int(np.floor(np.log(k_max / args.k_min) / np.log(args.k_step) + 1e-9)) + 1
+    stiffnesses = list(args.k_min * args.k_step ** np.arange(count))
     with Progress(transient=True) as progress:
         bar = progress.add_task(f"landscape {args.task}", total=len(contexts) * len(stiffnesses))
         landscape = measure_landscape(args.task, contexts, stiffnesses, progress=lambda: progress.advance(bar))
@@ -87,11 +95,13 @@ def _landscape(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
         return 0
     table = Table(title=f"fixed-stiffness landscape, {args.task}")
-    for column in ("mu", "least successful k (N/m)", "return-best k (N/m)", "seated at best"):
+    for column in ("mu", "least successful k (N/m)", "return-best k (N/m)", "seated at best",
+                   "best non-seating worse by"):
         table.add_column(column, justify="right")
-    for mu, least, best, ok in zip(contexts, summary["least_successful_stiffness"], summary["best_stiffness"],
-                                   summary["best_success"]):
-        table.add_row(f"{mu:.2f}", "none" if least is None else f"{least:.0f}", f"{best:.0f}", str(ok))
+    for mu, least, best, ok, gap in zip(contexts, summary["least_successful_stiffness"], summary["best_stiffness"],
+                                        summary["best_success"], summary["seating_gap"]):
+        table.add_row(f"{mu:.2f}", "none" if least is None else f"{least:.0f}", f"{best:.0f}", str(ok),
+                      "-" if gap is None else f"{100 * gap:.0f}%")
     console = Console()
     console.print(table)
     console.print(f"mean return, best k per context: {summary['mean_return_best_per_context']:.1f}; "
@@ -106,9 +116,9 @@ def _train(args: argparse.Namespace) -> int:
     summary = run_experiment(args.task, args.algo, parse_seeds(args.seeds), args.out, workers=args.workers,
                              iterations=args.iterations, rollouts=args.rollouts, epsilon=args.epsilon,
                              eval_contexts=args.eval_contexts, reuse=args.reuse, prior_strength=args.prior_strength,
-                             k0_ref=args.init_k0)
+                             bound_step=args.bound_step, family=args.family, k0_ref=args.init_k0)
     brief = {k: summary[k] for k in ("task", "algo", "seeds", "final_eval_success", "final_eval_return",
-                                     "insertion_time_s", "wall_time_s", "rollouts_per_s")}
+                                     "rollouts_to_95", "insertion_time_s", "wall_time_s", "rollouts_per_s")}
     if args.json:
         print(json.dumps(brief))
     else:
@@ -214,9 +224,10 @@ def build_parser() -> argparse.ArgumentParser:
     landscape = sub.add_parser("landscape", help="fixed-stiffness returns over contexts (does friction matter?)")
     landscape.add_argument("--task", choices=TASK_NAMES, required=True)
     landscape.add_argument("--contexts", default="0.3,0.6,0.9,1.2,1.5")
-    landscape.add_argument("--k-min", type=float, default=200.0)
+    landscape.add_argument("--k-min", type=float, default=5.0, help="N/m, low enough to show failing controllers")
     landscape.add_argument("--k-step", type=float, default=1.25)
-    landscape.add_argument("--k-count", type=int, default=20)
+    landscape.add_argument("--k-max", type=float, help="N/m (default: the robot's configured stiffness bound)")
+    landscape.add_argument("--k-count", type=int, help="grid size (default: from --k-min up to --k-max)")
     landscape.add_argument("--out", help="directory for landscape_<task>.json")
     landscape.add_argument("--json", action="store_true")
     landscape.set_defaults(func=_landscape)
@@ -230,8 +241,14 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--eval-contexts", type=int, default=10)
     train.add_argument("--epsilon", type=float, default=1.0, help="KL bound")
     train.add_argument("--reuse", type=int, default=3, help="earlier batches reused with importance weights")
-    train.add_argument("--prior-strength", type=float, default=3.0, help="pull of each fit toward the previous policy")
-    train.add_argument("--init-k0", type=float, help="N/m: stiffness of the initial mean (default: the task's reference)")
+    train.add_argument("--prior-strength", type=float, default=3.0,
+                       help="fixed extra pull of each fit toward the previous policy (0: the KL bound alone)")
+    train.add_argument("--bound-step", action=argparse.BooleanOptionalAction, default=True,
+                       help="hold each update's policy KL to --epsilon (default on)")
+    train.add_argument("--family", choices=("reduced", "full"), default="reduced",
+                       help="learned subspace of eq. 3.1's phi")
+    train.add_argument("--init-k0", type=float,
+                       help="N/m: the initial mean's stiffness near the goal (default: the task's reference)")
     train.add_argument("--workers", type=int, help="rollout processes (default: one per core)")
     train.add_argument("--out", required=True)
     train.add_argument("--json", action="store_true")

@@ -38,6 +38,18 @@ class Landscape:
         """Per context, the return-maximising grid stiffness."""
         return [float(self.stiffnesses[j]) for j in self.returns.argmax(axis=1)]
 
+    def seating_gap(self) -> list[float | None]:
+        """Per context, how much worse the best episode that does not seat returns than the best
+        that does, as a fraction of the latter (None if every or no stiffness seats)."""
+        out = []
+        for row, ok in zip(self.returns, self.success):
+            if not ok.any() or ok.all():
+                out.append(None)
+                continue
+            seat, fail = row[ok].max(), row[~ok].max()
+            out.append(float((seat - fail) / abs(seat)))
+        return out
+
     def summary(self) -> dict:
         """The figures: least successful and best stiffness per context, the per-context optimum's
         mean return, the best single stiffness's mean return, and the loss of the latter."""
@@ -47,6 +59,7 @@ class Landscape:
         return {
             "task": self.task,
             "contexts": self.contexts,
+            "seating_gap": self.seating_gap(),
             "least_successful_stiffness": self.least_successful_stiffness(),
             "best_stiffness": self.best_stiffness(),
             "best_success": [bool(self.success[i, j]) for i, j in enumerate(self.returns.argmax(axis=1))],

@@ -16,7 +16,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from gateway.protocol import RolloutRequest
 from learner.clients import InProcessClient, RolloutClient
 from learner.plots import plot_learning_curves, plot_stiffness_profiles
-from learner.trainer import TrainConfig, Trainer
+from learner.trainer import HISTORY_KEYS, TrainConfig, Trainer
 from rt_controller.controllers import fixed_gain_params
 from sim_backend.tasks import task_spec
 
@@ -35,6 +35,13 @@ def parse_seeds(text: str) -> list[int]:
     if not seeds:
         raise ValueError(f"seeds: expected at least one seed, got {text!r}")
     return seeds
+
+
+def rollouts_to(eval_success: list[float], rollouts: int, level: float = 0.95) -> int | None:
+    """Training rollouts spent before the policy's evaluation first reached ``level`` (iteration
+    ``i``'s evaluation follows ``i * rollouts`` training rollouts); None if it never did."""
+    hit = next((i for i, s in enumerate(eval_success) if s >= level), None)
+    return None if hit is None else hit * rollouts
 
 
 def _profiles(trainer: Trainer, client: RolloutClient) -> tuple[list[dict], dict]:
@@ -71,11 +78,11 @@ def run_experiment(task: str, algo: str, seeds: list[int], out: str | Path, work
     try:
         with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                       TextColumn("{task.fields[status]}"), disable=quiet) as progress:
-            overall = progress.add_task(f"{algo} on {task}", total=len(seeds) * base.iterations, status="")
+            overall = progress.add_task(f"{algo} on {task}", total=len(seeds) * (base.iterations + 1), status="")
             for seed in seeds:
                 trainer = Trainer(replace(base, seed=seed), client, out / f"seed_{seed}")
                 rollouts_before += trainer.log_lines
-                bar = progress.add_task(f"  seed {seed}", total=base.iterations, completed=trainer.iteration, status="")
+                bar = progress.add_task(f"  seed {seed}", total=base.iterations + 1, completed=trainer.iteration, status="")
                 progress.advance(overall, trainer.iteration)
 
                 def report(i, record, bar=bar):
@@ -94,13 +101,11 @@ def run_experiment(task: str, algo: str, seeds: list[int], out: str | Path, work
     summary = {
         "task": task, "algo": algo, "seeds": seeds,
         "protocol": {k: v for k, v in asdict(base).items() if k not in ("task", "algo", "seed")},
-        "eval_success": [t.history["eval_success"] for t in trainers],
-        "eval_return": [t.history["eval_return"] for t in trainers],
-        "train_return": [t.history["train_return"] for t in trainers],
+        **{key: [t.history[key] for t in trainers] for key in HISTORY_KEYS},
         "final_eval_success": [t.history["eval_success"][-1] for t in trainers],
         "final_eval_return": [t.history["eval_return"][-1] for t in trainers],
-        "policy_gains": {str(seed): {str(mu): dict(zip(("k0", "s1", "l1"), g))
-                                     for mu, g in zip(PROFILE_CONTEXTS, t.policy_gains(PROFILE_CONTEXTS))}
+        "rollouts_to_95": [rollouts_to(t.history["eval_success"], base.rollouts) for t in trainers],
+        "policy_gains": {str(seed): {str(mu): g for mu, g in zip(PROFILE_CONTEXTS, t.policy_gains(PROFILE_CONTEXTS))}
                          for seed, t in zip(seeds, trainers)},
         "insertion_time_s": times,
         "wall_time_s": wall,

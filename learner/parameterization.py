@@ -1,89 +1,218 @@
-"""The compact learned parameterisation: what the learner searches, and how it becomes a
-stable IMOGIC controller through the transformation of thesis eq. 3.1.
+"""What the learner searches: a linear subspace of thesis eq. 3.1's ``phi``, mapped to a stable
+IMOGIC controller whose gains lie within the robot's configured bounds by construction.
 
-The thesis budget (10 rollouts per iteration) cannot support a Gaussian over every entry of
-eq. 3.1 with a mean weight per feature, so the learner searches three numbers per context:
+A family maps the learned vector ``z`` to eq. 3.1's auxiliary vector (K = 1 component)
 
-    z = (log k0 / k0_ref,  log s1 / s1_ref,  log l1 / l1_ref)
+    phi = phi_ref + B z
 
-- ``S^0 = k0 I``: the always-active stiffness, which sets the stiffness near the goal;
-- ``S^1 = s1 I`` with its attractor at the goal (``x^1 = 0``) and length scale ``l1``: the
-  state-dependent component. Its weight ``omega = alpha exp(-l1 alpha^2 / 4)`` with
-  ``alpha = s1 |x|^2`` is zero at the goal and grows with the distance (up to ``alpha ~ sqrt(2 / l1)``),
-  so the stiffness ``S_bar = (k0 + omega s1) I`` is high in free space and ``k0`` near the hole
-  (thesis Fig. 4.4);
-- damping derived: ``D^k = 2 zeta sqrt(m s_k) I`` for each component (``m`` the task's
-  effective mass).
+and ``phi`` to the controller through ``ParamSpace.to_theta`` (eq. 3.1: every ``S^k``, ``D^k``
+symmetric positive definite, ``l^k > 0``) followed by the bound map of every gain matrix
 
-``z`` maps to the eq. 3.1 vector ``phi`` (through ``ParamSpace.to_phi`` of the isotropic gains:
-diagonal Cholesky entries ``log(s) / 2``, off-diagonals zero), and ``to_theta`` maps that back
-through the bijection, so every sample is a globally asymptotically stable controller.
+    P  ->  b P (P + b I)^-1      (eigenvalues lambda -> b lambda / (lambda + b) in (0, b))
+
+with ``b`` the robot's ``stiffness_max`` for ``S^k``, ``damping_max`` for ``D^k`` and
+``length_scale_max`` for ``l^k``. This is a bijection of the positive-definite cone onto the
+positive-definite matrices below ``b I`` (it is ~identity for gains well below ``b``), so the
+composed map still reaches every admissible controller, every sample is globally asymptotically
+stable (thesis 2.3.2) and none can be refused by the gateway's bounds check.
+
+``phi_ref`` is the initial controller: ``S^0 = k0 I`` (the stiffness near the goal, where the
+state-dependent weight vanishes), ``D^0`` critically damped for the task's effective mass,
+``S^1 = s1 I`` with its attractor at the goal and length scale ``l1`` (weight
+``omega = alpha exp(-l1 alpha^2 / 4)``, ``alpha = x^T S^1 (x - 2 x^1)``: zero at the goal, growing
+with the distance, so stiff in free space and ``k0`` near the hole, thesis Fig. 4.4), ``D^1``.
+
+``B`` says what is learned. ``full``: every entry of ``phi`` (2D: 15, Panda: 28). ``reduced``
+(9 on both tasks), the default, ties entries so the budget can support them, and keeps every
+kind of parameter the thesis learns:
+
+- ``S^0``'s Cholesky factor with one off-diagonal entry (anisotropic: the axial and lateral
+  stiffness differ and the principal axes may tilt in the plane of the approach);
+- the damping scale of ``D^0`` and of ``D^1`` (learned damping, isotropic);
+- the scale of ``S^1``, its attractor ``x^1`` in the plane of the approach, and ``l^1``.
+
+Columns of ``B`` are scaled so that a unit of ``z`` is one e-fold of a gain (a Cholesky diagonal
+entry moves by 1/2), one ``attractor_scale`` of the attractor, one e-fold of ``l``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rt_controller.params import ImogicParams, ParamSpace
+from safety import load_limits
 
-NAMES = ("log_k0", "log_s1", "log_l1")
+VARIANTS = ("reduced", "full")
+
+
+def bound_gains(P: NDArray, bound: float) -> NDArray[np.float64]:
+    """``b P (P + b I)^-1`` of each symmetric positive-definite ``P`` (..., d, d): eigenvalues in (0, b)."""
+    lam, V = np.linalg.eigh(P)
+    return (V * (bound * lam / (lam + bound))[..., None, :]) @ np.swapaxes(V, -1, -2)
+
+
+def unbound_gains(S: NDArray, bound: float) -> NDArray[np.float64]:
+    """The inverse of ``bound_gains``; ``S``'s eigenvalues must lie in (0, b)."""
+    lam, V = np.linalg.eigh(S)
+    if np.any(lam <= 0) or np.any(lam >= bound):
+        raise ValueError(f"gains: expected eigenvalues in (0, {bound:g}), got {lam.ravel().tolist()}")
+    return (V * (bound * lam / (bound - lam))[..., None, :]) @ np.swapaxes(V, -1, -2)
+
+
+@dataclass(frozen=True)
+class TaskReference:
+    """A task's initial controller and the scales of the search: ``k0``, ``s1`` (N/m), ``d1``
+    (N s/m), ``l1``, the effective ``mass`` (kg) for critical damping of ``S^0``, the robot whose
+    configured bounds the gains keep, ``attractor_scale`` (m) and the plane of the approach
+    (``approach_axes``: the lateral and the insertion axis) in which the reduced family moves
+    ``x^1`` and tilts ``S^0``."""
+
+    robot: str
+    dim: int
+    k0: float
+    s1: float
+    d1: float
+    l1: float
+    mass: float
+    attractor_scale: float
+    approach_axes: tuple[int, int]
 
 
 @dataclass(frozen=True)
 class ImpedanceFamily:
-    """Maps the learned ``z`` (3,) to ``phi`` and ``theta`` for a ``dim``-dimensional state."""
+    """``z`` (``size``,) -> ``phi`` -> bounded stable ``ImogicParams``; ``names`` label ``z``."""
 
-    dim: int
-    k0_ref: float
-    s1_ref: float
-    l1_ref: float
+    space: ParamSpace
+    phi_ref: NDArray[np.float64]
+    basis: NDArray[np.float64]
+    names: tuple[str, ...]
+    stiffness_max: float
+    damping_max: float
+    length_max: float
     mass: float
-    damping_ratio: float = 1.0
+    variant: str = "reduced"
+    _basis_pinv: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_basis_pinv", np.linalg.pinv(self.basis))
 
     @property
-    def space(self) -> ParamSpace:
-        """The eq. 3.1 space (K = 1) the family lives in; its references are 1 N/m, 1 N s/m, 1."""
-        return ParamSpace(self.dim, 1)
+    def dim(self) -> int:
+        """State dimension."""
+        return self.space.dim
 
     @property
     def size(self) -> int:
         """Length of ``z``."""
-        return len(NAMES)
+        return self.basis.shape[1]
 
-    def gains(self, z: ArrayLike) -> tuple[float, float, float]:
-        """``(k0, s1, l1)`` of ``z``."""
+    def _check(self, z: ArrayLike) -> NDArray[np.float64]:
         z = np.asarray(z, dtype=float)
         if z.shape != (self.size,) or not np.all(np.isfinite(z)):
-            raise ValueError(f"z: expected {self.size} finite values {NAMES}, got {z.tolist() if z.ndim else z}")
-        return (self.k0_ref * float(np.exp(z[0])), self.s1_ref * float(np.exp(z[1])), self.l1_ref * float(np.exp(z[2])))
+            raise ValueError(f"z: expected {self.size} finite values {self.names}, got shape {z.shape}")
+        return z
 
     def to_phi(self, z: ArrayLike) -> NDArray[np.float64]:
-        """The eq. 3.1 vector ``phi`` of ``z``: the inverse map of the isotropic gains ``z`` names."""
-        k0, s1, l1 = self.gains(z)
-        eye = np.eye(self.dim)
-        damping = 2.0 * self.damping_ratio * np.sqrt(self.mass * np.array([k0, s1]))
-        gains = ImogicParams(S=np.stack((k0 * eye, s1 * eye)), D=damping[:, None, None] * eye,
-                             x=np.zeros((1, self.dim)), l=[l1])
-        return self.space.to_phi(gains)
+        """Eq. 3.1's ``phi = phi_ref + B z``."""
+        return self.phi_ref + self.basis @ self._check(z)
 
     def to_theta(self, z: ArrayLike) -> ImogicParams:
-        """The stable IMOGIC parameters of ``z``."""
-        return self.space.to_theta(self.to_phi(z))
+        """The stable, bounded IMOGIC parameters of ``z``."""
+        theta = self.space.to_theta(self.to_phi(z))
+        return ImogicParams(S=bound_gains(theta.S, self.stiffness_max), D=bound_gains(theta.D, self.damping_max),
+                            x=theta.x, l=self.length_max * theta.l / (theta.l + self.length_max))
+
+    def to_z(self, theta: ImogicParams) -> NDArray[np.float64]:
+        """The ``z`` whose controller is ``theta`` (exact when ``theta`` lies in the family's subspace)."""
+        raw = ImogicParams(S=unbound_gains(theta.S, self.stiffness_max), D=unbound_gains(theta.D, self.damping_max),
+                           x=theta.x, l=self.length_max * theta.l / (self.length_max - theta.l))
+        return self._basis_pinv @ (self.space.to_phi(raw) - self.phi_ref)
+
+    def summary(self, z: ArrayLike) -> dict:
+        """Readable gains of ``z``: eigenvalues of ``S^0`` (N/m), ``S^0`` itself, the damping ratio
+        of ``D^0`` against ``S^0`` along its axes, ``s1`` (largest eigenvalue of ``S^1``), ``d1``, ``x1``, ``l1``."""
+        theta = self.to_theta(z)
+        lam, V = np.linalg.eigh(theta.S[0])
+        d_axes = np.einsum("ji,jk,ki->i", V, theta.D[0], V)
+        mass = self.mass
+        return {"k0_eig": lam.tolist(), "S0": theta.S[0].tolist(),
+                "zeta0": (d_axes / (2.0 * np.sqrt(mass * lam))).tolist(),
+                "s1": float(np.linalg.eigvalsh(theta.S[1])[-1]), "d1": float(np.linalg.eigvalsh(theta.D[1])[-1]),
+                "x1": theta.x[0].tolist(), "l1": float(theta.l[0])}
 
 
-# Per task: references chosen so that z = 0 is a mid-range controller of the task's landscape.
-FAMILIES = {
-    "insertion2d": ImpedanceFamily(dim=2, k0_ref=3000.0, s1_ref=1000.0, l1_ref=4e-4, mass=1.0),
-    "insertion_panda": ImpedanceFamily(dim=3, k0_ref=1500.0, s1_ref=500.0, l1_ref=2.0, mass=2.0),
+# Per task: the initial controller (z = 0) and the search scales. Cold starts set k0 (--init-k0).
+REFERENCES = {
+    "insertion2d": TaskReference(robot="insertion2d", dim=2, k0=3000.0, s1=1000.0, d1=20.0, l1=4e-4, mass=1.0,
+                                 attractor_scale=0.05, approach_axes=(0, 1)),
+    "insertion_panda": TaskReference(robot="panda", dim=3, k0=1500.0, s1=500.0, d1=20.0, l1=2.0, mass=2.0,
+                                     attractor_scale=0.02, approach_axes=(0, 2)),
 }
 
 
-def family_for(task: str) -> ImpedanceFamily:
-    """The learned parameterisation of ``task``."""
+def _chol_index(dim: int, row: int, col: int) -> int:
+    """Position of the factor's entry (row, col) in an eq. 3.1 Cholesky block (column-major lower triangle)."""
+    cols, rows = np.triu_indices(dim)
+    return int(np.flatnonzero((rows == row) & (cols == col))[0])
+
+
+def _basis(space: ParamSpace, ref: TaskReference, variant: str) -> tuple[NDArray, tuple[str, ...]]:
+    """``B`` and the names of ``z``'s entries (see the module docstring)."""
+    d, c = space.dim, space.n_chol
+    blocks = {"S0": 0, "D0": c, "S1": 2 * c, "D1": 3 * c}
+    x_at, l_at = 4 * c, 4 * c + d
+    diag = [_chol_index(d, i, i) for i in range(d)]
+    lat, ax = ref.approach_axes
+    columns: list[tuple[str, dict[int, float]]] = []
+    if variant == "full":
+        cols, rows = np.triu_indices(d)
+        for block, start in blocks.items():
+            for j, (r, cc) in enumerate(zip(rows, cols)):
+                kind = "log" if r == cc else "off"
+                columns.append((f"{block}_{kind}{r}{cc}", {start + j: 0.5}))
+        columns += [(f"x1_{i}", {x_at + i: 1.0}) for i in range(d)]
+    elif variant == "reduced":
+        lateral = [i for i in range(d) if i != ax]
+        columns.append(("S0_log_lateral", {blocks["S0"] + diag[i]: 0.5 for i in lateral}))
+        columns.append(("S0_log_axial", {blocks["S0"] + diag[ax]: 0.5}))
+        columns.append(("S0_tilt", {blocks["S0"] + _chol_index(d, max(lat, ax), min(lat, ax)): 0.5}))
+        for block in ("D0", "S1", "D1"):
+            columns.append((f"{block}_log_scale", {blocks[block] + i: 0.5 for i in diag}))
+        columns += [(f"x1_{i}", {x_at + i: 1.0}) for i in (lat, ax)]
+    else:
+        raise ValueError(f"variant: expected one of {VARIANTS}, got {variant!r}")
+    columns.append(("log_l1", {l_at: 1.0}))
+    B = np.zeros((space.size, len(columns)))
+    for j, (_, entries) in enumerate(columns):
+        for i, value in entries.items():
+            B[i, j] = value
+    return B, tuple(name for name, _ in columns)
+
+
+def family_for(task: str, variant: str = "reduced", k0: float | None = None) -> ImpedanceFamily:
+    """The learned family of ``task``; ``k0`` (N/m) replaces the reference stiffness near the goal
+    of the initial controller (a cold start is a small ``k0``)."""
     try:
-        return FAMILIES[task]
+        ref = REFERENCES[task]
     except KeyError:
-        raise ValueError(f"task: expected one of {sorted(FAMILIES)}, got {task!r}") from None
+        raise ValueError(f"task: expected one of {sorted(REFERENCES)}, got {task!r}") from None
+    limits = load_limits(ref.robot)
+    k0 = ref.k0 if k0 is None else float(k0)
+    if not 0 < k0 < limits.stiffness_max:
+        raise ValueError(f"k0: expected a stiffness in (0, {limits.stiffness_max:g}) N/m, got {k0!r}")
+    d0 = 2.0 * np.sqrt(ref.mass * ref.k0)
+    space = ParamSpace(ref.dim, 1, stiffness_ref=(ref.k0, ref.s1), damping_ref=(d0, ref.d1), length_ref=ref.l1,
+                       attractor_scale=ref.attractor_scale)
+    eye = np.eye(ref.dim)
+    initial = ImogicParams(S=np.stack((k0 * eye, ref.s1 * eye)),
+                           D=np.stack((2.0 * np.sqrt(ref.mass * k0) * eye, ref.d1 * eye)),
+                           x=np.zeros((1, ref.dim)), l=[ref.l1])
+    raw = ImogicParams(S=unbound_gains(initial.S, limits.stiffness_max), D=unbound_gains(initial.D, limits.damping_max),
+                       x=initial.x, l=limits.length_scale_max * initial.l / (limits.length_scale_max - initial.l))
+    basis, names = _basis(space, ref, variant)
+    return ImpedanceFamily(space=space, phi_ref=space.to_phi(raw), basis=basis, names=names,
+                           stiffness_max=limits.stiffness_max, damping_max=limits.damping_max,
+                           length_max=limits.length_scale_max, mass=ref.mass, variant=variant)

@@ -15,9 +15,19 @@ parameters (EREPS: ``psi(s) = [1]``). An update
    self-normalised importance weights of reused samples, uniform without reuse);
 3. refits the policy by weighted maximum likelihood on ``d_i ~ q_i exp(A_i / eta)``:
    the mean by weighted ridge regression over the features, the covariance by the weighted
-   residuals of the new mean, both optionally pulled toward the previous policy with strength
-   ``prior_strength`` (a MAP fit, learning.md 1.5), the covariance kept positive definite by an
-   eigenvalue floor.
+   residuals of the new mean, the covariance kept positive definite by an eigenvalue floor.
+   The sample weights spend exactly ``epsilon``, but ten weighted samples do not pin a
+   linear-Gaussian policy down: its ML fit can move much further than ``epsilon``. With
+   ``bound_step`` (the default) the fit is pulled toward the previous policy (a MAP fit with
+   pseudo-observations of the old policy at the samples' contexts, learning.md 1.5) with the
+   least strength ``kappa`` that brings the policy KL over the samples' contexts (weighted by
+   their importance weights ``q_i``, uniform without reuse),
+
+       KL_step = sum_i q_i KL( pi_new(.|s_i) || pi_old(.|s_i) ),
+
+   down to ``epsilon`` (bisection on ``log kappa``); so the thesis's KL bound is what limits
+   every step. ``prior_strength`` > 0 adds a fixed pull on top (the earlier default, kept for
+   the ablation).
 
 Sample reuse (``reuse`` = earlier batches kept) weighs each old sample by
 ``pi_now(theta | s) / pi_then(theta | s)``, the density ratio of the current and the sampling policy.
@@ -91,13 +101,27 @@ def solve_dual(returns: ArrayLike, epsilon: float, phi: ArrayLike | None = None,
 
 @dataclass(frozen=True)
 class UpdateInfo:
-    """What an update did: the dual's ``eta``, the weights' ``kl`` and ``ess``, samples used."""
+    """What an update did: the dual's ``eta``, the weights' ``kl`` and ``ess``, samples used,
+    the KL divergence of the new policy from the old (``kl_step``, over the samples' contexts) and the pull ``kappa`` the step bound needed."""
 
     eta: float
     kl: float
     ess: float
     n_samples: int
     converged: bool
+    kl_step: float = 0.0
+    kappa: float = 0.0
+
+
+def gaussian_kl(mu_new: NDArray, cov_new: NDArray, mu_old: NDArray, cov_old: NDArray) -> NDArray[np.float64]:
+    """``KL(N(mu_new_i, cov_new) || N(mu_old_i, cov_old))`` for each row ``i`` of the means (N, d)."""
+    L_old = np.linalg.cholesky(cov_old)
+    L_new = np.linalg.cholesky(cov_new)
+    M = np.linalg.solve(L_old, L_new)
+    diff = np.linalg.solve(L_old, (mu_old - mu_new).T)
+    d = cov_new.shape[0]
+    log_det = 2.0 * (np.sum(np.log(np.diag(L_old))) - np.sum(np.log(np.diag(L_new))))
+    return 0.5 * (np.sum(M**2) + np.sum(diff**2, axis=0) - d + log_det)
 
 
 class CREPS:
@@ -109,7 +133,7 @@ class CREPS:
 
     def __init__(self, mean0: ArrayLike, cov0: ArrayLike, features: Callable[[ArrayLike], NDArray],
                  epsilon: float = 1.0, reuse: int = 0, prior_strength: float = 0.0, ridge: float = 1e-6,
-                 min_std: ArrayLike | None = None) -> None:
+                 min_std: ArrayLike | None = None, bound_step: bool = True) -> None:
         mean0 = np.asarray(mean0, dtype=float)
         cov0 = np.asarray(cov0, dtype=float)
         d = mean0.shape[0]
@@ -126,6 +150,7 @@ class CREPS:
         self.reuse = int(reuse)
         self.prior_strength = float(prior_strength)
         self.ridge = float(ridge)
+        self.bound_step = bool(bound_step)
         m = np.atleast_2d(features(np.zeros(1))).shape[1]
         self.W = np.zeros((m, d))
         self.W[0] = mean0
@@ -183,26 +208,51 @@ class CREPS:
         x0 = self._x0 if self._x0 is not None and self._x0.size == phi.shape[1] + 1 else None
         sol = solve_dual(R, self.epsilon, phi, q, x0)
         self._x0 = np.concatenate(([sol.eta], sol.vartheta))
-        self._fit(psi, theta, sol.p, q)
-        return UpdateInfo(eta=sol.eta, kl=sol.kl, ess=sol.ess, n_samples=int(R.size), converged=sol.converged)
+        kappa, kl_step = self._bounded_fit(psi, theta, sol.p, q)
+        return UpdateInfo(eta=sol.eta, kl=sol.kl, ess=sol.ess, n_samples=int(R.size), converged=sol.converged,
+                          kl_step=kl_step, kappa=kappa)
 
-    def _fit(self, psi: NDArray, theta: NDArray, p: NDArray, q: NDArray) -> None:
-        """Weighted (MAP) maximum-likelihood refit of ``W`` and ``Sigma`` (learning.md 1.4, 1.5)."""
+    def _bounded_fit(self, psi: NDArray, theta: NDArray, p: NDArray, q: NDArray) -> tuple[float, float]:
+        """Refit with the least extra pull that keeps ``KL_step <= epsilon`` (module docstring);
+        returns ``(kappa, KL_step)`` and installs the new policy."""
+        old_W, old_cov = self.W, self.cov
+        old_mean = psi @ old_W
+
+        def step_kl(kappa: float) -> tuple[float, NDArray, NDArray]:
+            W, cov = self._fit(psi, theta, p, q, kappa, old_W, old_cov)
+            return float(q @ gaussian_kl(psi @ W, cov, old_mean, old_cov)), W, cov
+
         kappa = self.prior_strength
-        old_mean = psi @ self.W
-        v = kappa * q  # pseudo-observations of the old policy at the same contexts
+        kl, W, cov = step_kl(kappa)
+        if self.bound_step and kl > self.epsilon:
+            lo, hi = np.log(max(kappa, 1e-3)), np.log(max(kappa, 1e-3)) + 1.0
+            while step_kl(np.exp(hi))[0] > self.epsilon and hi < 30.0:
+                lo, hi = hi, hi + 2.0
+            for _ in range(40):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if step_kl(np.exp(mid))[0] > self.epsilon else (lo, mid)
+            kappa = float(np.exp(hi))
+            kl, W, cov = step_kl(kappa)
+        self.W, self.cov = W, cov
+        return kappa, kl
+
+    def _fit(self, psi: NDArray, theta: NDArray, p: NDArray, q: NDArray, kappa: float, old_W: NDArray,
+             old_cov: NDArray) -> tuple[NDArray, NDArray]:
+        """Weighted (MAP) maximum-likelihood fit of ``W`` and ``Sigma`` (learning.md 1.4, 1.5), pulled
+        toward ``(old_W, old_cov)`` with strength ``kappa``."""
+        old_mean = psi @ old_W
+        v = kappa * q  # pseudo-observations of the old policy at the samples' contexts
         A = psi.T @ ((p + v)[:, None] * psi)
         A += self.ridge * np.trace(A) / A.shape[0] * np.eye(A.shape[0])
         W = np.linalg.solve(A, psi.T @ (p[:, None] * theta + v[:, None] * old_mean))
         residual = theta - psi @ W
         shift = psi @ W - old_mean
         Z = max(1.0 - np.sum(p**2), 1e-3)
-        cov = (residual.T @ (p[:, None] * residual) + kappa * self.cov + shift.T @ (v[:, None] * shift)) / (Z + kappa)
+        cov = (residual.T @ (p[:, None] * residual) + kappa * old_cov + shift.T @ (v[:, None] * shift)) / (Z + kappa)
         cov = 0.5 * (cov + cov.T)
         eigval, eigvec = np.linalg.eigh(cov)
         floor = float(np.min(self.min_var))
-        self.cov = (eigvec * np.maximum(eigval, floor)) @ eigvec.T
-        self.W = W
+        return W, (eigvec * np.maximum(eigval, floor)) @ eigvec.T
 
     def state_dict(self) -> dict:
         """Everything an exact resume needs (JSON-ready)."""

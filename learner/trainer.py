@@ -1,7 +1,8 @@
 """The thesis's training protocol (4.2): per iteration, ``rollouts`` episodes with contexts from
 U[0.3, 1.5], each with parameters sampled from the search distribution and passed through the
 stable transformation; a REPS update; then the policy's mean evaluated on ``eval_contexts``
-fresh contexts (success rate, mean return).
+fresh contexts (success rate, mean return). Iteration 0 is the initial policy's evaluation, so
+every per-iteration list of the history starts with it (training entries there are None).
 
 Every rollout is a line of ``rollouts.jsonl``; after every iteration a checkpoint holds the
 learner's state, the generator's state and the history, from which a killed run resumes
@@ -12,7 +13,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -20,21 +21,23 @@ import numpy as np
 from gateway.protocol import RolloutReply, RolloutRequest
 from learner.clients import RolloutClient
 from learner.features import RBF
-from learner.parameterization import ImpedanceFamily, family_for
+from learner.parameterization import VARIANTS, ImpedanceFamily, family_for
 from learner.reps import CREPS, EREPS
 from sim_backend.tasks import CONTEXT_RANGE, task_spec
 
 ALGOS = ("creps", "ereps")
+HISTORY_KEYS = ("eval_success", "eval_return", "train_return", "train_success", "kl", "kl_step", "kappa", "ess")
 
 
 @dataclass(frozen=True)
 class TrainConfig:
     """One training run: task, algorithm, seed and the protocol's numbers. ``reuse`` earlier
-    batches are kept with importance weights; ``prior_strength`` pulls each fit toward the
-    previous policy; ``n_rbf`` radial-basis features (plus a bias) for CREPS; ``init_std`` the
-    initial standard deviation of every learned log-parameter; ``k0_ref`` (N/m), if given,
-    replaces the family's reference ``k0`` and so sets the stiffness of the initial mean (a soft
-    start is the safe one on a robot)."""
+    batches are kept with importance weights; ``bound_step`` holds each update's policy KL to
+    ``epsilon``; ``prior_strength`` adds a fixed pull of each fit toward the previous policy;
+    ``n_rbf`` radial-basis features (plus a bias) for CREPS; ``family`` the learned subspace of
+    eq. 3.1 (``reduced`` or ``full``); ``init_std`` the initial standard deviation of every entry
+    of ``z``; ``k0_ref`` (N/m), if given, is the initial mean's stiffness near the goal (a cold
+    start is a small one)."""
 
     task: str
     algo: str
@@ -45,6 +48,8 @@ class TrainConfig:
     epsilon: float = 1.0
     reuse: int = 3
     prior_strength: float = 3.0
+    bound_step: bool = True
+    family: str = "reduced"
     n_rbf: int = 2
     rbf_overlap: float = 1.0
     init_std: float = 0.7
@@ -61,19 +66,21 @@ class TrainConfig:
             raise ValueError(f"epsilon: expected a positive number, got {self.epsilon}")
         if self.k0_ref is not None and not self.k0_ref > 0:
             raise ValueError(f"k0_ref: expected a positive stiffness (N/m), got {self.k0_ref}")
+        if self.family not in VARIANTS:
+            raise ValueError(f"family: expected one of {VARIANTS}, got {self.family!r}")
 
 
 def family_of(config: TrainConfig) -> ImpedanceFamily:
     """The task's learned parameterisation, with the configured initial stiffness."""
-    family = family_for(config.task)
-    return family if config.k0_ref is None else replace(family, k0_ref=config.k0_ref)
+    return family_for(config.task, config.family, config.k0_ref)
 
 
 def make_learner(config: TrainConfig) -> CREPS:
     """The configured search distribution over the task's learned parameters."""
     family = family_of(config)
     mean0, cov0 = np.zeros(family.size), config.init_std**2 * np.eye(family.size)
-    options = dict(epsilon=config.epsilon, reuse=config.reuse, prior_strength=config.prior_strength)
+    options = dict(epsilon=config.epsilon, reuse=config.reuse, prior_strength=config.prior_strength,
+                   bound_step=config.bound_step)
     if config.algo == "ereps":
         return EREPS(mean0, cov0, **options)
     features = RBF.spanning(*CONTEXT_RANGE, config.n_rbf, overlap=config.rbf_overlap)
@@ -92,8 +99,7 @@ class Trainer:
         self.learner = make_learner(config)
         self.rng = np.random.default_rng(config.seed)
         self.iteration = 0
-        self.history: dict[str, list] = {"eval_success": [], "eval_return": [], "train_return": [],
-                                         "train_success": [], "kl": [], "ess": []}
+        self.history: dict[str, list] = {key: [] for key in HISTORY_KEYS}
         self.log_lines = 0
         self._resume()
 
@@ -138,47 +144,48 @@ class Trainer:
             raise RuntimeError(f"gateway refused rollouts: {errors[0]}")
         with self.log_path.open("a") as log:
             for c, zi, reply in zip(contexts, z, replies):
-                k0, s1, l1 = self.family.gains(zi)
                 log.write(json.dumps({
                     "iteration": self.iteration, "kind": kind, "context": float(c), "z": zi.tolist(),
-                    "k0": k0, "s1": s1, "l1": l1, "return": reply.return_, "success": reply.success,
+                    **self.family.summary(zi), "return": reply.return_, "success": reply.success,
                     "insertion_time_s": reply.insertion_time_s, "aborted": reply.aborted,
                     "peak_torque": reply.peak_torque}) + "\n")
                 self.log_lines += 1
         return replies
 
-    def step(self) -> dict:
-        """One iteration: sample, roll out, update, evaluate, checkpoint."""
-        cfg = self.config
-        contexts = self.rng.uniform(*CONTEXT_RANGE, cfg.rollouts)
-        z = self.learner.sample(contexts, self.rng)
-        replies = self._rollouts("train", contexts, z)
-        returns = np.array([r.return_ for r in replies])
-        info = self.learner.update(contexts, z, returns)
-        eval_contexts = self.rng.uniform(*CONTEXT_RANGE, cfg.eval_contexts)
+    def _evaluate(self, record: dict) -> dict:
+        """Roll out the policy's mean on fresh contexts; complete and store ``record``, checkpoint."""
+        eval_contexts = self.rng.uniform(*CONTEXT_RANGE, self.config.eval_contexts)
         eval_z = np.atleast_2d(self.learner.mean(eval_contexts))
         eval_replies = self._rollouts("eval", eval_contexts, eval_z)
-        record = {
-            "eval_success": float(np.mean([r.success for r in eval_replies])),
-            "eval_return": float(np.mean([r.return_ for r in eval_replies])),
-            "train_return": float(returns.mean()),
-            "train_success": float(np.mean([r.success for r in replies])),
-            "kl": info.kl, "ess": info.ess,
-        }
-        for key, value in record.items():
-            self.history[key].append(value)
+        record = {"eval_success": float(np.mean([r.success for r in eval_replies])),
+                  "eval_return": float(np.mean([r.return_ for r in eval_replies])), **record}
+        for key in HISTORY_KEYS:
+            self.history[key].append(record[key])
         self.iteration += 1
         self._checkpoint()
         return record
 
+    def step(self) -> dict:
+        """One iteration: sample, roll out, update, evaluate, checkpoint (iteration 0: evaluate only)."""
+        if self.iteration == 0:
+            return self._evaluate(dict.fromkeys(HISTORY_KEYS[2:]))
+        contexts = self.rng.uniform(*CONTEXT_RANGE, self.config.rollouts)
+        z = self.learner.sample(contexts, self.rng)
+        replies = self._rollouts("train", contexts, z)
+        returns = np.array([r.return_ for r in replies])
+        info = self.learner.update(contexts, z, returns)
+        return self._evaluate({"train_return": float(returns.mean()),
+                               "train_success": float(np.mean([r.success for r in replies])),
+                               "kl": info.kl, "kl_step": info.kl_step, "kappa": info.kappa, "ess": info.ess})
+
     def run(self, on_iteration=None) -> dict:
-        """Iterate until ``config.iterations`` are done (resuming where a checkpoint left off)."""
-        while self.iteration < self.config.iterations:
+        """Iterate until ``config.iterations`` updates are done (resuming where a checkpoint left off)."""
+        while self.iteration <= self.config.iterations:
             record = self.step()
             if on_iteration is not None:
                 on_iteration(self.iteration, record)
         return self.history
 
-    def policy_gains(self, contexts) -> list[tuple[float, float, float]]:
-        """``(k0, s1, l1)`` of the policy's mean at each context."""
-        return [self.family.gains(z) for z in np.atleast_2d(self.learner.mean(np.asarray(contexts, dtype=float)))]
+    def policy_gains(self, contexts) -> list[dict]:
+        """The readable gains (``ImpedanceFamily.summary``) of the policy's mean at each context."""
+        return [self.family.summary(z) for z in np.atleast_2d(self.learner.mean(np.asarray(contexts, dtype=float)))]

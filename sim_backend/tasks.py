@@ -55,9 +55,15 @@ class TaskSpec:
         return float(np.exp(np.interp(context, self.baseline_contexts, np.log(self.baseline_stiffnesses))))
 
 
-# Baselines ("hand-tuned" fixed gains, thesis Figs. 4.4, 4.5): the return-best stiffness per
-# context of `civic landscape --task insertion2d --k-min 200 --k-count 20` and
-# `civic landscape --task insertion_panda --k-min 100 --k-count 20` (docs/landscape_*.json).
+# Constants (issue 12, measured by `civic landscape` over fixed stiffnesses from 5 N/m to the
+# robot's bound, 1.25x apart; docs/results/landscape_*.json): in every context the best episode
+# that does not seat returns at least 25 % less than the best that seats, the least seating
+# stiffness and the return-best stiffness both rise >= 2x from mu 0.3 to 1.5, and one stiffness
+# for all contexts loses >= 10 %. On InsertionPanda eps (20 mm) is below the start's distance
+# (45 mm), so the approach is a free-space phase without the effort term; with the earlier
+# 50 mm every seating controller paid effort for its whole motion and never seating paid best.
+# Baselines ("hand-tuned" fixed gains, thesis Figs. 4.4, 4.5): the return-best grid stiffness
+# per context of that landscape.
 TASKS: dict[str, TaskSpec] = {
     "insertion2d": TaskSpec(
         name="insertion2d",
@@ -66,16 +72,16 @@ TASKS: dict[str, TaskSpec] = {
         reward=RewardSpec(alpha=1.0, beta=0.05, eps=0.02),
         effective_mass=1.0,
         baseline_contexts=(0.3, 0.6, 0.9, 1.2, 1.5),
-        baseline_stiffnesses=(2910.0, 5684.0, 7105.0, 13878.0, 13878.0),
+        baseline_stiffnesses=(3231.0, 5049.0, 6311.0, 12326.0, 15407.0),
     ),
     "insertion_panda": TaskSpec(
         name="insertion_panda",
-        max_steps=5000,
+        max_steps=3000,
         success_tolerance=0.003,
-        reward=RewardSpec(alpha=1.0, beta=0.05, eps=0.05),
+        reward=RewardSpec(alpha=1.0, beta=0.03, eps=0.02),
         effective_mass=2.0,
         baseline_contexts=(0.3, 0.6, 0.9, 1.2, 1.5),
-        baseline_stiffnesses=(931.0, 1164.0, 3553.0, 3553.0, 3553.0),
+        baseline_stiffnesses=(1654.0, 3231.0, 4039.0, 4039.0, 4039.0),
     ),
 }
 

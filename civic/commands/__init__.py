@@ -3,4 +3,4 @@
 ``civic bench``'s (``bench_sub``) with ``set_defaults(func=...)``. A new command is a new module
 and one line in ``MODULES``."""
 
-MODULES: tuple[str, ...] = ()
+MODULES: tuple[str, ...] = ("reproduce",)

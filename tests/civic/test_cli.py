@@ -22,6 +22,7 @@ def test_landscape_json_has_the_summary():
     data = json.loads(out.stdout)
     assert data["contexts"] == [0.3, 1.5] and len(data["best_stiffness"]) == 2
     assert data["least_successful_stiffness"] == [4000.0, 4000.0]  # 1000 N/m seats neither
+    assert all(gap is not None for gap in data["seating_gap"])  # one seats, one does not: a gap per context
 
 
 def test_bench_tick_prints_the_promised_keys():

@@ -102,3 +102,21 @@ def test_rbf_features_have_a_bias_and_validate():
     assert psi.shape == (2, 3) and np.all(psi[:, 0] == 1.0) and psi[0, 1] == 1.0
     with pytest.raises(ValueError, match="width"):
         RBF((0.3,), 0.0)
+
+
+def test_the_kl_bound_limits_every_policy_step():
+    """With ``bound_step`` each update's policy KL (over the samples' contexts) is at most
+    epsilon; the plain weighted-ML fit of ten samples moves much further."""
+    steps = {}
+    for bound in (True, False):
+        rng = np.random.default_rng(3)
+        learner = CREPS(np.zeros(3), np.eye(3), RBF.spanning(0.3, 1.5, 3), epsilon=1.0, reuse=3, bound_step=bound)
+        steps[bound] = []
+        for _ in range(8):
+            s = rng.uniform(0.3, 1.5, 10)
+            theta = learner.sample(s, rng)
+            info = learner.update(s, theta, -np.sum((theta - optimum(s)) ** 2, axis=1))
+            steps[bound].append(info.kl_step)
+            assert info.kl == pytest.approx(1.0, abs=1e-2) or info.eta <= 1e-6
+    assert max(steps[True]) <= 1.0 + 1e-6, steps[True]
+    assert max(steps[False]) > 2.0, steps[False]

@@ -39,8 +39,11 @@ def test_a_killed_run_resumes_exactly(tmp_path, client):
     np.testing.assert_array_equal(resumed.learner.W, full.learner.W)
     assert resumed.log_path.read_text() == full.log_path.read_text()
     lines = [json.loads(line) for line in full.log_path.read_text().splitlines()]
-    assert len(lines) == SMALL["iterations"] * (SMALL["rollouts"] + SMALL["eval_contexts"])
-    assert {"context", "z", "k0", "return", "success", "insertion_time_s"} <= set(lines[0])
+    assert len(lines) == SMALL["iterations"] * (SMALL["rollouts"] + SMALL["eval_contexts"]) + SMALL["eval_contexts"]
+    assert {"context", "z", "k0_eig", "x1", "l1", "return", "success", "insertion_time_s"} <= set(lines[0])
+    assert lines[0]["iteration"] == 0 and lines[0]["kind"] == "eval"  # iteration 0: the initial policy
+    assert len(full.history["eval_success"]) == SMALL["iterations"] + 1 and full.history["kl_step"][0] is None
+    assert all(kl <= config.epsilon * 1.01 for kl in full.history["kl_step"][1:])  # the bound limits each step
 
 
 def test_a_checkpoint_of_another_config_is_refused(tmp_path, client):
@@ -54,10 +57,11 @@ def test_experiment_writes_summary_and_plots(tmp_path, client):
                              iterations=2, rollouts=3, eval_contexts=2)
     data = json.loads((tmp_path / "summary.json").read_text())
     assert data["task"] == "insertion2d" and data["algo"] == "ereps" and data["seeds"] == [0, 1]
-    assert np.shape(data["eval_success"]) == (2, 2) and np.shape(data["eval_return"]) == (2, 2)
+    assert np.shape(data["eval_success"]) == (2, 3) and np.shape(data["eval_return"]) == (2, 3)
+    assert len(data["rollouts_to_95"]) == 2 and len(data["kl_step"][0]) == 3
     for png in ("return.png", "success.png", "stiffness.png"):
         assert (tmp_path / png).stat().st_size > 1000
-    assert summary["rollouts_run"] == 2 * 2 * (3 + 2)
+    assert summary["rollouts_run"] == 2 * (2 * (3 + 2) + 2)
 
 
 def test_config_and_seed_parsing_errors():

@@ -1,0 +1,35 @@
+"""``civic reproduce [--quick] --out DIR``: the thesis's chapter-4 experiments and Figs. 4.2-4.5."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from learner.experiment import parse_seeds
+    from learner.reproduce import ALGOS, TASKS, reproduce
+
+    tasks = tuple(args.tasks.split(",")) if args.tasks else TASKS
+    unknown = sorted(set(tasks) - set(TASKS))
+    if unknown:
+        raise ValueError(f"tasks: expected names from {list(TASKS)}, got {unknown}")
+    results = reproduce(args.out, quick=args.quick, workers=args.workers, tasks=tasks, algos=ALGOS,
+                        seeds=parse_seeds(args.seeds) if args.seeds else None, report=args.report)
+    print(json.dumps(results["claims"], indent=1))
+    print(f"figures and results.json: {args.out}")
+    return 0
+
+
+def register(sub, bench_sub) -> None:
+    """Add ``civic reproduce``."""
+    del bench_sub
+    parser = sub.add_parser("reproduce", help="thesis chapter 4: CREPS and EREPS on both tasks, Figs. 4.2-4.5")
+    parser.add_argument("--out", required=True, help="directory for runs, figures and results.json")
+    parser.add_argument("--quick", action="store_true", help="2 seeds, 4 iterations: the pipeline in a few minutes")
+    parser.add_argument("--tasks", help="comma-separated subset of insertion2d,insertion_panda")
+    parser.add_argument("--seeds", help="override the protocol's seeds, e.g. 0-4")
+    parser.add_argument("--workers", type=int, help="rollout processes (default: one per core)")
+    parser.add_argument("--report", action="store_true",
+                        help="train nothing: figures and results.json from the seeds already finished in --out")
+    parser.set_defaults(func=_reproduce)

@@ -1,0 +1,177 @@
+"""The thesis's experiments end to end (chapter 4): CREPS and EREPS on both tasks from a cold
+start, then Figs. 4.2-4.5 and ``results.json`` with every number behind them.
+
+Protocol (thesis 4.2): 10 seeds, 25 iterations of 10 rollouts with contexts from U[0.3, 1.5],
+epsilon 1.0, after every iteration the policy's mean evaluated on 10 fresh contexts; iteration 0
+is the initial policy, a cold start that seats at most 20 % of contexts (``COLD_START_K0``).
+After training, every seed's final CREPS mean and the hand-tuned fixed gains
+(``TaskSpec.baseline_stiffness``) run at ``FIGURE_CONTEXTS``: their stiffness traces (Fig. 4.4)
+and times to seat (Fig. 4.5). ``quick`` is the same pipeline on 2 seeds and 4 iterations.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import spearmanr
+
+from gateway.protocol import RolloutRequest
+from learner.clients import InProcessClient, RolloutClient
+from learner.experiment import run_experiment
+from learner.plots import plot_insertion_times, plot_stiffness_over_seeds, plot_training_figure
+from learner.trainer import TrainConfig, Trainer
+from rt_controller.controllers import fixed_gain_params
+from sim_backend.tasks import task_spec
+
+TASKS = ("insertion2d", "insertion_panda")
+ALGOS = ("creps", "ereps")
+FIGURE_CONTEXTS = (0.3, 0.6, 0.9, 1.2, 1.5)
+# Initial stiffness near the goal (N/m) of the cold start: the initial policy seats at most 20 %
+# of contexts (measured: `civic reproduce` records it as iteration 0's evaluation success).
+COLD_START_K0 = {"insertion2d": 600.0, "insertion_panda": 400.0}
+FIGURES = {"insertion2d": "fig4_2_insertion2d.png", "insertion_panda": "fig4_3_insertion_panda.png"}
+
+
+def protocol(quick: bool) -> dict:
+    """Seeds and the training protocol: the thesis's, or the quick one."""
+    if quick:
+        return {"seeds": [0, 1], "iterations": 4, "rollouts": 10, "eval_contexts": 10, "epsilon": 1.0}
+    return {"seeds": list(range(10)), "iterations": 25, "rollouts": 10, "eval_contexts": 10, "epsilon": 1.0}
+
+
+def _final_trainers(task: str, algo: str, seeds: list[int], run_dir: Path, client: RolloutClient,
+                    options: dict) -> list[Trainer]:
+    """The finished trainers of a run directory (each resumes from its final checkpoint)."""
+    base = TrainConfig(task=task, algo=algo, seed=seeds[0], **options)
+    return [Trainer(replace(base, seed=seed), client, run_dir / f"seed_{seed}") for seed in seeds]
+
+
+def _profile_runs(task: str, trainers: list[Trainer], client: RolloutClient) -> dict:
+    """Every seed's final mean and the fixed gains at ``FIGURE_CONTEXTS``: traces, times, gains."""
+    spec = task_spec(task)
+    family = trainers[0].family
+    requests = [RolloutRequest(task, mu, family.to_theta(t.learner.mean(mu)).to_dict(), f"fig-{t.config.seed}-{mu}")
+                for t in trainers for mu in FIGURE_CONTEXTS]
+    requests += [RolloutRequest(task, mu, fixed_gain_params(spec.baseline_stiffness(mu), spec.effective_mass,
+                                                            family.dim).to_dict(), f"fig-fixed-{mu}")
+                 for mu in FIGURE_CONTEXTS]
+    replies = client.run(requests)
+    learned, fixed = replies[: -len(FIGURE_CONTEXTS)], replies[-len(FIGURE_CONTEXTS):]
+    n = len(FIGURE_CONTEXTS)
+    per_seed = [{"seed": t.config.seed,
+                 "contexts": {str(mu): {"success": r.success, "insertion_time_s": r.insertion_time_s, "return": r.return_,
+                                        "trace": r.stiffness_trace, **family.summary(t.learner.mean(mu))}
+                              for mu, r in zip(FIGURE_CONTEXTS, learned[i * n:(i + 1) * n])}}
+                for i, t in enumerate(trainers)]
+    return {"period_s": fixed[0].trace_period_s, "learned": per_seed,
+            "fixed": {str(mu): {"stiffness": spec.baseline_stiffness(mu), "success": r.success,
+                                "insertion_time_s": r.insertion_time_s, "return": r.return_, "trace": r.stiffness_trace}
+                      for mu, r in zip(FIGURE_CONTEXTS, fixed)}}
+
+
+def claims(runs: dict, profiles: dict) -> dict:
+    """The thesis's claims, measured: CREPS at 100 % (and >= 95 %) on every seed, EREPS below,
+    stiffness higher in free space than near the goal, lower stiffness near the goal for lower
+    friction (Spearman rank correlation of context and ``||S^0||`` per seed), learned faster."""
+    out: dict = {}
+    for task in runs:
+        creps, ereps = runs[task].get("creps"), runs[task].get("ereps")
+        entry: dict = {}
+        if creps:
+            final = creps["final_eval_success"]
+            entry["creps_all_seeds_100"] = all(s >= 1.0 for s in final)
+            entry["creps_all_seeds_95"] = all(s >= 0.95 for s in final)
+            entry["creps_rollouts_to_95"] = creps["rollouts_to_95"]
+        if creps and ereps:
+            entry["ereps_final_success_mean"] = float(np.mean(ereps["final_eval_success"]))
+            entry["creps_final_success_mean"] = float(np.mean(creps["final_eval_success"]))
+            entry["ereps_clearly_below"] = entry["ereps_final_success_mean"] <= entry["creps_final_success_mean"] - 0.2
+        prof = profiles.get(task)
+        if prof:
+            rhos, free_vs_goal, faster = [], [], []
+            for seed in prof["learned"]:
+                k_goal = [float(np.max(seed["contexts"][str(mu)]["k0_eig"])) for mu in FIGURE_CONTEXTS]
+                rhos.append(float(spearmanr(FIGURE_CONTEXTS, k_goal).statistic))
+                for mu in FIGURE_CONTEXTS:
+                    trace = seed["contexts"][str(mu)]["trace"]
+                    if trace:
+                        free_vs_goal.append(trace[0] > float(np.max(seed["contexts"][str(mu)]["k0_eig"])) * 1.05)
+            times = {kind: {} for kind in ("learned", "fixed")}
+            for mu in FIGURE_CONTEXTS:
+                seated = [s["contexts"][str(mu)]["insertion_time_s"] for s in prof["learned"]
+                          if s["contexts"][str(mu)]["success"]]
+                times["learned"][str(mu)] = float(np.mean(seated)) if seated else None
+                times["fixed"][str(mu)] = prof["fixed"][str(mu)]["insertion_time_s"]
+                if times["learned"][str(mu)] is not None and times["fixed"][str(mu)] is not None:
+                    faster.append(times["learned"][str(mu)] < times["fixed"][str(mu)])
+            entry["spearman_context_vs_goal_stiffness"] = rhos
+            entry["spearman_mean"] = float(np.nanmean(rhos))
+            entry["free_space_stiffer_fraction"] = float(np.mean(free_vs_goal)) if free_vs_goal else None
+            entry["insertion_time_s"] = times
+            learned_mean = [v for v in times["learned"].values() if v is not None]
+            fixed_mean = [v for v in times["fixed"].values() if v is not None]
+            entry["mean_time_learned_s"] = float(np.mean(learned_mean)) if learned_mean else None
+            entry["mean_time_fixed_s"] = float(np.mean(fixed_mean)) if fixed_mean else None
+            entry["learned_faster_fraction"] = float(np.mean(faster)) if faster else None
+        out[task] = entry
+    return out
+
+
+def finished_seeds(run_dir: Path, seeds: list[int], iterations: int) -> list[int]:
+    """The seeds whose run in ``run_dir`` has completed ``iterations`` updates."""
+    done = []
+    for seed in seeds:
+        path = run_dir / f"seed_{seed}" / "checkpoint.json"
+        if path.is_file() and json.loads(path.read_text()).get("iteration") == iterations + 1:
+            done.append(seed)
+    return done
+
+
+def reproduce(out: str | Path, quick: bool = False, workers: int | None = None, tasks=TASKS, algos=ALGOS,
+              seeds: list[int] | None = None, quiet: bool = False, report: bool = False, **overrides) -> dict:
+    """Run the experiments into ``out`` (resumable: finished seeds are reused) and write the figures
+    and ``results.json``; returns the results. With ``report`` nothing is trained: each
+    configuration's finished seeds (of ``seeds``) make the figures, and ``results.json`` lists them."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    proto = protocol(quick)
+    seeds = seeds or proto.pop("seeds")
+    proto.pop("seeds", None)
+    proto.update(overrides)
+    client = InProcessClient(workers)
+    runs: dict = {task: {} for task in tasks}
+    profiles: dict = {}
+    used: dict = {}
+    try:
+        for task in tasks:
+            options = {**proto, "k0_ref": COLD_START_K0[task]}
+            for algo in algos:
+                run_dir = out / f"{task}_{algo}"
+                these = finished_seeds(run_dir, seeds, proto["iterations"]) if report else seeds
+                used[f"{task}_{algo}"] = these
+                if these:
+                    runs[task][algo] = run_experiment(task, algo, these, run_dir, client=client, quiet=quiet, **options)
+            if "creps" in runs[task]:
+                trainers = _final_trainers(task, "creps", used[f"{task}_creps"], out / f"{task}_creps", client, options)
+                profiles[task] = _profile_runs(task, trainers, client)
+    finally:
+        client.close()
+    results = {"protocol": {**proto, "seeds": used, "cold_start_k0": COLD_START_K0, "quick": quick, "report": report},
+               "runs": runs, "profiles": profiles, "claims": claims(runs, profiles)}
+    for task in tasks:
+        if runs[task]:
+            plot_training_figure(runs[task], out / FIGURES[task], f"{task}: CREPS vs EREPS from a cold start")
+        if task in profiles:
+            prof = profiles[task]
+            learned = {mu: [s["contexts"][str(mu)]["trace"] for s in prof["learned"]] for mu in FIGURE_CONTEXTS}
+            fixed = {mu: prof["fixed"][str(mu)]["trace"] for mu in FIGURE_CONTEXTS}
+            plot_stiffness_over_seeds(learned, fixed, prof["period_s"], out / f"fig4_4_{task}.png",
+                                      f"{task}: learned CREPS (solid, mean of {len(prof['learned'])} seeds) vs fixed (dotted)")
+    times = {task: results["claims"][task]["insertion_time_s"] for task in profiles}
+    if times:
+        plot_insertion_times(times, out / "fig4_5.png", "time to seat: learned (mean over seeds) vs hand-tuned fixed")
+    (out / "results.json").write_text(json.dumps(results))
+    return results

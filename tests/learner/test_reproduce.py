@@ -1,0 +1,23 @@
+"""``reproduce`` writes the thesis's figures and every number behind them (a one-seed miniature)."""
+
+from __future__ import annotations
+
+import json
+
+from learner.reproduce import FIGURE_CONTEXTS, reproduce
+
+
+def test_reproduce_writes_figures_and_results(tmp_path):
+    results = reproduce(tmp_path, quick=True, workers=1, tasks=("insertion2d",), seeds=[0], quiet=True,
+                        iterations=1, rollouts=3, eval_contexts=2)
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert saved["claims"] == json.loads(json.dumps(results["claims"]))
+    for name in ("fig4_2_insertion2d.png", "fig4_4_insertion2d.png", "fig4_5.png"):
+        assert (tmp_path / name).stat().st_size > 1000
+    creps = saved["runs"]["insertion2d"]["creps"]
+    assert len(creps["eval_success"][0]) == 2  # iteration 0 (the initial policy) and one update
+    assert saved["protocol"]["cold_start_k0"]["insertion2d"] > 0
+    claims = saved["claims"]["insertion2d"]
+    assert set(claims["insertion_time_s"]["fixed"]) == {str(mu) for mu in FIGURE_CONTEXTS}
+    assert len(claims["spearman_context_vs_goal_stiffness"]) == 1
+    assert set(saved["profiles"]["insertion2d"]["learned"][0]["contexts"]) == {str(mu) for mu in FIGURE_CONTEXTS}
