@@ -10,11 +10,14 @@ symmetric positive definite, ``l^k > 0``) followed by the bound map of every gai
 
     P  ->  b P (P + b I)^-1      (eigenvalues lambda -> b lambda / (lambda + b) in (0, b))
 
-with ``b`` the robot's ``stiffness_max`` for ``S^k``, ``damping_max`` for ``D^k`` and
-``length_scale_max`` for ``l^k``. This is a bijection of the positive-definite cone onto the
-positive-definite matrices below ``b I`` (it is ~identity for gains well below ``b``), so the
-composed map still reaches every admissible controller, every sample is globally asymptotically
-stable (thesis 2.3.2) and none can be refused by the gateway's bounds check.
+with ``b`` the robot's ``stiffness_max`` for ``S^k`` and ``damping_max`` for ``D^k``; likewise
+``l -> l_min + (l_max - l_min) l / (l + l_max - l_min)`` keeps ``l^k`` within the robot's
+``[length_scale_min, length_scale_max]`` and ``x -> r tanh(|x| / r) x / |x|`` keeps the attractor
+within ``attractor_distance_max`` ``r`` of the goal. Each is a bijection (of the positive-definite
+cone onto the matrices below ``b I``, of the positive reals onto the interval, of space onto the
+ball) and ~identity for values well inside the bounds, so the composed map still reaches every
+admissible controller, every sample is globally asymptotically stable (thesis 2.3.2) and none
+can be refused by the gateway's bounds check (robots/<robot>.toml ``[limits]``).
 
 ``phi_ref`` is the initial controller: ``S^0 = k0 I`` (the stiffness near the goal, where the
 state-dependent weight vanishes), ``D^0`` critically damped for the task's effective mass,
@@ -37,13 +40,14 @@ entry moves by 1/2), one ``attractor_scale`` of the attractor, one e-fold of ``l
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from robots import load_robot
 from rt_controller.params import ImogicParams, ParamSpace
-from safety import load_limits
+from sim_backend.tasks import task_spec
 
 VARIANTS = ("reduced", "full")
 
@@ -52,6 +56,29 @@ def bound_gains(P: NDArray, bound: float) -> NDArray[np.float64]:
     """``b P (P + b I)^-1`` of each symmetric positive-definite ``P`` (..., d, d): eigenvalues in (0, b)."""
     lam, V = np.linalg.eigh(P)
     return (V * (bound * lam / (lam + bound))[..., None, :]) @ np.swapaxes(V, -1, -2)
+
+
+def _bound_length(l: NDArray, low: float, high: float) -> NDArray[np.float64]:
+    return low + (high - low) * l / (l + high - low)
+
+
+def _unbound_length(l: NDArray, low: float, high: float) -> NDArray[np.float64]:
+    u = np.asarray(l, dtype=float) - low
+    if np.any(u <= 0) or np.any(u >= high - low):
+        raise ValueError(f"l: expected values in ({low:g}, {high:g}), got {np.ravel(l).tolist()}")
+    return (high - low) * u / (high - low - u)
+
+
+def _bound_attractor(x: NDArray, radius: float) -> NDArray[np.float64]:
+    r = np.linalg.norm(x, axis=-1, keepdims=True)
+    return np.where(r > 0, radius * np.tanh(r / radius) * x / np.where(r > 0, r, 1.0), 0.0)
+
+
+def _unbound_attractor(x: NDArray, radius: float) -> NDArray[np.float64]:
+    r = np.linalg.norm(x, axis=-1, keepdims=True)
+    if np.any(r >= radius):
+        raise ValueError(f"x: expected attractors within {radius:g} of the goal, got {np.ravel(x).tolist()}")
+    return np.where(r > 0, radius * np.arctanh(r / radius) * x / np.where(r > 0, r, 1.0), 0.0)
 
 
 def unbound_gains(S: NDArray, bound: float) -> NDArray[np.float64]:
@@ -63,20 +90,14 @@ def unbound_gains(S: NDArray, bound: float) -> NDArray[np.float64]:
 
 
 @dataclass(frozen=True)
-class TaskReference:
-    """A task's initial controller and the scales of the search: ``k0``, ``s1`` (N/m), ``d1``
-    (N s/m), ``l1``, the effective ``mass`` (kg) for critical damping of ``S^0``, the robot whose
-    configured bounds the gains keep, ``attractor_scale`` (m) and the plane of the approach
-    (``approach_axes``: the lateral and the insertion axis) in which the reduced family moves
-    ``x^1`` and tilts ``S^0``."""
+class SearchScales:
+    """The learner's part of a task's initial controller and search (the robot file's
+    ``[tasks.<task>.family]`` holds ``k0_ref``, ``s1_ref``, ``l1_ref`` and the effective mass):
+    ``d1`` (N s/m) the damping of ``S^1``, ``attractor_scale`` (m) one unit of ``z`` for ``x^1``,
+    and the plane of the approach (``approach_axes``: the lateral and the insertion axis) in
+    which the reduced family moves ``x^1`` and tilts ``S^0``."""
 
-    robot: str
-    dim: int
-    k0: float
-    s1: float
     d1: float
-    l1: float
-    mass: float
     attractor_scale: float
     approach_axes: tuple[int, int]
 
@@ -91,7 +112,9 @@ class ImpedanceFamily:
     names: tuple[str, ...]
     stiffness_max: float
     damping_max: float
+    length_min: float
     length_max: float
+    attractor_max: float
     mass: float
     variant: str = "reduced"
     _basis_pinv: NDArray[np.float64] = field(init=False, repr=False, compare=False)
@@ -121,15 +144,26 @@ class ImpedanceFamily:
 
     def to_theta(self, z: ArrayLike) -> ImogicParams:
         """The stable, bounded IMOGIC parameters of ``z``."""
-        theta = self.space.to_theta(self.to_phi(z))
-        return ImogicParams(S=bound_gains(theta.S, self.stiffness_max), D=bound_gains(theta.D, self.damping_max),
-                            x=theta.x, l=self.length_max * theta.l / (theta.l + self.length_max))
+        return self._bound(self.space.to_theta(self.to_phi(z)))
+
+    def _bound(self, raw: ImogicParams) -> ImogicParams:
+        return ImogicParams(S=bound_gains(raw.S, self.stiffness_max), D=bound_gains(raw.D, self.damping_max),
+                            x=_bound_attractor(raw.x, self.attractor_max),
+                            l=_bound_length(raw.l, self.length_min, self.length_max))
+
+    def _unbound(self, theta: ImogicParams) -> ImogicParams:
+        return ImogicParams(S=unbound_gains(theta.S, self.stiffness_max), D=unbound_gains(theta.D, self.damping_max),
+                            x=_unbound_attractor(theta.x, self.attractor_max),
+                            l=_unbound_length(theta.l, self.length_min, self.length_max))
 
     def to_z(self, theta: ImogicParams) -> NDArray[np.float64]:
         """The ``z`` whose controller is ``theta`` (exact when ``theta`` lies in the family's subspace)."""
-        raw = ImogicParams(S=unbound_gains(theta.S, self.stiffness_max), D=unbound_gains(theta.D, self.damping_max),
-                           x=theta.x, l=self.length_max * theta.l / (self.length_max - theta.l))
-        return self._basis_pinv @ (self.space.to_phi(raw) - self.phi_ref)
+        return self._basis_pinv @ (self.space.to_phi(self._unbound(theta)) - self.phi_ref)
+
+    def gains(self, z: ArrayLike) -> tuple[float, float, float]:
+        """``(k0, s1, l1)`` of ``z``: the largest eigenvalues of ``S^0`` and ``S^1`` (N/m) and ``l^1``."""
+        theta = self.to_theta(z)
+        return (float(np.linalg.eigvalsh(theta.S[0])[-1]), float(np.linalg.eigvalsh(theta.S[1])[-1]), float(theta.l[0]))
 
     def summary(self, z: ArrayLike) -> dict:
         """Readable gains of ``z``: eigenvalues of ``S^0`` (N/m), ``S^0`` itself, the damping ratio
@@ -144,12 +178,10 @@ class ImpedanceFamily:
                 "x1": theta.x[0].tolist(), "l1": float(theta.l[0])}
 
 
-# Per task: the initial controller (z = 0) and the search scales. Cold starts set k0 (--init-k0).
-REFERENCES = {
-    "insertion2d": TaskReference(robot="insertion2d", dim=2, k0=3000.0, s1=1000.0, d1=20.0, l1=4e-4, mass=1.0,
-                                 attractor_scale=0.05, approach_axes=(0, 1)),
-    "insertion_panda": TaskReference(robot="panda", dim=3, k0=1500.0, s1=500.0, d1=20.0, l1=2.0, mass=2.0,
-                                     attractor_scale=0.02, approach_axes=(0, 2)),
+# Per task: the learner's search scales (the references of z = 0 are in the robot's file).
+SCALES = {
+    "insertion2d": SearchScales(d1=20.0, attractor_scale=0.05, approach_axes=(0, 1)),
+    "insertion_panda": SearchScales(d1=20.0, attractor_scale=0.02, approach_axes=(0, 2)),
 }
 
 
@@ -159,7 +191,7 @@ def _chol_index(dim: int, row: int, col: int) -> int:
     return int(np.flatnonzero((rows == row) & (cols == col))[0])
 
 
-def _basis(space: ParamSpace, ref: TaskReference, variant: str) -> tuple[NDArray, tuple[str, ...]]:
+def _basis(space: ParamSpace, ref: SearchScales, variant: str) -> tuple[NDArray, tuple[str, ...]]:
     """``B`` and the names of ``z``'s entries (see the module docstring)."""
     d, c = space.dim, space.n_chol
     blocks = {"S0": 0, "D0": c, "S1": 2 * c, "D1": 3 * c}
@@ -193,26 +225,28 @@ def _basis(space: ParamSpace, ref: TaskReference, variant: str) -> tuple[NDArray
 
 
 def family_for(task: str, variant: str = "reduced", k0: float | None = None) -> ImpedanceFamily:
-    """The learned family of ``task``; ``k0`` (N/m) replaces the reference stiffness near the goal
-    of the initial controller (a cold start is a small ``k0``)."""
+    """The learned family of ``task`` on its robot; ``k0`` (N/m) replaces the reference stiffness
+    near the goal of the initial controller (a cold start is a small ``k0``)."""
     try:
-        ref = REFERENCES[task]
+        scales = SCALES[task]
     except KeyError:
-        raise ValueError(f"task: expected one of {sorted(REFERENCES)}, got {task!r}") from None
-    limits = load_limits(ref.robot)
-    k0 = ref.k0 if k0 is None else float(k0)
+        raise ValueError(f"task: expected one of {sorted(SCALES)}, got {task!r}") from None
+    robot = load_robot(task_spec(task).robot)
+    limits, ref = robot.limits, robot.task(task).family
+    dim = robot.task(task).goal_position.shape[0]
+    k0 = ref.k0_ref if k0 is None else float(k0)
     if not 0 < k0 < limits.stiffness_max:
         raise ValueError(f"k0: expected a stiffness in (0, {limits.stiffness_max:g}) N/m, got {k0!r}")
-    d0 = 2.0 * np.sqrt(ref.mass * ref.k0)
-    space = ParamSpace(ref.dim, 1, stiffness_ref=(ref.k0, ref.s1), damping_ref=(d0, ref.d1), length_ref=ref.l1,
-                       attractor_scale=ref.attractor_scale)
-    eye = np.eye(ref.dim)
-    initial = ImogicParams(S=np.stack((k0 * eye, ref.s1 * eye)),
-                           D=np.stack((2.0 * np.sqrt(ref.mass * k0) * eye, ref.d1 * eye)),
-                           x=np.zeros((1, ref.dim)), l=[ref.l1])
-    raw = ImogicParams(S=unbound_gains(initial.S, limits.stiffness_max), D=unbound_gains(initial.D, limits.damping_max),
-                       x=initial.x, l=limits.length_scale_max * initial.l / (limits.length_scale_max - initial.l))
-    basis, names = _basis(space, ref, variant)
-    return ImpedanceFamily(space=space, phi_ref=space.to_phi(raw), basis=basis, names=names,
-                           stiffness_max=limits.stiffness_max, damping_max=limits.damping_max,
-                           length_max=limits.length_scale_max, mass=ref.mass, variant=variant)
+    space = ParamSpace(dim, 1, stiffness_ref=(ref.k0_ref, ref.s1_ref),
+                       damping_ref=(2.0 * np.sqrt(ref.mass * ref.k0_ref), scales.d1), length_ref=ref.l1_ref,
+                       attractor_scale=scales.attractor_scale)
+    eye = np.eye(dim)
+    initial = ImogicParams(S=np.stack((k0 * eye, ref.s1_ref * eye)),
+                           D=np.stack((2.0 * np.sqrt(ref.mass * k0) * eye, scales.d1 * eye)),
+                           x=np.zeros((1, dim)), l=[ref.l1_ref])
+    basis, names = _basis(space, scales, variant)
+    family = ImpedanceFamily(space=space, phi_ref=np.zeros(space.size), basis=basis, names=names,
+                             stiffness_max=limits.stiffness_max, damping_max=limits.damping_max,
+                             length_min=limits.length_scale_min, length_max=limits.length_scale_max,
+                             attractor_max=limits.attractor_distance_max, mass=ref.mass, variant=variant)
+    return replace(family, phi_ref=space.to_phi(family._unbound(initial)))

@@ -10,6 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from learner.files import atomic_path  # noqa: E402
+
 COLORS = {"creps": "tab:blue", "ereps": "tab:orange"}
 
 
@@ -29,7 +31,8 @@ def plot_learning_curves(runs: dict[str, dict], key: str, ylabel: str, path: Pat
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
     return path
 
@@ -52,7 +55,8 @@ def plot_stiffness_profiles(profiles: list[dict], path: Path, title: str) -> Pat
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
     return path
 
@@ -75,7 +79,8 @@ def plot_training_figure(runs: dict[str, dict], path: Path, title: str) -> Path:
     axes[0].legend()
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
     return path
 
@@ -115,7 +120,8 @@ def plot_stiffness_over_seeds(learned: dict[float, list[list[float]]], fixed: di
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
     return path
 
@@ -123,7 +129,7 @@ def plot_stiffness_over_seeds(learned: dict[float, list[list[float]]], fixed: di
 def plot_insertion_times(times: dict[str, dict[str, dict[str, float | None]]], path: Path, title: str) -> Path:
     """Thesis Fig. 4.5: time to seat per context, learned (mean over seeds) against the fixed
     gains, one panel per task; ``times[task][kind][context]`` in seconds (None: never seated)."""
-    fig, axes = plt.subplots(1, len(times), figsize=(5 * len(times), 4), squeeze=False)
+    fig, axes = plt.subplots(1, len(times), figsize=(max(7, 5 * len(times)), 4), squeeze=False)
     for ax, (task, kinds) in zip(axes[0], times.items()):
         contexts = sorted(kinds["fixed"], key=float)
         x = np.arange(len(contexts) + 1)
@@ -140,6 +146,7 @@ def plot_insertion_times(times: dict[str, dict[str, dict[str, float | None]]], p
         ax.legend(fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
     return path

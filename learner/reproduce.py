@@ -20,7 +20,7 @@ from scipy.stats import spearmanr
 
 from gateway.protocol import RolloutRequest
 from learner.clients import InProcessClient, RolloutClient
-from learner.experiment import run_experiment
+from learner.experiment import run_experiment, summarize
 from learner.plots import plot_insertion_times, plot_stiffness_over_seeds, plot_training_figure
 from learner.trainer import TrainConfig, Trainer
 from rt_controller.controllers import fixed_gain_params
@@ -147,12 +147,14 @@ def reproduce(out: str | Path, quick: bool = False, workers: int | None = None, 
     used: dict = {}
     try:
         for task in tasks:
-            options = {**proto, "k0_ref": COLD_START_K0[task]}
+            options = {"k0_ref": COLD_START_K0[task], **proto}
             for algo in algos:
                 run_dir = out / f"{task}_{algo}"
                 these = finished_seeds(run_dir, seeds, proto["iterations"]) if report else seeds
                 used[f"{task}_{algo}"] = these
-                if these:
+                if these and report:
+                    runs[task][algo] = summarize(_final_trainers(task, algo, these, run_dir, client, options))
+                elif these:
                     runs[task][algo] = run_experiment(task, algo, these, run_dir, client=client, quiet=quiet, **options)
             if "creps" in runs[task]:
                 trainers = _final_trainers(task, "creps", used[f"{task}_creps"], out / f"{task}_creps", client, options)

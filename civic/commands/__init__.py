@@ -3,4 +3,10 @@
 ``civic bench``'s (``bench_sub``) with ``set_defaults(func=...)``. A new command is a new module
 and one line in ``MODULES``."""
 
-MODULES: tuple[str, ...] = ("reproduce",)
+MODULES: tuple[str, ...] = (
+    "bench_train",
+    "driver",
+    "reproduce",
+    "session",
+    "teach",
+)
