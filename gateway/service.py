@@ -45,7 +45,8 @@ class Gateway:
         try:
             return self._handle(request)
         except Exception as err:  # a bug or a failing backend: the caller gets a reason, the gateway keeps serving
-            return RolloutReply(request_id=request.request_id, error=f"gateway: the rollout failed: {describe(err)}")
+            request_id = request.request_id if isinstance(request.request_id, str) else ""
+            return RolloutReply(request_id=request_id[:128], error=f"gateway: the rollout failed: {describe(err)}")
 
     def handle_json(self, payload: Any) -> str:
         """``handle`` for a JSON message (``bytes`` or ``str``): the reply as standard JSON; never raises."""
@@ -63,6 +64,11 @@ class Gateway:
 
     def _handle(self, request: RolloutRequest) -> RolloutReply:
         try:
+            request = request.checked()
+        except ValueError as err:
+            request_id = request.request_id if isinstance(request.request_id, str) else ""
+            return RolloutReply(request_id=request_id[:128], error=str(err))
+        try:
             runner = self.runner(request.task)
             context = check_context(request.context)
         except ValueError as err:
@@ -75,11 +81,4 @@ class Gateway:
             result = runner.run(theta, context)  # validates theta against the limits before anything moves
         except ParamsRejected as err:
             return self._refuse(runner, request, context, err)
-        info = result.info
-        return RolloutReply(
-            request_id=request.request_id, return_=info["return"], success=info["success"],
-            insertion_time_s=info["insertion_time_s"], steps=info["steps"], aborted=info["aborted"],
-            peak_torque=info["peak_torque"], peak_contact_force=info["peak_contact_force"],
-            safety_events=result.safety_events, stiffness_trace=result.stiffness_trace,
-            trace_period_s=result.trace_period_s,
-        )
+        return result.reply(request.request_id)

@@ -30,10 +30,10 @@ class GatewayProcess:
     """``civic gateway`` in a process of its own, serving ``name`` on ``endpoint``."""
 
     def __init__(self, name: str, endpoint: str, *, config: str | None = "gateway.json5", extra: tuple[str, ...] = (),
-                 env: dict[str, str] | None = None):
+                 env: dict[str, str] | None = None, robot: str = "insertion2d", task: str = "insertion2d"):
         self.name = name
         self.endpoint = endpoint
-        command = [sys.executable, str(ROOT / "tests" / "gateway" / "serve_service.py"), "--name", name,
+        command = [sys.executable, "-m", "civic", "gateway", "--robot", robot, "--task", task, "--name", name,
                    "--listen", endpoint, *extra]
         if config is not None:
             command += ["--zenoh-config", str(EXAMPLES / config)]
@@ -52,8 +52,8 @@ class GatewayProcess:
         return self
 
     def stop(self, signum: int = signal.SIGTERM, timeout: float = 30.0) -> tuple[int, str]:
-        """Send ``signum``; the exit status and the process's log."""
-        if self.proc.poll() is None:
+        """Send ``signum`` (0: none, it was sent); the exit status and the process's log."""
+        if self.proc.poll() is None and signum:
             self.proc.send_signal(signum)
         try:
             _, err = self.proc.communicate(timeout=timeout)
@@ -79,7 +79,7 @@ def stop_gateways(processes: list[GatewayProcess]) -> list[int]:
         if p.proc.poll() is None:
             p.proc.send_signal(signal.SIGCONT)
             p.proc.send_signal(signal.SIGTERM)
-    return [p.stop()[0] for p in processes]
+    return [p.stop(0)[0] for p in processes]
 
 
 def client_session(config: str | None, connect: list[str], **overrides) -> zenoh.Session:
@@ -90,13 +90,14 @@ def client_session(config: str | None, connect: list[str], **overrides) -> zenoh
     return zenoh.open(cfg)
 
 
-def get_one(session: zenoh.Session, key: str, payload: bytes | str | None = None, timeout: float = 5.0):
-    """The ok payloads of a get (a list: empty when nobody answered)."""
+def get_one(session: zenoh.Session, key: str, payload: bytes | str | None = None, timeout: float = 30.0):
+    """The ok payloads of a get (a list: empty when nobody answered; an answer ends the wait, so a
+    long timeout costs nothing but on the shared, loaded test machines saves a flake)."""
     kwargs = {} if payload is None else {"payload": payload}
     return [r.ok.payload.to_bytes() for r in session.get(key, timeout=timeout, **kwargs) if r.ok is not None]
 
 
-def wait_until(predicate, timeout: float = 15.0, period: float = 0.05) -> bool:
+def wait_until(predicate, timeout: float = 30.0, period: float = 0.05) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if predicate():

@@ -4,14 +4,31 @@ import can
 import numpy as np
 import pytest
 
+import sim_backend
 from hal.backend import Lifecycle, LifecycleError
-from hal.can_backend import SimulatedCanBackend
+from hal.can_backend import CanBackend, SimulatedCanBackend, board_motors
+from hal.can_settings import parse_can_settings
 from hal.mit_protocol import EXIT_MOTOR_MODE, SPECIAL_FRAMES
 from hal.registry import create_backend
 from rt_controller.loop import ControlLoop
 from safety import SafetyFilter, SafetyMode
-from sim_backend.can_board import BoardMotor, _Firmware
+from sim_backend.can_board import BoardMotor, MotorBoard, _Firmware
 from tests.hal.can_tables import panda_can, panda_robot
+
+
+class Hold:
+    """Gravity compensation read from the board's scene (a controller for the loop)."""
+
+    dim = 3
+
+    def __init__(self, env):
+        self.env = env
+
+    def torque(self, state):
+        return self.env.bias_forces()
+
+    def hold_torque(self):
+        return self.env.bias_forces()
 
 
 @pytest.fixture
@@ -123,16 +140,7 @@ def test_a_silenced_motor_freezes_seq_and_trips_the_watchdog_within_its_ticks(ba
     safety.reset(b.board.env.bias_forces())
     env = b.board.env
 
-    class Hold:
-        dim = 3
-
-        def torque(self, state):
-            return env.bias_forces()
-
-        def hold_torque(self):
-            return env.bias_forces()
-
-    loop = ControlLoop(b, Hold(), safety)
+    loop = ControlLoop(b, Hold(env), safety)
     loop.run(20)
     assert safety.mode is SafetyMode.NORMAL
     b.board.silence(5)
@@ -149,12 +157,18 @@ def test_a_silenced_motor_freezes_seq_and_trips_the_watchdog_within_its_ticks(ba
     assert b.read().seq > seq
 
 
-def test_a_motor_error_code_raises(backend):
+def test_a_motor_error_code_is_a_loop_fault_that_stops_the_motors(backend):
     b = active(backend)
     b.board.set_error(2, 1)
     b.write(np.zeros(7))
     with pytest.raises(OSError, match=r"motor error \['panda_joint3 \(id 3\): over-temperature'\]"):
         b.read()
+    env = b.board.env
+    safety = SafetyFilter(b.limits)
+    safety.reset(env.bias_forces())
+    stats = ControlLoop(b, Hold(env), safety).run(50)
+    assert stats.stopped_by == "fault" and "over-temperature" in stats.fault["error"]
+    assert b.state is Lifecycle.ERROR and {b.board.mode(j) for j in range(7)} == {"rest"}
 
 
 def test_the_firmware_goes_limp_without_commands_and_zeroing_is_explicit(backend):
@@ -214,3 +228,32 @@ def test_replies_are_matched_by_bus_and_id(backend):
         assert b.statistics()["foreign_frames"] >= 2
     finally:
         rogue.shutdown()
+
+
+def test_on_a_real_bus_the_reply_timeout_decides_late_and_silent_motors():
+    """The plain ``CanBackend`` (what drives real motors: no lockstep wait, replies awaited up to
+    ``reply_timeout_s``) against the board: a reply a round late costs a stale tick and the motor
+    rejoins; a silent motor is waited for once, then the loop keeps its pace until the watchdog."""
+    robot = panda_robot()
+    settings = parse_can_settings(panda_can(reply_timeout_s=0.5), robot.joint_names, "panda.toml")
+    env = sim_backend.make("insertion_panda", robot)
+    with MotorBoard(env, board_motors(settings, env.joint_names)) as board:
+        b = CanBackend(settings, robot.limits, robot.joint_names)
+        try:
+            b.configure()
+            b.activate()
+            env.reset(0.9)
+            safety = SafetyFilter(b.limits)
+            safety.reset(env.bias_forces())
+            loop = ControlLoop(b, Hold(env), safety)
+            loop.run(5)
+            seq = b.read().seq
+            board.delay_reply(6)  # panda_joint7
+            stats = loop.run(40)
+            assert stats.stopped_by == "max_ticks" and safety.mode is SafetyMode.NORMAL
+            assert b.read().seq >= seq + 40 - 3  # a tick or two without a fresh sample
+            board.silence(2)
+            stats = loop.run(100, until=lambda: safety.mode is not SafetyMode.NORMAL)
+            assert stats.ticks <= b.limits.watchdog_ticks + 1 and safety.fault == "stale_state"
+        finally:
+            b.close()
