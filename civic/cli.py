@@ -124,9 +124,14 @@ def _landscape(args: argparse.Namespace) -> int:
     from gateway.protocol import to_standard
     from learner.files import check_writable_dir, write_atomic
 
+    from robots import load_robot
+    from sim_backend.tasks import task_spec
+
     contexts = args.contexts
+    k_max = load_robot(task_spec(args.task).robot).limits.stiffness_max if args.k_max is None else args.k_max
+    count = args.k_count or max(1, int(np.floor(np.log(k_max / args.k_min) / np.log(args.k_step) + 1e-9)) + 1)
     with np.errstate(over="ignore"):
-        stiffnesses = list(args.k_min * args.k_step ** np.arange(args.k_count))
+        stiffnesses = list(args.k_min * args.k_step ** np.arange(count))
     try:
         check_grid(args.task, stiffnesses)
     except ValueError as err:
@@ -144,11 +149,13 @@ def _landscape(args: argparse.Namespace) -> int:
         print(_json_line(summary))
         return 0
     table = Table(title=f"fixed-stiffness landscape, {args.task}")
-    for column in ("mu", "least successful k (N/m)", "return-best k (N/m)", "seated at best"):
+    for column in ("mu", "least successful k (N/m)", "return-best k (N/m)", "seated at best",
+                   "best non-seating worse by"):
         table.add_column(column, justify="right")
-    for mu, least, best, ok in zip(contexts, summary["least_successful_stiffness"], summary["best_stiffness"],
-                                   summary["best_success"]):
-        table.add_row(f"{mu:.2f}", "none" if least is None else f"{least:.0f}", f"{best:.0f}", str(ok))
+    for mu, least, best, ok, gap in zip(contexts, summary["least_successful_stiffness"], summary["best_stiffness"],
+                                        summary["best_success"], summary["seating_gap"]):
+        table.add_row(f"{mu:.2f}", "none" if least is None else f"{least:.0f}", f"{best:.0f}", str(ok),
+                      "-" if gap is None else f"{100 * gap:.0f}%")
     console = Console()
     console.print(table)
     console.print(f"mean return, best k per context: {summary['mean_return_best_per_context']:.1f}; "
@@ -181,7 +188,8 @@ def _train(args: argparse.Namespace) -> int:
         summary = run_experiment(args.task, args.algo, args.seeds, args.out, workers=args.workers, client=client,
                                  iterations=args.iterations, rollouts=args.rollouts, epsilon=args.epsilon,
                                  eval_contexts=args.eval_contexts, reuse=args.reuse,
-                                 prior_strength=args.prior_strength, k0_ref=args.init_k0)
+                                 prior_strength=args.prior_strength, bound_step=args.bound_step,
+                                 family=args.family, k0_ref=args.init_k0)
     except ValueError as err:
         message = str(err)
         raise ValueError(f"argument --init-k0: {message}" if message.startswith("k0_ref:") else message) from None
@@ -189,7 +197,7 @@ def _train(args: argparse.Namespace) -> int:
         if client is not None:
             client.close()
     brief = {k: summary[k] for k in ("task", "algo", "seeds", "final_eval_success", "final_eval_return",
-                                     "insertion_time_s", "wall_time_s", "rollouts_per_s")}
+                                     "rollouts_to_95", "insertion_time_s", "wall_time_s", "rollouts_per_s")}
     if args.json:
         print(_json_line(brief))
     else:
@@ -312,9 +320,12 @@ def build_parser() -> argparse.ArgumentParser:
     landscape = sub.add_parser("landscape", help="fixed-stiffness returns over contexts (does friction matter?)")
     landscape.add_argument("--task", choices=TASK_NAMES, required=True)
     landscape.add_argument("--contexts", type=from_checker(_contexts), default=[0.3, 0.6, 0.9, 1.2, 1.5])
-    landscape.add_argument("--k-min", type=number(0.0, open_low=True), default=200.0)
+    landscape.add_argument("--k-min", type=number(0.0, open_low=True), default=5.0,
+                           help="N/m, low enough to show failing controllers")
     landscape.add_argument("--k-step", type=number(1.0, open_low=True), default=1.25)
-    landscape.add_argument("--k-count", type=integer(1, 1000), default=20)
+    landscape.add_argument("--k-max", type=number(0.0, open_low=True),
+                           help="N/m (default: the robot's configured stiffness bound)")
+    landscape.add_argument("--k-count", type=integer(1, 1000), help="grid size (default: from --k-min up to --k-max)")
     landscape.add_argument("--out", type=writable_dir, help="directory for landscape_<task>.json")
     landscape.add_argument("--json", action="store_true")
     landscape.set_defaults(func=_landscape)
@@ -328,8 +339,14 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--eval-contexts", type=integer(1, 100_000), default=10)
     train.add_argument("--epsilon", type=number(0.0, open_low=True), default=1.0, help="KL bound")
     train.add_argument("--reuse", type=integer(0, 1000), default=3, help="earlier batches reused with importance weights")
-    train.add_argument("--prior-strength", type=number(0.0), default=3.0, help="pull of each fit toward the previous policy")
-    train.add_argument("--init-k0", type=number(0.0, open_low=True), help="N/m: stiffness of the initial mean (default: the task's reference)")
+    train.add_argument("--prior-strength", type=number(0.0), default=0.0,
+                       help="fixed extra pull of each fit toward the previous policy (0: the KL bound alone)")
+    train.add_argument("--bound-step", action=argparse.BooleanOptionalAction, default=True,
+                       help="hold each update's policy KL to --epsilon (default on)")
+    train.add_argument("--family", choices=("reduced", "full"), default="reduced",
+                       help="learned subspace of eq. 3.1's phi")
+    train.add_argument("--init-k0", type=number(0.0, open_low=True),
+                       help="N/m: the initial mean's stiffness near the goal (default: the task's reference)")
     train.add_argument("--workers", type=integer(1, 1024), help="rollout processes (default: one per core)")
     train.add_argument("--gateway", metavar="NAME[,NAME...]",
                        help="train through these robot gateways over Zenoh (civic gateway) instead of in-process")

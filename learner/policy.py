@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from learner.features import RBF
-from learner.parameterization import ImpedanceFamily
+from learner.parameterization import ImpedanceFamily, family_for
 from learner.reps import CREPS, EREPS
-from learner.trainer import TrainConfig, Trainer, family_of, make_learner
+from learner.trainer import TrainConfig, Trainer, make_learner
 
 KIND = "civic.policy"
 SCHEMA = 1
@@ -62,7 +62,8 @@ class Policy:
                    source=dict(data.get("source", {})))
 
     def impedance_family(self) -> ImpedanceFamily:
-        return ImpedanceFamily(**self.family)
+        """The family the policy lives in, from its ``task``, ``variant`` and initial ``k0``."""
+        return family_for(**self.family)
 
     def learner(self, epsilon: float, reuse: int, prior_strength: float) -> CREPS:
         """A fresh learner whose search distribution is this policy's (no reused batches)."""
@@ -82,7 +83,8 @@ def policy_of(config: TrainConfig, learner: CREPS, source: dict | None = None) -
     rbf = features if isinstance(features, RBF) else None
     return Policy(task=config.task, algo=config.algo, W=tuple(map(tuple, learner.W.tolist())),
                   cov=tuple(map(tuple, learner.cov.tolist())), centers=None if rbf is None else rbf.centers,
-                  width=None if rbf is None else rbf.width, family=asdict(family_of(config)),
+                  width=None if rbf is None else rbf.width,
+                  family={"task": config.task, "variant": config.family, "k0": config.k0_ref},
                   source={"task": config.task, "algo": config.algo, "seed": config.seed, **(source or {})})
 
 

@@ -1,7 +1,8 @@
 """The thesis's training protocol (4.2): per iteration, ``rollouts`` episodes with contexts from
 U[0.3, 1.5], each with parameters sampled from the search distribution and passed through the
 stable transformation; a REPS update; then the policy's mean evaluated on ``eval_contexts``
-fresh contexts (success rate, mean return).
+fresh contexts (success rate, mean return). Iteration 0 is the initial policy's evaluation, so
+every per-iteration list of the history starts with it (training entries there are None).
 
 Every rollout is a line of ``rollouts.jsonl``; after every iteration a checkpoint holds the
 learner's state, the generator's state, the history, the number of log lines and the SHA-256 of
@@ -19,7 +20,7 @@ import hashlib
 import json
 import math
 import os
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,14 +29,14 @@ from gateway.protocol import RolloutReply, RolloutRequest
 from learner.clients import RolloutClient
 from learner.features import RBF
 from learner.files import write_atomic
-from learner.parameterization import ImpedanceFamily, family_for
+from learner.parameterization import VARIANTS, ImpedanceFamily, family_for
 from learner.reps import CREPS, EREPS
 from robots import load_robot
 from safety import ParamsRejected, validate_params
 from sim_backend.tasks import CONTEXT_RANGE, task_spec
 
 ALGOS = ("creps", "ereps")
-HISTORY_KEYS = ("eval_success", "eval_return", "train_return", "train_success", "kl", "ess")
+HISTORY_KEYS = ("eval_success", "eval_return", "train_return", "train_success", "kl", "kl_step", "kappa", "ess")
 _CHECKPOINT_KEYS = {"config": dict, "iteration": int, "learner": dict, "rng": dict, "history": dict,
                     "log_lines": int, "log_sha256": str}
 
@@ -43,11 +44,12 @@ _CHECKPOINT_KEYS = {"config": dict, "iteration": int, "learner": dict, "rng": di
 @dataclass(frozen=True)
 class TrainConfig:
     """One training run: task, algorithm, seed and the protocol's numbers. ``reuse`` earlier
-    batches are kept with importance weights; ``prior_strength`` pulls each fit toward the
-    previous policy; ``n_rbf`` radial-basis features (plus a bias) for CREPS; ``init_std`` the
-    initial standard deviation of every learned log-parameter; ``k0_ref`` (N/m), if given,
-    replaces the family's reference ``k0`` and so sets the stiffness of the initial mean (a soft
-    start is the safe one on a robot)."""
+    batches are kept with importance weights; ``bound_step`` holds each update's policy KL to
+    ``epsilon``; ``prior_strength`` adds a fixed pull of each fit toward the previous policy;
+    ``n_rbf`` radial-basis features (plus a bias) for CREPS; ``family`` the learned subspace of
+    eq. 3.1 (``reduced`` or ``full``); ``init_std`` the initial standard deviation of every entry
+    of ``z``; ``k0_ref`` (N/m), if given, is the initial mean's stiffness near the goal (a cold
+    start is a small one)."""
 
     task: str
     algo: str
@@ -57,7 +59,9 @@ class TrainConfig:
     eval_contexts: int = 10
     epsilon: float = 1.0
     reuse: int = 3
-    prior_strength: float = 3.0
+    prior_strength: float = 0.0
+    bound_step: bool = True
+    family: str = "reduced"
     n_rbf: int = 2
     rbf_overlap: float = 1.0
     init_std: float = 0.7
@@ -84,13 +88,15 @@ class TrainConfig:
             if not (isinstance(self.k0_ref, (int, float)) and math.isfinite(self.k0_ref) and self.k0_ref > 0):
                 raise ValueError(f"k0_ref: expected a positive stiffness (N/m), got {self.k0_ref!r}")
             _check_initial_controller(self)
+        if self.family not in VARIANTS:
+            raise ValueError(f"family: expected one of {VARIANTS}, got {self.family!r}")
 
 
 def _check_initial_controller(config: TrainConfig) -> None:
     """The initial mean's controller must pass the safety layer of the task's robot, or every
     rollout would be refused (thesis 2.3.2 conditions and the robot's bounds)."""
-    family = family_of(config)
     try:
+        family = family_of(config)
         validate_params(family.to_theta(np.zeros(family.size)), load_robot(task_spec(config.task).robot).limits,
                         family.dim)
     except (ParamsRejected, ValueError, FloatingPointError) as err:
@@ -100,15 +106,15 @@ def _check_initial_controller(config: TrainConfig) -> None:
 
 def family_of(config: TrainConfig) -> ImpedanceFamily:
     """The task's learned parameterisation, with the configured initial stiffness."""
-    family = family_for(config.task)
-    return family if config.k0_ref is None else replace(family, k0_ref=config.k0_ref)
+    return family_for(config.task, config.family, config.k0_ref)
 
 
 def make_learner(config: TrainConfig) -> CREPS:
     """The configured search distribution over the task's learned parameters."""
     family = family_of(config)
     mean0, cov0 = np.zeros(family.size), config.init_std**2 * np.eye(family.size)
-    options = dict(epsilon=config.epsilon, reuse=config.reuse, prior_strength=config.prior_strength)
+    options = dict(epsilon=config.epsilon, reuse=config.reuse, prior_strength=config.prior_strength,
+                   bound_step=config.bound_step)
     if config.algo == "ereps":
         return EREPS(mean0, cov0, **options)
     features = RBF.spanning(*CONTEXT_RANGE, config.n_rbf, overlap=config.rbf_overlap)
@@ -178,19 +184,22 @@ class Trainer:
             if not isinstance(state[key], kind) or isinstance(state[key], bool):
                 raise self._corrupt(f"{key}: expected {kind.__name__}, got {str(state[key])!r:.60}")
         iteration, history = state["iteration"], state["history"]
-        if not 0 < iteration <= self.config.iterations:
-            raise self._corrupt(f"iteration: expected 1 to {self.config.iterations}, got {iteration}")
+        if not 0 < iteration <= self.config.iterations + 1:  # evaluations done: iteration 0 and the updates
+            raise self._corrupt(f"iteration: expected 1 to {self.config.iterations + 1}, got {iteration}")
         if sorted(history) != sorted(HISTORY_KEYS):
             raise self._corrupt(f"history: expected keys {list(HISTORY_KEYS)}, got {sorted(history)}")
         for key, values in history.items():
             if not isinstance(values, list) or len(values) != iteration:
                 raise self._corrupt(f"history.{key}: expected {iteration} values (one per iteration), "
                                     f"got {len(values) if isinstance(values, list) else values!r:.40}")
-            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
-                raise self._corrupt(f"history.{key}: expected numbers, got {values!r:.60}")
+            first = values[:1] if key.startswith("eval") else [v for v in values[:1] if v is not None]
+            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in first + values[1:]):
+                raise self._corrupt(f"history.{key}: expected numbers (None for training at iteration 0), "
+                                    f"got {values!r:.60}")
         per_iteration = self.config.rollouts + self.config.eval_contexts
-        if state["log_lines"] != iteration * per_iteration:
-            raise self._corrupt(f"log_lines: expected {iteration * per_iteration} for {iteration} iterations, "
+        expected = self.config.eval_contexts + (iteration - 1) * per_iteration
+        if state["log_lines"] != expected:
+            raise self._corrupt(f"log_lines: expected {expected} for iteration 0 and {iteration - 1} updates, "
                                 f"got {state['log_lines']}")
         return state
 
@@ -211,6 +220,11 @@ class Trainer:
         for i in range(state["iteration"]):
             for kind, r_key, s_key in (("train", "train_return", "train_success"), ("eval", "eval_return", "eval_success")):
                 batch = [r for r in records if r["iteration"] == i and r["kind"] == kind]
+                if i == 0 and kind == "train":  # iteration 0 evaluates the initial policy only
+                    if batch or state["history"][r_key][0] is not None or state["history"][s_key][0] is not None:
+                        raise self._corrupt(f"history of iteration 0 (the initial policy's evaluation): expected no "
+                                            f"training rollouts and None for {r_key}, {s_key}")
+                    continue
                 returns = float(np.mean([r["return"] for r in batch])) if batch else math.nan
                 success = float(np.mean([r["success"] for r in batch])) if batch else math.nan
                 if not (math.isclose(returns, state["history"][r_key][i], rel_tol=1e-12)
@@ -238,10 +252,9 @@ class Trainer:
             raise RuntimeError(f"gateway refused rollouts: {errors[0]}")
         with self.log_path.open("a") as log:
             for c, zi, reply in zip(contexts, z, replies):
-                k0, s1, l1 = self.family.gains(zi)
                 line = json.dumps({
                     "iteration": self.iteration, "kind": kind, "context": float(c), "z": zi.tolist(),
-                    "k0": k0, "s1": s1, "l1": l1, "return": reply.return_, "success": reply.success,
+                    **self.family.summary(zi), "return": reply.return_, "success": reply.success,
                     "insertion_time_s": reply.insertion_time_s, "aborted": reply.aborted,
                     "peak_torque": reply.peak_torque}) + "\n"
                 log.write(line)
@@ -249,38 +262,40 @@ class Trainer:
                 self.log_lines += 1
         return replies
 
-    def step(self) -> dict:
-        """One iteration: sample, roll out, update, evaluate, checkpoint."""
-        cfg = self.config
-        contexts = self.rng.uniform(*CONTEXT_RANGE, cfg.rollouts)
-        z = self.learner.sample(contexts, self.rng)
-        replies = self._rollouts("train", contexts, z)
-        returns = np.array([r.return_ for r in replies])
-        info = self.learner.update(contexts, z, returns)
-        eval_contexts = self.rng.uniform(*CONTEXT_RANGE, cfg.eval_contexts)
+    def _evaluate(self, record: dict) -> dict:
+        """Roll out the policy's mean on fresh contexts; complete and store ``record``, checkpoint."""
+        eval_contexts = self.rng.uniform(*CONTEXT_RANGE, self.config.eval_contexts)
         eval_z = np.atleast_2d(self.learner.mean(eval_contexts))
         eval_replies = self._rollouts("eval", eval_contexts, eval_z)
-        record = {
-            "eval_success": float(np.mean([r.success for r in eval_replies])),
-            "eval_return": float(np.mean([r.return_ for r in eval_replies])),
-            "train_return": float(returns.mean()),
-            "train_success": float(np.mean([r.success for r in replies])),
-            "kl": info.kl, "ess": info.ess,
-        }
-        for key, value in record.items():
-            self.history[key].append(value)
+        record = {"eval_success": float(np.mean([r.success for r in eval_replies])),
+                  "eval_return": float(np.mean([r.return_ for r in eval_replies])), **record}
+        for key in HISTORY_KEYS:
+            self.history[key].append(record[key])
         self.iteration += 1
         self._checkpoint()
         return record
 
+    def step(self) -> dict:
+        """One iteration: sample, roll out, update, evaluate, checkpoint (iteration 0: evaluate only)."""
+        if self.iteration == 0:
+            return self._evaluate(dict.fromkeys(HISTORY_KEYS[2:]))
+        contexts = self.rng.uniform(*CONTEXT_RANGE, self.config.rollouts)
+        z = self.learner.sample(contexts, self.rng)
+        replies = self._rollouts("train", contexts, z)
+        returns = np.array([r.return_ for r in replies])
+        info = self.learner.update(contexts, z, returns)
+        return self._evaluate({"train_return": float(returns.mean()),
+                               "train_success": float(np.mean([r.success for r in replies])),
+                               "kl": info.kl, "kl_step": info.kl_step, "kappa": info.kappa, "ess": info.ess})
+
     def run(self, on_iteration=None) -> dict:
-        """Iterate until ``config.iterations`` are done (resuming where a checkpoint left off)."""
-        while self.iteration < self.config.iterations:
+        """Iterate until ``config.iterations`` updates are done (resuming where a checkpoint left off)."""
+        while self.iteration <= self.config.iterations:
             record = self.step()
             if on_iteration is not None:
                 on_iteration(self.iteration, record)
         return self.history
 
-    def policy_gains(self, contexts) -> list[tuple[float, float, float]]:
-        """``(k0, s1, l1)`` of the policy's mean at each context."""
-        return [self.family.gains(z) for z in np.atleast_2d(self.learner.mean(np.asarray(contexts, dtype=float)))]
+    def policy_gains(self, contexts) -> list[dict]:
+        """The readable gains (``ImpedanceFamily.summary``) of the policy's mean at each context."""
+        return [self.family.summary(z) for z in np.atleast_2d(self.learner.mean(np.asarray(contexts, dtype=float)))]

@@ -9,6 +9,7 @@ MODULES: tuple[str, ...] = (
     "driver",
     "gateway",
     "bench_backend",
+    "reproduce",
     "session",
     "teach",
 )

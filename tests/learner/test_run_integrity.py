@@ -34,7 +34,7 @@ def client():
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory, client):
-    """A run directory after two of three iterations."""
+    """A run directory after iteration 0 (the initial policy's evaluation) and one of three updates."""
     out = tmp_path_factory.mktemp("run") / "seed_2"
     trainer = Trainer(CONFIG, client, out)
     trainer.step()
@@ -55,7 +55,7 @@ def edit_checkpoint(run, change):
 
 def test_an_untouched_run_resumes(trained, tmp_path, client):
     resumed = Trainer(CONFIG, client, copy(trained, tmp_path))
-    assert resumed.iteration == 2 and resumed.log_lines == 6
+    assert resumed.iteration == 2 and resumed.log_lines == 1 + (2 + 1)
 
 
 @pytest.mark.parametrize("change, message", [
@@ -67,7 +67,7 @@ def test_an_untouched_run_resumes(trained, tmp_path, client):
     (lambda s: s["history"]["eval_return"].__setitem__(1, -1.0), "history of iteration 1"),
     (lambda s: s["history"]["train_success"].__setitem__(0, 0.0), "history of iteration 0"),
     (lambda s: s["history"]["kl"].append(0.1), "history.kl: expected 2 values"),
-    (lambda s: s.update(log_lines=5), "log_lines: expected 6"),
+    (lambda s: s.update(log_lines=5), "log_lines: expected 4"),
 ])
 def test_an_edited_checkpoint_is_an_error_naming_the_file(trained, tmp_path, client, change, message):
     run = copy(trained, tmp_path)
@@ -86,8 +86,8 @@ def test_an_unreadable_checkpoint_is_an_error(trained, tmp_path, client):
 
 @pytest.mark.parametrize("damage, message", [
     (lambda log: log.unlink(), "rollouts.jsonl is missing"),
-    (lambda log: log.write_text("".join(log.read_text().splitlines(keepends=True)[:4])), "holds 4 complete rollouts"),
-    (lambda log: log.write_text(log.read_text()[:-10]), "holds 5 complete rollouts"),
+    (lambda log: log.write_text("".join(log.read_text().splitlines(keepends=True)[:2])), "holds 2 complete rollouts"),
+    (lambda log: log.write_text(log.read_text()[:-10]), "holds 3 complete rollouts"),
     (lambda log: log.write_text(log.read_text().replace('"success": true', '"success": false', 1)
                                 if '"success": true' in log.read_text() else log.read_text().replace(
                                     '"success": false', '"success": true', 1)), "differ from those the checkpoint"),
