@@ -1,11 +1,16 @@
 """One fixed-gain episode through the loop and the safety layer on MuJoCo and on the CAN backend
 (the simulated motor board behind python-can's virtual buses).
 
-Tolerance on the return: 3 %. Quantisation-sized perturbations of MuJoCo's own loop (joint
+Tolerance on the return: 5 %. Quantisation-sized perturbations of MuJoCo's own loop (joint
 positions and velocities off by up to half a CAN step, torques cut by up to one truncation
-step, uniformly at random) move this task's return by up to 2.5 % (8 seeds at each of mu = 0.3,
-0.6, 0.9, 1.2, 1.5; docs/deploy_can.md), the contact phase amplifying small differences; the CAN
-episodes differ from MuJoCo's by 0.3 to 1.9 % at those contexts.
+step, uniformly at random) move this task's return (thesis 4.1, beta 0.03, eps 0.02 m, 3000 steps)
+by up to 4.3 % (8 seeds at each of mu = 0.3, 0.6, 0.9, 1.2, 1.5; -3.3 % to +2.5 % at mu = 0.9),
+the contact phase amplifying small differences; 5 % is that with 0.7 points of margin. The tails
+are longer than 8 seeds show (64 seeds: up to 6.6 %, at mu = 0.9 -5.3 % to +2.8 %, 95 % of runs
+within -4.5 % to +2.4 %), so this bounds the usual quantisation effect, not the worst.
+`scripts/can_quantisation_tolerance.py` reproduces the figures (docs/deploy_can.md section 4).
+The CAN episode differs from MuJoCo's by -3.2 % here; at mu = 0.6 it differs by +5.4 %, outside
+what quantisation explains there (at most 1.7 % over 64 seeds): not covered by this tolerance.
 """
 
 import pytest
@@ -16,7 +21,7 @@ from robots import load_robot
 from rt_controller.controllers import fixed_gain_params
 from sim_backend.tasks import task_spec
 
-RETURN_TOLERANCE = 0.03
+RETURN_TOLERANCE = 0.05
 
 
 @pytest.fixture(scope="module")
