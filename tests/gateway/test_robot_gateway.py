@@ -18,6 +18,7 @@ from hal.registry import create_backend
 from robots import ROBOTS_DIR, load_robot
 from rt_controller.controllers import fixed_gain_params
 from rt_controller.loop import SimulatedClock
+from sim_backend.tasks import task_spec
 
 TASKS = {"insertion2d": ("insertion2d", 4000.0, 1.0, 2), "panda": ("insertion_panda", 1500.0, 2.0, 3)}
 
@@ -146,14 +147,14 @@ def test_requests_while_busy_or_homing_get_error_replies():
         assert gateway.home()["error"] == "home: homing; try again when ready"
         homing.join()
         slow = RolloutRequest(task="insertion_panda", context=1.5, params=fixed_gain_params(300.0, 2.0, 3).to_dict(),
-                              request_id="slow")  # too soft to seat: runs its 5 s
+                              request_id="slow")  # too soft to seat: runs to the step limit
         replies = []
         running = threading.Thread(target=lambda: replies.append(gateway.rollout(slow)))
         running.start()
         wait_for(gateway, GatewayState.RUNNING, running)
         assert gateway.rollout(request("panda", "intruder")).error == "rollout: busy with rollout 'slow'"
         running.join()
-        assert replies[0].error is None and replies[0].steps == 5000 and gateway.state is GatewayState.READY
+        assert replies[0].error is None and replies[0].steps == task_spec("insertion_panda").max_steps and gateway.state is GatewayState.READY
     finally:
         gateway.close()
 
