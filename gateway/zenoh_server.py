@@ -39,6 +39,7 @@ from safety.filter import describe
 log = logging.getLogger("civic.gateway")
 
 KINDS = ("rollout", "status", "telemetry", "estop", "recover", "alive")
+NAME_CHECK_S = 1.0  # how long start() asks whether the name's liveliness token is already alive
 _NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 
 
@@ -132,8 +133,14 @@ class GatewayServer:
         self._post("telemetry", sample)
 
     def start(self) -> "GatewayServer":
-        """Declare the queryables, subscriber, publishers and liveliness token; start serving."""
+        """Declare the queryables, subscriber, publishers and liveliness token; start serving. A name
+        whose token is already alive (another gateway serving it: one request would move two robots)
+        is a ValueError, and nothing is declared."""
         s = self.session
+        alive = key(self.name, "alive")
+        if any(reply.ok is not None for reply in s.liveliness().get(alive, timeout=NAME_CHECK_S)):
+            raise ValueError(f"name: a gateway named {self.name!r} already serves on this Zenoh network (its token "
+                             f"{alive} is alive); one name is one robot: choose another --name")
         rollout = s.declare_queryable(key(self.name, "rollout"), zenoh.handlers.FifoChannel(256))
         status = s.declare_queryable(key(self.name, "status"), zenoh.handlers.FifoChannel(64))
         recover = s.declare_queryable(key(self.name, "recover"), zenoh.handlers.FifoChannel(16))

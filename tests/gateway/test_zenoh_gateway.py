@@ -19,7 +19,8 @@ from gateway.protocol import RolloutReply, RolloutRequest
 from gateway.service import Gateway
 from learner.clients import ZenohClient
 from rt_controller.controllers import fixed_gain_params
-from tests.gateway.zenoh_helpers import ROOT, client_session, get_one, start_gateways, stop_gateways, wait_until
+from tests.gateway.zenoh_helpers import (ROOT, GatewayProcess, client_session, free_endpoint, get_one, start_gateways,
+                                         stop_gateways, wait_until)
 
 THETA = fixed_gain_params(5000.0, 1.0, 2).to_dict()
 _VALID_SENT = [0]  # valid rollout requests the tests of the module-scoped gateway sent
@@ -207,3 +208,21 @@ def _status_of(process) -> dict:
     with client_session("viewer.json5", [process.endpoint]) as viewer:
         assert wait_until(lambda: _status(viewer, process.name), timeout=20)
         return _status(viewer, process.name)
+
+
+def test_a_second_gateway_with_a_taken_name_refuses_to_start(tmp_path):
+    """One name is one robot: a gateway whose name's liveliness token is already alive on the network
+    exits with an error before serving (else one rollout request would move two robots)."""
+    (first,) = start_gateways(["gwdup"], config=None)
+    try:
+        config = tmp_path / "connect.json5"
+        config.write_text(json.dumps({"mode": "peer", "connect": {"endpoints": [first.endpoint]},
+                                      "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}))
+        second = GatewayProcess("gwdup", free_endpoint(), config=None, env={"ZENOH_CONFIG": str(config)})
+        code, log = second.stop(0, timeout=60)
+        assert code == 2, log[-2000:]
+        assert "a gateway named 'gwdup' already serves on this Zenoh network" in log
+        other = GatewayProcess("gwother", free_endpoint(), config=None, env={"ZENOH_CONFIG": str(config)}).ready()
+        assert stop_gateways([other]) == [0]
+    finally:
+        assert stop_gateways([first]) == [0]
