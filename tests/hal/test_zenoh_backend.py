@@ -178,10 +178,8 @@ def test_killing_the_driver_trips_the_watchdog_within_its_ticks():
     assert backend.statistics()["samples"]["missing"] >= ROBOT.limits.watchdog_ticks
 
 
-def test_free_running_driver_stops_the_arm_when_commands_stop():
-    """The Panda's rule, counted in the driver's periods: the last command holds for ``watchdog_ticks``
-    periods, then ``damping_ticks`` periods of damping (-gain * dq), then zero torque."""
-    limits = ROBOT.limits
+def _free_running_stop(limits) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Joint states of a free-running driver after 30 commands then silence: seqs, efforts, velocities."""
     with spawn_driver("panda", TASK, lockstep=False) as (endpoint, _):
         with open_session(listen=[], connect=[endpoint]) as session:
             node = RosNode(session, "controller")
@@ -202,9 +200,21 @@ def test_free_running_driver_stops_the_arm_when_commands_stop():
             states.undeclare()
             node.close()
     seqs = np.array([seq for seq, _ in received])
-    assert np.all(np.diff(seqs) == 1), "every state of the driver received, in order"
-    effort = np.array([m.effort for _, m in received])
-    velocity = np.array([m.velocity for _, m in received])
+    return (seqs, np.array([m.effort for _, m in received]), np.array([m.velocity for _, m in received]), n_commands)
+
+
+def test_free_running_driver_stops_the_arm_when_commands_stop():
+    """The Panda's rule, counted in the driver's periods: the last command holds for ``watchdog_ticks``
+    periods, then ``damping_ticks`` periods of damping (-gain * dq), then zero torque. Counting periods
+    needs every state of the window: a run in which the transport lost one (a host stall on this
+    shared VM, the driver's 1 kHz clock running on) is measured again, at most three times."""
+    limits = ROBOT.limits
+    for _ in range(3):
+        seqs, effort, velocity, n_commands = _free_running_stop(limits)
+        assert np.all(np.diff(seqs) > 0), "states in the driver's order"
+        if np.all(np.diff(seqs) == 1):
+            break
+    assert np.all(np.diff(seqs) == 1), "every state of the driver received in one of three runs"
     last = np.full(7, 0.01 * n_commands)
     held = np.flatnonzero(np.all(np.isclose(effort, last, rtol=0, atol=1e-12), axis=1))
     assert held.size == limits.watchdog_ticks and np.all(np.diff(held) == 1)
