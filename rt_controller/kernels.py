@@ -36,21 +36,27 @@ _EPS = float(np.finfo(np.float64).eps)
 _PREC2 = _EPS ** (1.0 / 3.0)  # Pinocchio's TaylorSeriesExpansion<double>::precision<2>()
 
 
+@nb.njit(_f8(_T, _M, _V, nb.int64), cache=True, nogil=True)
+def _activation(S: np.ndarray, Sxa: np.ndarray, x: np.ndarray, k: int) -> float:
+    """``alpha^k = max(0, (S^k x - 2 S^k x^k) . x)`` (thesis 2.3.1); ``Sxa[k] = S^k x^k``."""
+    d = S.shape[1]
+    a = 0.0
+    for i in range(d):
+        s = 0.0
+        for j in range(d):
+            s += S[k, i, j] * x[j]
+        a += (s - 2.0 * Sxa[k, i]) * x[i]
+    return 0.0 if a < 0.0 else a
+
+
 @nb.njit(nb.void(_T, _M, _V, _V, _V), cache=True, nogil=True)
 def imogic_weights(S: np.ndarray, Sxa: np.ndarray, l: np.ndarray, x: np.ndarray, w: np.ndarray) -> None:
     """``w = [1, omega^1 .. omega^K]`` at ``x``: ``alpha^k = max(0, (S^k x - 2 S^k x^k) . x)``,
     ``omega^k = alpha^k exp(-l^k alpha^k^2 / 4)`` (thesis 2.3.1); ``Sxa[k] = S^k x^k``."""
-    n, d = S.shape[0], S.shape[1]
+    n = S.shape[0]
     w[0] = 1.0
     for k in range(1, n):
-        a = 0.0
-        for i in range(d):
-            s = 0.0
-            for j in range(d):
-                s += S[k, i, j] * x[j]
-            a += (s - 2.0 * Sxa[k, i]) * x[i]
-        if a < 0.0:
-            a = 0.0
+        a = _activation(S, Sxa, x, k)
         w[k] = a * math.exp(-0.25 * l[k - 1] * a * a)
 
 
@@ -109,14 +115,7 @@ def imogic_potential(S: np.ndarray, Sxa: np.ndarray, l: np.ndarray, x: np.ndarra
             s += S[0, i, j] * x[j]
         v += 0.5 * s * x[i]
     for k in range(1, n):
-        a = 0.0
-        for i in range(d):
-            s = 0.0
-            for j in range(d):
-                s += S[k, i, j] * x[j]
-            a += (s - 2.0 * Sxa[k, i]) * x[i]
-        if a < 0.0:
-            a = 0.0
+        a = _activation(S, Sxa, x, k)
         v -= math.expm1(-0.25 * l[k - 1] * a * a) / l[k - 1]  # 1 - beta^k, exact where beta^k rounds to 1
     return v
 
