@@ -31,7 +31,10 @@ kind of parameter the thesis learns:
 
 - ``S^0``'s Cholesky factor with one off-diagonal entry (anisotropic: the axial and lateral
   stiffness differ and the principal axes may tilt in the plane of the approach);
-- the damping scale of ``D^0`` and of ``D^1`` (learned damping, isotropic);
+- the damping ratio of ``D^0`` along ``S^0``'s axes and the damping scale of ``D^1`` (learned
+  damping): a change of ``S^0``'s lateral or axial stiffness moves ``D^0`` along that axis with
+  its square root, so the ratio stays where its own entry says (``reduced_free_damping``, kept
+  for the ablation, leaves ``D^0`` fixed when ``S^0`` moves: softening ``S^0`` overdamps it);
 - the scale of ``S^1``, its attractor ``x^1`` in the plane of the approach, and ``l^1``.
 
 Columns of ``B`` are scaled so that a unit of ``z`` is one e-fold of a gain (a Cholesky diagonal
@@ -49,7 +52,7 @@ from robots import load_robot
 from rt_controller.params import ImogicParams, ParamSpace
 from sim_backend.tasks import task_spec
 
-VARIANTS = ("reduced", "full")
+VARIANTS = ("reduced", "full", "reduced_free_damping")
 
 
 def bound_gains(P: NDArray, bound: float) -> NDArray[np.float64]:
@@ -206,10 +209,13 @@ def _basis(space: ParamSpace, ref: SearchScales, variant: str) -> tuple[NDArray,
                 kind = "log" if r == cc else "off"
                 columns.append((f"{block}_{kind}{r}{cc}", {start + j: 0.5}))
         columns += [(f"x1_{i}", {x_at + i: 1.0}) for i in range(d)]
-    elif variant == "reduced":
+    elif variant in ("reduced", "reduced_free_damping"):
         lateral = [i for i in range(d) if i != ax]
-        columns.append(("S0_log_lateral", {blocks["S0"] + diag[i]: 0.5 for i in lateral}))
-        columns.append(("S0_log_axial", {blocks["S0"] + diag[ax]: 0.5}))
+        # D^0's Cholesky diagonal follows half of S^0's log change (D ~ sqrt(S)), unless damping is free
+        follow = 0.25 if variant == "reduced" else 0.0
+        columns.append(("S0_log_lateral", {**{blocks["S0"] + diag[i]: 0.5 for i in lateral},
+                                           **{blocks["D0"] + diag[i]: follow for i in lateral}}))
+        columns.append(("S0_log_axial", {blocks["S0"] + diag[ax]: 0.5, blocks["D0"] + diag[ax]: follow}))
         columns.append(("S0_tilt", {blocks["S0"] + _chol_index(d, max(lat, ax), min(lat, ax)): 0.5}))
         for block in ("D0", "S1", "D1"):
             columns.append((f"{block}_log_scale", {blocks[block] + i: 0.5 for i in diag}))

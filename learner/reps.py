@@ -29,8 +29,11 @@ parameters (EREPS: ``psi(s) = [1]``). An update
    every step. ``prior_strength`` > 0 adds a fixed pull on top (the earlier default, kept for
    the ablation).
 
-Sample reuse (``reuse`` = earlier batches kept) weighs each old sample by
-``pi_now(theta | s) / pi_then(theta | s)``, the density ratio of the current and the sampling policy.
+Sample reuse (``reuse`` = earlier batches kept) weighs every kept sample by mixture importance
+sampling (the balance heuristic; Peters's ``mixtureIS``): ``q_i ~ pi_now(theta_i | s_i) /
+sum_b (n_b / N) pi_b(theta_i | s_i)`` over the kept batches' sampling policies ``pi_b``. Unlike
+the plain ratio ``pi_now / pi_then``, no weight can exceed ``N / n_b`` times the mean, so one old
+sample near a narrowed policy cannot take all the weight.
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize
+from scipy.special import logsumexp
 
 ETA_MIN = 1e-8
 
@@ -194,15 +198,11 @@ class CREPS:
                              f"got {params.shape} and {returns.shape}")
         if not (np.all(np.isfinite(params)) and np.all(np.isfinite(returns))):
             raise ValueError("update: expected finite params and returns")
-        psi_new = self._psi(contexts)
-        self._history.append((psi_new, params, returns, self._log_density(psi_new, params, self.W, self.cov)))
+        self._history.append((self._psi(contexts), params, returns, self.W.copy(), self.cov.copy()))
         psi = np.vstack([h[0] for h in self._history])
         theta = np.vstack([h[1] for h in self._history])
         R = np.concatenate([h[2] for h in self._history])
-        log_behaviour = np.concatenate([h[3] for h in self._history])
-        log_q = self._log_density(psi, theta, self.W, self.cov) - log_behaviour
-        q = np.exp(log_q - log_q.max())
-        q /= q.sum()
+        q = self._mixture_weights(psi, theta)
         R = (R - q @ R) / max(np.sqrt(q @ (R - q @ R) ** 2), 1e-12)
         phi = psi[:, 1:]
         x0 = self._x0 if self._x0 is not None and self._x0.size == phi.shape[1] + 1 else None
@@ -211,6 +211,15 @@ class CREPS:
         kappa, kl_step = self._bounded_fit(psi, theta, sol.p, q)
         return UpdateInfo(eta=sol.eta, kl=sol.kl, ess=sol.ess, n_samples=int(R.size), converged=sol.converged,
                           kl_step=kl_step, kappa=kappa)
+
+    def _mixture_weights(self, psi: NDArray, theta: NDArray) -> NDArray[np.float64]:
+        """Self-normalised mixture importance weights of the kept samples (module docstring);
+        uniform when only the current batch is kept."""
+        sizes = np.array([h[1].shape[0] for h in self._history], dtype=float)
+        log_each = np.stack([self._log_density(psi, theta, h[3], h[4]) for h in self._history])
+        log_q = self._log_density(psi, theta, self.W, self.cov) - logsumexp(log_each, axis=0, b=(sizes / sizes.sum())[:, None])
+        q = np.exp(log_q - log_q.max())
+        return q / q.sum()
 
     def _bounded_fit(self, psi: NDArray, theta: NDArray, p: NDArray, q: NDArray) -> tuple[float, float]:
         """Refit with the least extra pull that keeps ``KL_step <= epsilon`` (module docstring);
@@ -266,6 +275,9 @@ class CREPS:
         self._x0 = None if state["x0"] is None else np.asarray(state["x0"], dtype=float)
         self._history.clear()
         for entry in state["history"]:
+            if len(entry) != 5:
+                raise ValueError(f"history: expected batches of (features, params, returns, W, cov), got {len(entry)} "
+                                 "entries per batch (a checkpoint of an earlier civic); start it in another --out")
             self._history.append(tuple(np.asarray(a, dtype=float) for a in entry))
 
 

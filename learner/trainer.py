@@ -48,7 +48,8 @@ class TrainConfig:
     ``epsilon``; ``prior_strength`` adds a fixed pull of each fit toward the previous policy;
     ``n_rbf`` radial-basis features (plus a bias) for CREPS; ``family`` the learned subspace of
     eq. 3.1 (``reduced`` or ``full``); ``init_std`` the initial standard deviation of every entry
-    of ``z``; ``k0_ref`` (N/m), if given, is the initial mean's stiffness near the goal (a cold
+    of ``z``, ``min_std`` the least the search may shrink to along any direction (an exploration
+    floor); ``k0_ref`` (N/m), if given, is the initial mean's stiffness near the goal (a cold
     start is a small one)."""
 
     task: str
@@ -65,6 +66,7 @@ class TrainConfig:
     n_rbf: int = 2
     rbf_overlap: float = 1.0
     init_std: float = 0.7
+    min_std: float = 0.0007
     k0_ref: float | None = None
 
     def __post_init__(self) -> None:
@@ -79,7 +81,7 @@ class TrainConfig:
             if not isinstance(value, int) or isinstance(value, bool) or value < least:
                 raise ValueError(f"{name}: expected an integer of at least {least}, got {value!r}")
         for name, positive in (("epsilon", True), ("prior_strength", False), ("rbf_overlap", True),
-                               ("init_std", True)):
+                               ("init_std", True), ("min_std", True)):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and (value > 0 if positive else value >= 0)):
                 raise ValueError(f"{name}: expected a {'positive' if positive else 'non-negative'} finite number, "
@@ -114,7 +116,7 @@ def make_learner(config: TrainConfig) -> CREPS:
     family = family_of(config)
     mean0, cov0 = np.zeros(family.size), config.init_std**2 * np.eye(family.size)
     options = dict(epsilon=config.epsilon, reuse=config.reuse, prior_strength=config.prior_strength,
-                   bound_step=config.bound_step)
+                   bound_step=config.bound_step, min_std=np.full(family.size, config.min_std))
     if config.algo == "ereps":
         return EREPS(mean0, cov0, **options)
     features = RBF.spanning(*CONTEXT_RANGE, config.n_rbf, overlap=config.rbf_overlap)

@@ -74,3 +74,21 @@ def test_reduced_family_learns_tilt_damping_attractor_and_length_scale():
         family.to_theta(np.zeros(3))
     with pytest.raises(ValueError, match="variant"):
         family_for("insertion2d", "tiny")
+
+
+@pytest.mark.parametrize("task", sorted(SCALES))
+@settings(max_examples=25)
+@given(z=vectors(3, 1.5))
+def test_reduced_family_keeps_the_damping_ratio_when_the_stiffness_moves(task, z):
+    """Moving ``S^0``'s lateral and axial stiffness (no tilt) leaves ``D^0``'s damping ratio
+    along every axis at ``exp`` of its own entry (within what the gain bounds bend, a few per
+    cent here); the free-damping ablation does not."""
+    z[2] = min(z[2], 0.5)
+    tied, free = family_for(task, "reduced", 600.0), family_for(task, "reduced_free_damping", 600.0)
+    names = tied.names
+    vector = np.zeros(tied.size)
+    vector[names.index("S0_log_lateral")], vector[names.index("S0_log_axial")] = z[0], z[1]
+    vector[names.index("D0_log_scale")] = z[2]
+    np.testing.assert_allclose(tied.summary(vector)["zeta0"], np.exp(z[2]), rtol=0.05)
+    if max(abs(z[0]), abs(z[1])) > 0.5:
+        assert np.max(np.abs(np.log(free.summary(vector)["zeta0"]) - z[2])) > 0.2

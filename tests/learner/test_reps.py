@@ -120,3 +120,45 @@ def test_the_kl_bound_limits_every_policy_step():
             assert info.kl == pytest.approx(1.0, abs=1e-2) or info.eta <= 1e-6
     assert max(steps[True]) <= 1.0 + 1e-6, steps[True]
     assert max(steps[False]) > 2.0, steps[False]
+
+
+def test_reused_samples_are_weighted_by_the_mixture_of_their_sampling_policies():
+    """With reuse, sample i's weight is ``pi_now(theta_i) / sum_b (n_b / N) pi_b(theta_i)`` over
+    the kept batches' policies (balance heuristic), checked against scipy's densities; no
+    unnormalised weight exceeds ``N / n_now``, so one old sample cannot take all the weight."""
+    from scipy.stats import multivariate_normal
+
+    rng = np.random.default_rng(5)
+    learner = CREPS(np.zeros(3), np.eye(3), RBF.spanning(0.3, 1.5, 3), epsilon=1.0, reuse=3)
+    policies, batches = [], []
+    for _ in range(5):
+        s = rng.uniform(0.3, 1.5, 10)
+        theta = learner.sample(s, rng)
+        policies.append((learner.W.copy(), learner.cov.copy()))
+        batches.append((s, theta))
+        learner.update(s, theta, -np.sum((theta - optimum(s)) ** 2, axis=1))
+    kept_policies, kept = policies[-4:], batches[-4:]
+    s = np.concatenate([b[0] for b in kept])
+    theta = np.vstack([b[1] for b in kept])
+    psi = learner._psi(s)
+
+    def density(W, cov):
+        return np.array([multivariate_normal(mean=m, cov=cov).pdf(t) for m, t in zip(psi @ W, theta)])
+
+    mixture = np.mean([density(W, cov) for W, cov in kept_policies], axis=0)
+    now = density(*kept_policies[-1])  # the weights of the last update were computed under it
+    expected = now / mixture
+    np.testing.assert_allclose(expected / expected.sum(), _last_weights(learner, kept_policies[-1]), rtol=1e-6)
+    assert expected.max() <= len(theta) / 10 + 1e-9
+
+
+def _last_weights(learner: CREPS, policy) -> np.ndarray:
+    """The mixture weights the learner's last update used (its policy then restored)."""
+    W, cov = learner.W, learner.cov
+    learner.W, learner.cov = policy
+    psi = np.vstack([h[0] for h in learner._history])
+    theta = np.vstack([h[1] for h in learner._history])
+    try:
+        return learner._mixture_weights(psi, theta)
+    finally:
+        learner.W, learner.cov = W, cov
