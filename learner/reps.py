@@ -26,7 +26,9 @@ parameters (EREPS: ``psi(s) = [1]``). An update
        KL_step = sum_i q_i KL( pi_new(.|s_i) || pi_old(.|s_i) ),
 
    down to ``epsilon`` (bisection on ``log kappa``); so the thesis's KL bound is what limits
-   every step. ``prior_strength`` > 0 adds a fixed pull on top (the earlier default, kept for
+   every step. Given ``kl_contexts`` (a grid over the known context distribution), ``KL_step``
+   is the mean over them instead: the expectation the bound is about, so the policy cannot move
+   far at contexts the batch happened not to sample. ``prior_strength`` > 0 adds a fixed pull on top (the earlier default, kept for
    the ablation).
 
 Sample reuse (``reuse`` = earlier batches kept) weighs every kept sample by mixture importance
@@ -137,7 +139,8 @@ class CREPS:
 
     def __init__(self, mean0: ArrayLike, cov0: ArrayLike, features: Callable[[ArrayLike], NDArray],
                  epsilon: float = 1.0, reuse: int = 0, prior_strength: float = 0.0, ridge: float = 1e-6,
-                 min_std: ArrayLike | None = None, bound_step: bool = True) -> None:
+                 min_std: ArrayLike | None = None, bound_step: bool = True,
+                 kl_contexts: ArrayLike | None = None) -> None:
         mean0 = np.asarray(mean0, dtype=float)
         cov0 = np.asarray(cov0, dtype=float)
         d = mean0.shape[0]
@@ -155,6 +158,7 @@ class CREPS:
         self.prior_strength = float(prior_strength)
         self.ridge = float(ridge)
         self.bound_step = bool(bound_step)
+        self.kl_psi = None if kl_contexts is None else np.atleast_2d(features(np.asarray(kl_contexts, dtype=float)))
         m = np.atleast_2d(features(np.zeros(1))).shape[1]
         self.W = np.zeros((m, d))
         self.W[0] = mean0
@@ -225,11 +229,12 @@ class CREPS:
         """Refit with the least extra pull that keeps ``KL_step <= epsilon`` (module docstring);
         returns ``(kappa, KL_step)`` and installs the new policy."""
         old_W, old_cov = self.W, self.cov
-        old_mean = psi @ old_W
+        at, weight = (psi, q) if self.kl_psi is None else (self.kl_psi, np.full(len(self.kl_psi), 1.0 / len(self.kl_psi)))
+        old_mean = at @ old_W
 
         def step_kl(kappa: float) -> tuple[float, NDArray, NDArray]:
             W, cov = self._fit(psi, theta, p, q, kappa, old_W, old_cov)
-            return float(q @ gaussian_kl(psi @ W, cov, old_mean, old_cov)), W, cov
+            return float(weight @ gaussian_kl(at @ W, cov, old_mean, old_cov)), W, cov
 
         kappa = self.prior_strength
         kl, W, cov = step_kl(kappa)

@@ -49,7 +49,8 @@ class TrainConfig:
     ``n_rbf`` radial-basis features (plus a bias) for CREPS; ``family`` the learned subspace of
     eq. 3.1 (``reduced`` or ``full``); ``init_std`` the initial standard deviation of every entry
     of ``z``, ``min_std`` the least the search may shrink to along any direction (an exploration
-    floor); ``k0_ref`` (N/m), if given, is the initial mean's stiffness near the goal (a cold
+    floor); ``kl_grid`` > 0 measures CREPS's step bound over that many contexts spread over the
+    context range (0: over the samples' contexts); ``k0_ref`` (N/m), if given, is the initial mean's stiffness near the goal (a cold
     start is a small one)."""
 
     task: str
@@ -67,6 +68,7 @@ class TrainConfig:
     rbf_overlap: float = 1.0
     init_std: float = 0.7
     min_std: float = 0.0007
+    kl_grid: int = 25
     k0_ref: float | None = None
 
     def __post_init__(self) -> None:
@@ -75,7 +77,7 @@ class TrainConfig:
             raise ValueError(f"algo: expected one of {ALGOS}, got {self.algo!r}")
         if not (isinstance(self.seed, int) and 0 <= self.seed < 2**63):
             raise ValueError(f"seed: expected an integer in [0, 2**63), got {self.seed!r}")
-        for name, least in (("iterations", 1), ("rollouts", 1), ("eval_contexts", 1), ("reuse", 0),
+        for name, least in (("iterations", 1), ("rollouts", 1), ("eval_contexts", 1), ("reuse", 0), ("kl_grid", 0),
                             ("n_rbf", 1)):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < least:
@@ -120,7 +122,8 @@ def make_learner(config: TrainConfig) -> CREPS:
     if config.algo == "ereps":
         return EREPS(mean0, cov0, **options)
     features = RBF.spanning(*CONTEXT_RANGE, config.n_rbf, overlap=config.rbf_overlap)
-    return CREPS(mean0, cov0, features, **options)
+    grid = np.linspace(*CONTEXT_RANGE, config.kl_grid) if config.kl_grid else None
+    return CREPS(mean0, cov0, features, kl_contexts=grid, **options)
 
 
 class Trainer:

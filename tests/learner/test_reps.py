@@ -162,3 +162,27 @@ def _last_weights(learner: CREPS, policy) -> np.ndarray:
         return learner._mixture_weights(psi, theta)
     finally:
         learner.W, learner.cov = W, cov
+
+
+def test_a_step_bounded_over_the_context_range_cannot_move_far_where_no_sample_was():
+    """Samples from the low end of the contexts only: bounded over the samples' contexts the
+    policy may swing at the unsampled high end; bounded over a grid of the whole range
+    (``kl_contexts``) its mean KL there stays within epsilon and the high end moves less."""
+    from learner.reps import gaussian_kl
+
+    grid = np.linspace(0.3, 1.5, 25)
+    moved = {}
+    for kl_contexts in (None, grid):
+        rng = np.random.default_rng(11)
+        learner = CREPS(np.zeros(3), np.eye(3), RBF.spanning(0.3, 1.5, 3), epsilon=1.0, reuse=0,
+                        kl_contexts=kl_contexts)
+        old_W, old_cov = learner.W.copy(), learner.cov.copy()
+        s = rng.uniform(0.3, 0.6, 10)
+        theta = learner.sample(s, rng)
+        info = learner.update(s, theta, -np.sum((theta - optimum(s)) ** 2, axis=1))
+        psi = learner._psi(grid)
+        per_context = gaussian_kl(psi @ learner.W, learner.cov, psi @ old_W, old_cov)
+        if kl_contexts is not None:
+            assert per_context.mean() <= 1.0 + 1e-6 and info.kl_step == pytest.approx(per_context.mean())
+        moved[kl_contexts is None] = per_context[-1]
+    assert moved[False] < moved[True]
