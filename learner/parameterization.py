@@ -31,10 +31,13 @@ kind of parameter the thesis learns:
 
 - ``S^0``'s Cholesky factor with one off-diagonal entry (anisotropic: the axial and lateral
   stiffness differ and the principal axes may tilt in the plane of the approach);
-- the damping ratio of ``D^0`` along ``S^0``'s axes and the damping scale of ``D^1`` (learned
-  damping): a change of ``S^0``'s lateral or axial stiffness moves ``D^0`` along that axis with
-  its square root, so the ratio stays where its own entry says (``reduced_free_damping``, kept
-  for the ablation, leaves ``D^0`` fixed when ``S^0`` moves: softening ``S^0`` overdamps it);
+- the damping ratio ``zeta`` of ``D^0`` and the damping scale of ``D^1`` (learned damping):
+  ``D^0 = 2 zeta sqrt(m) (S^0)^(1/2)``, so ``D^0`` has that ratio along every principal axis of
+  ``S^0`` whatever the stiffness, and ``zeta = exp(a tanh(z / a))`` stays within ``(1 / r, r)``,
+  ``r = damping_ratio_max`` (2.5; ``a = log r``; unbounded, the learner drove ratios to
+  0.05-0.2, whose overshoot crashed the 2-D peg into the slot floor and tripped the Panda's
+  velocity limit). ``reduced_free_damping``, kept for the ablation, learns a scale of ``D^0``
+  that stays put when ``S^0`` moves (softening ``S^0`` overdamps it);
 - the scale of ``S^1``, its attractor ``x^1`` in the plane of the approach, and ``l^1``.
 
 Columns of ``B`` are scaled so that a unit of ``z`` is one e-fold of a gain (a Cholesky diagonal
@@ -97,12 +100,14 @@ class SearchScales:
     """The learner's part of a task's initial controller and search (the robot file's
     ``[tasks.<task>.family]`` holds ``k0_ref``, ``s1_ref``, ``l1_ref`` and the effective mass):
     ``d1`` (N s/m) the damping of ``S^1``, ``attractor_scale`` (m) one unit of ``z`` for ``x^1``,
-    and the plane of the approach (``approach_axes``: the lateral and the insertion axis) in
-    which the reduced family moves ``x^1`` and tilts ``S^0``."""
+    the plane of the approach (``approach_axes``: the lateral and the insertion axis) in
+    which the reduced family moves ``x^1`` and tilts ``S^0``, and ``damping_ratio_max``: the
+    reduced family's damping ratio of ``D^0`` lies in ``(1 / max, max)``."""
 
     d1: float
     attractor_scale: float
     approach_axes: tuple[int, int]
+    damping_ratio_max: float = 2.5
 
 
 @dataclass(frozen=True)
@@ -120,6 +125,8 @@ class ImpedanceFamily:
     attractor_max: float
     mass: float
     variant: str = "reduced"
+    ratio_index: int | None = None
+    ratio_limit: float = 1.0
     _basis_pinv: NDArray[np.float64] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -142,12 +149,24 @@ class ImpedanceFamily:
         return z
 
     def to_phi(self, z: ArrayLike) -> NDArray[np.float64]:
-        """Eq. 3.1's ``phi = phi_ref + B z``."""
+        """Eq. 3.1's ``phi = phi_ref + B z`` (a family with a damping ratio sets ``D^0`` in ``to_theta``)."""
         return self.phi_ref + self.basis @ self._check(z)
 
+    def damping_ratio(self, z: ArrayLike) -> float:
+        """``D^0``'s damping ratio of ``z`` in a family that learns it: ``exp(a tanh(z_r / a))``,
+        ``a = ratio_limit``, so within ``(exp(-a), exp(a))``."""
+        return float(np.exp(self.ratio_limit * np.tanh(self._check(z)[self.ratio_index] / self.ratio_limit)))
+
     def to_theta(self, z: ArrayLike) -> ImogicParams:
-        """The stable, bounded IMOGIC parameters of ``z``."""
-        return self._bound(self.space.to_theta(self.to_phi(z)))
+        """The stable, bounded IMOGIC parameters of ``z``; with a learned damping ratio ``zeta``,
+        ``D^0 = 2 zeta sqrt(m) (S^0)^(1/2)``: that ratio along every principal axis of ``S^0``."""
+        theta = self._bound(self.space.to_theta(self.to_phi(z)))
+        if self.ratio_index is None:
+            return theta
+        lam, V = np.linalg.eigh(theta.S[0])
+        D = theta.D.copy()
+        D[0] = (V * (2.0 * self.damping_ratio(z) * np.sqrt(self.mass * lam))) @ V.T
+        return replace(theta, D=D)
 
     def _bound(self, raw: ImogicParams) -> ImogicParams:
         return ImogicParams(S=bound_gains(raw.S, self.stiffness_max), D=bound_gains(raw.D, self.damping_max),
@@ -161,7 +180,16 @@ class ImpedanceFamily:
 
     def to_z(self, theta: ImogicParams) -> NDArray[np.float64]:
         """The ``z`` whose controller is ``theta`` (exact when ``theta`` lies in the family's subspace)."""
-        return self._basis_pinv @ (self.space.to_phi(self._unbound(theta)) - self.phi_ref)
+        z = self._basis_pinv @ (self.space.to_phi(self._unbound(theta)) - self.phi_ref)
+        if self.ratio_index is not None:  # B has no D^0 rows then: the ratio is read off D^0 and S^0
+            lam, V = np.linalg.eigh(theta.S[0])
+            zeta = np.mean(np.einsum("ji,jk,ki->i", V, theta.D[0], V) / (2.0 * np.sqrt(self.mass * lam)))
+            bounded = np.log(zeta) / self.ratio_limit
+            if not -1.0 < bounded < 1.0:
+                raise ValueError(f"theta: D^0's damping ratio {zeta:.3g} is outside the family's "
+                                 f"({np.exp(-self.ratio_limit):.2f}, {np.exp(self.ratio_limit):.2f})")
+            z[self.ratio_index] = self.ratio_limit * np.arctanh(bounded)
+        return z
 
     def gains(self, z: ArrayLike) -> tuple[float, float, float]:
         """``(k0, s1, l1)`` of ``z``: the largest eigenvalues of ``S^0`` and ``S^1`` (N/m) and ``l^1``."""
@@ -211,13 +239,12 @@ def _basis(space: ParamSpace, ref: SearchScales, variant: str) -> tuple[NDArray,
         columns += [(f"x1_{i}", {x_at + i: 1.0}) for i in range(d)]
     elif variant in ("reduced", "reduced_free_damping"):
         lateral = [i for i in range(d) if i != ax]
-        # D^0's Cholesky diagonal follows half of S^0's log change (D ~ sqrt(S)), unless damping is free
-        follow = 0.25 if variant == "reduced" else 0.0
-        columns.append(("S0_log_lateral", {**{blocks["S0"] + diag[i]: 0.5 for i in lateral},
-                                           **{blocks["D0"] + diag[i]: follow for i in lateral}}))
-        columns.append(("S0_log_axial", {blocks["S0"] + diag[ax]: 0.5, blocks["D0"] + diag[ax]: follow}))
+        columns.append(("S0_log_lateral", {blocks["S0"] + diag[i]: 0.5 for i in lateral}))
+        columns.append(("S0_log_axial", {blocks["S0"] + diag[ax]: 0.5}))
         columns.append(("S0_tilt", {blocks["S0"] + _chol_index(d, max(lat, ax), min(lat, ax)): 0.5}))
-        for block in ("D0", "S1", "D1"):
+        # reduced: D0's entry is its damping ratio, applied in to_theta (no D^0 rows in B)
+        columns.append(("D0_log_scale", {} if variant == "reduced" else {blocks["D0"] + i: 0.5 for i in diag}))
+        for block in ("S1", "D1"):
             columns.append((f"{block}_log_scale", {blocks[block] + i: 0.5 for i in diag}))
         columns += [(f"x1_{i}", {x_at + i: 1.0}) for i in (lat, ax)]
     else:
@@ -255,4 +282,9 @@ def family_for(task: str, variant: str = "reduced", k0: float | None = None) -> 
                              stiffness_max=limits.stiffness_max, damping_max=limits.damping_max,
                              length_min=limits.length_scale_min, length_max=limits.length_scale_max,
                              attractor_max=limits.attractor_distance_max, mass=ref.mass, variant=variant)
+    if variant == "reduced":
+        if 2.0 * scales.damping_ratio_max * np.sqrt(ref.mass * limits.stiffness_max) >= limits.damping_max:
+            raise ValueError(f"damping_ratio_max: {scales.damping_ratio_max:g} times critical damping at stiffness_max "
+                             f"exceeds damping_max {limits.damping_max:g} of {robot.name}")
+        family = replace(family, ratio_index=names.index("D0_log_scale"), ratio_limit=float(np.log(scales.damping_ratio_max)))
     return replace(family, phi_ref=space.to_phi(family._unbound(initial)))

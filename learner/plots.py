@@ -15,16 +15,26 @@ from learner.files import atomic_path  # noqa: E402
 COLORS = {"creps": "tab:blue", "ereps": "tab:orange"}
 
 
+def _mean_and_sd(ax, runs: dict[str, dict], key: str) -> None:
+    """One curve per algorithm: the mean over seeds of ``runs[algo][key]`` per iteration
+    (iteration 0 the initial policy) in a band of one standard deviation, a success rate's
+    band clipped to [0, 1]."""
+    for algo, summary in runs.items():
+        values = np.asarray(summary[key], dtype=float)
+        it = np.arange(values.shape[1])
+        mean, std = values.mean(axis=0), values.std(axis=0)
+        low, high = mean - std, mean + std
+        if "success" in key:
+            low, high = np.clip(low, 0.0, 1.0), np.clip(high, 0.0, 1.0)
+        ax.plot(it, mean, color=COLORS.get(algo), label=f"{algo.upper()} ({values.shape[0]} seeds)")
+        ax.fill_between(it, low, high, color=COLORS.get(algo), alpha=0.25)
+
+
 def plot_learning_curves(runs: dict[str, dict], key: str, ylabel: str, path: Path, title: str) -> Path:
     """Mean and standard deviation over seeds of ``key`` per iteration, one curve per algorithm.
     ``runs[algo][key]`` is a list (seeds) of lists (iterations)."""
     fig, ax = plt.subplots(figsize=(6, 4))
-    for algo, summary in runs.items():
-        values = np.asarray(summary[key], dtype=float)
-        it = np.arange(values.shape[1])  # iteration 0: the initial policy
-        mean, std = values.mean(axis=0), values.std(axis=0)
-        ax.plot(it, mean, color=COLORS.get(algo), label=f"{algo.upper()} ({values.shape[0]} seeds)")
-        ax.fill_between(it, mean - std, mean + std, color=COLORS.get(algo), alpha=0.25)
+    _mean_and_sd(ax, runs, key)
     ax.set_xlabel("iteration")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
@@ -66,12 +76,7 @@ def plot_training_figure(runs: dict[str, dict], path: Path, title: str) -> Path:
     standard deviation over seeds, one curve per algorithm, iteration 0 the initial policy."""
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for ax, key, label in zip(axes, ("eval_return", "eval_success"), ("(a) evaluation return", "(b) success rate")):
-        for algo, summary in runs.items():
-            values = np.asarray(summary[key], dtype=float)
-            it = np.arange(values.shape[1])
-            mean, std = values.mean(axis=0), values.std(axis=0)
-            ax.plot(it, mean, color=COLORS.get(algo), label=f"{algo.upper()} ({values.shape[0]} seeds)")
-            ax.fill_between(it, mean - std, mean + std, color=COLORS.get(algo), alpha=0.25)
+        _mean_and_sd(ax, runs, key)
         ax.set_xlabel("iteration (10 rollouts each; 0 = initial policy)")
         ax.set_title(label)
         ax.grid(alpha=0.3)

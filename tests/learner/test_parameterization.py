@@ -78,17 +78,16 @@ def test_reduced_family_learns_tilt_damping_attractor_and_length_scale():
 
 @pytest.mark.parametrize("task", sorted(SCALES))
 @settings(max_examples=25)
-@given(z=vectors(3, 1.5))
-def test_reduced_family_keeps_the_damping_ratio_when_the_stiffness_moves(task, z):
-    """Moving ``S^0``'s lateral and axial stiffness (no tilt) leaves ``D^0``'s damping ratio
-    along every axis at ``exp`` of its own entry (within what the gain bounds bend, a few per
-    cent here); the free-damping ablation does not."""
-    z[2] = min(z[2], 0.5)
+@given(z=vectors(28, 5.0))
+def test_reduced_family_learns_a_bounded_damping_ratio_along_every_axis_of_the_stiffness(task, z):
+    """Whatever the stiffness, tilt or ratio entry (up to 5 sd), ``D^0`` has the family's damping
+    ratio along every principal axis of ``S^0``, within (0.4, 2.5); the free-damping ablation's
+    ratio moves with the stiffness."""
     tied, free = family_for(task, "reduced", 600.0), family_for(task, "reduced_free_damping", 600.0)
-    names = tied.names
-    vector = np.zeros(tied.size)
-    vector[names.index("S0_log_lateral")], vector[names.index("S0_log_axial")] = z[0], z[1]
-    vector[names.index("D0_log_scale")] = z[2]
-    np.testing.assert_allclose(tied.summary(vector)["zeta0"], np.exp(z[2]), rtol=0.05)
-    if max(abs(z[0]), abs(z[1])) > 0.5:
-        assert np.max(np.abs(np.log(free.summary(vector)["zeta0"]) - z[2])) > 0.2
+    z = z[: tied.size]
+    zeta = tied.damping_ratio(z)
+    assert 1 / 2.5 < zeta < 2.5
+    np.testing.assert_allclose(tied.summary(z)["zeta0"], zeta, rtol=1e-9)
+    stiffer = np.zeros(tied.size)
+    stiffer[tied.names.index("S0_log_axial")] = 2.0
+    assert free.summary(stiffer)["zeta0"][-1] < 0.5 * tied.summary(stiffer)["zeta0"][-1]  # the stiffened axis
