@@ -23,7 +23,7 @@ from learner.clients import InProcessClient, RolloutClient
 from learner.files import check_writable_dir, write_atomic
 from learner.plots import plot_learning_curves, plot_stiffness_profiles
 from learner.policy import export_trainer
-from learner.trainer import HISTORY_KEYS, TrainConfig, Trainer
+from learner.trainer import HISTORY_KEYS, TrainConfig, Trainer, with_earlier_fields
 from rt_controller.controllers import fixed_gain_params
 from sim_backend.tasks import task_spec
 
@@ -95,6 +95,8 @@ def claim_run_dir(out: Path, manifest: dict) -> None:
     else:
         write_atomic(path, json.dumps(manifest, indent=1))
         return
+    if isinstance(existing, dict) and isinstance(existing.get("protocol"), dict):
+        existing = {**existing, "protocol": with_earlier_fields(existing["protocol"])}
     if existing != manifest:
         differs = sorted(k for k in set(existing) | set(manifest) if existing.get(k) != manifest.get(k))
         old = {k: existing.get(k) for k in differs}

@@ -140,7 +140,7 @@ class CREPS:
     def __init__(self, mean0: ArrayLike, cov0: ArrayLike, features: Callable[[ArrayLike], NDArray],
                  epsilon: float = 1.0, reuse: int = 0, prior_strength: float = 0.0, ridge: float = 1e-6,
                  min_std: ArrayLike | None = None, bound_step: bool = True,
-                 kl_contexts: ArrayLike | None = None) -> None:
+                 kl_contexts: ArrayLike | None = None, context_ridge: float = 0.0) -> None:
         mean0 = np.asarray(mean0, dtype=float)
         cov0 = np.asarray(cov0, dtype=float)
         d = mean0.shape[0]
@@ -157,6 +157,7 @@ class CREPS:
         self.reuse = int(reuse)
         self.prior_strength = float(prior_strength)
         self.ridge = float(ridge)
+        self.context_ridge = float(context_ridge)
         self.bound_step = bool(bound_step)
         self.kl_psi = None if kl_contexts is None else np.atleast_2d(features(np.asarray(kl_contexts, dtype=float)))
         m = np.atleast_2d(features(np.zeros(1))).shape[1]
@@ -258,6 +259,7 @@ class CREPS:
         v = kappa * q  # pseudo-observations of the old policy at the samples' contexts
         A = psi.T @ ((p + v)[:, None] * psi)
         A += self.ridge * np.trace(A) / A.shape[0] * np.eye(A.shape[0])
+        A[1:, 1:] += self.context_ridge * np.eye(A.shape[0] - 1)  # shrink the context's weights, not the bias
         W = np.linalg.solve(A, psi.T @ (p[:, None] * theta + v[:, None] * old_mean))
         residual = theta - psi @ W
         shift = psi @ W - old_mean

@@ -50,7 +50,9 @@ class TrainConfig:
     eq. 3.1 (``reduced`` or ``full``); ``init_std`` the initial standard deviation of every entry
     of ``z``, ``min_std`` the least the search may shrink to along any direction (an exploration
     floor); ``kl_grid`` > 0 measures CREPS's step bound over that many contexts spread over the
-    context range (0: over the samples' contexts); ``k0_ref`` (N/m), if given, is the initial mean's stiffness near the goal (a cold
+    context range (0: over the samples' contexts); ``context_ridge`` shrinks CREPS's weights of
+    the context features toward zero in every fit (a ridge; EREPS has none, so it records 0);
+    ``k0_ref`` (N/m), if given, is the initial mean's stiffness near the goal (a cold
     start is a small one)."""
 
     task: str
@@ -63,18 +65,21 @@ class TrainConfig:
     reuse: int = 3
     prior_strength: float = 0.0
     bound_step: bool = True
-    family: str = "reduced"
+    family: str = "full"
     n_rbf: int = 2
     rbf_overlap: float = 1.0
     init_std: float = 0.7
     min_std: float = 0.0007
     kl_grid: int = 25
+    context_ridge: float = 0.1
     k0_ref: float | None = None
 
     def __post_init__(self) -> None:
         task_spec(self.task)
         if self.algo not in ALGOS:
             raise ValueError(f"algo: expected one of {ALGOS}, got {self.algo!r}")
+        if self.algo == "ereps":
+            object.__setattr__(self, "context_ridge", 0.0)
         if not (isinstance(self.seed, int) and 0 <= self.seed < 2**63):
             raise ValueError(f"seed: expected an integer in [0, 2**63), got {self.seed!r}")
         for name, least in (("iterations", 1), ("rollouts", 1), ("eval_contexts", 1), ("reuse", 0), ("kl_grid", 0),
@@ -83,7 +88,7 @@ class TrainConfig:
             if not isinstance(value, int) or isinstance(value, bool) or value < least:
                 raise ValueError(f"{name}: expected an integer of at least {least}, got {value!r}")
         for name, positive in (("epsilon", True), ("prior_strength", False), ("rbf_overlap", True),
-                               ("init_std", True), ("min_std", True)):
+                               ("init_std", True), ("min_std", True), ("context_ridge", False)):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and (value > 0 if positive else value >= 0)):
                 raise ValueError(f"{name}: expected a {'positive' if positive else 'non-negative'} finite number, "
@@ -94,6 +99,17 @@ class TrainConfig:
             _check_initial_controller(self)
         if self.family not in VARIANTS:
             raise ValueError(f"family: expected one of {VARIANTS}, got {self.family!r}")
+
+
+# Fields added to TrainConfig after runs were made, with the value that reproduces what those runs
+# did: a checkpoint or manifest without the field is read with it (min_std 0.0007 is 1e-3 of the
+# initial 0.7, the floor before the field; kl_grid 0 the step bound over the samples' contexts).
+EARLIER_FIELDS = {"min_std": 0.0007, "kl_grid": 0, "context_ridge": 0.0}
+
+
+def with_earlier_fields(config: dict) -> dict:
+    """``config`` (a stored TrainConfig as a dict) with the fields added since, at their earlier values."""
+    return {**{k: v for k, v in EARLIER_FIELDS.items() if k not in config}, **config} if isinstance(config, dict) else config
 
 
 def _check_initial_controller(config: TrainConfig) -> None:
@@ -123,7 +139,7 @@ def make_learner(config: TrainConfig) -> CREPS:
         return EREPS(mean0, cov0, **options)
     features = RBF.spanning(*CONTEXT_RANGE, config.n_rbf, overlap=config.rbf_overlap)
     grid = np.linspace(*CONTEXT_RANGE, config.kl_grid) if config.kl_grid else None
-    return CREPS(mean0, cov0, features, kl_contexts=grid, **options)
+    return CREPS(mean0, cov0, features, kl_contexts=grid, context_ridge=config.context_ridge, **options)
 
 
 class Trainer:
@@ -156,7 +172,7 @@ class Trainer:
             write_atomic(self.log_path, "")  # a first iteration cut short: start over
             return
         state = self._read_checkpoint()
-        if state["config"] != asdict(self.config):
+        if with_earlier_fields(state["config"]) != asdict(self.config):
             raise ValueError(f"checkpoint {self.checkpoint_path}: written by config {state['config']}, "
                              f"expected {asdict(self.config)}; use another --out")
         prefix = self._verify_log(state)

@@ -186,3 +186,19 @@ def test_a_step_bounded_over_the_context_range_cannot_move_far_where_no_sample_w
             assert per_context.mean() <= 1.0 + 1e-6 and info.kl_step == pytest.approx(per_context.mean())
         moved[kl_contexts is None] = per_context[-1]
     assert moved[False] < moved[True]
+
+
+def test_the_context_ridge_shrinks_only_the_weights_of_the_context_features():
+    """The bias and two broad RBFs over [0.3, 1.5] are nearly collinear (condition number 63):
+    fitted without a ridge, the context weights (rows 1.. of W) and the bias cancel at norms near
+    9 for means near 2; with ``context_ridge`` 0.1 the context weights shrink below a fifth."""
+    fits = {}
+    for ridge in (0.0, 0.1):
+        rng = np.random.default_rng(2)
+        learner = CREPS(np.zeros(3), np.eye(3), RBF.spanning(0.3, 1.5, 2), epsilon=1.0, reuse=0, bound_step=False,
+                        context_ridge=ridge)
+        s = rng.uniform(0.3, 1.5, 30)
+        theta = learner.sample(s, rng)
+        learner.update(s, theta, -np.sum((theta - optimum(s)) ** 2, axis=1))
+        fits[ridge] = learner.W
+    assert np.linalg.norm(fits[0.1][1:]) < 0.2 * np.linalg.norm(fits[0.0][1:])
