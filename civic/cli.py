@@ -343,7 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="fixed extra pull of each fit toward the previous policy (0: the KL bound alone)")
     train.add_argument("--bound-step", action=argparse.BooleanOptionalAction, default=True,
                        help="hold each update's policy KL to --epsilon (default on)")
-    train.add_argument("--family", choices=("reduced", "full", "reduced_free_damping"), default="reduced",
+    train.add_argument("--family", choices=("full", "reduced", "reduced_free_damping"), default="full",
                        help="learned subspace of eq. 3.1's phi")
     train.add_argument("--init-k0", type=number(0.0, open_low=True),
                        help="N/m: the initial mean's stiffness near the goal (default: the task's reference)")
