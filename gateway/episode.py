@@ -10,7 +10,14 @@ kinematics; a 'point' robot: its joint positions) from the seated pose of the ro
 ``a_t`` the controller's command before the safety filter (the policy's action, so commands
 the filter had to cut are charged) and ``b`` the bias torques ``C(q, dq) dq + g(q)`` from
 Pinocchio's RNEA (zero for the planar peg, whose plane is level), so the effort term counts
-what a controller adds to holding the arm up. The peg is seated when it is within the task's
+what a controller adds to holding the arm up.
+
+The effort is a physical quantity, the same number whichever side compensates gravity:
+``||(a_t + g_r) - (C(q, dq) dq + g(q))||``, the joint torque the command produces (the command
+plus ``g_r``, the gravity torque the robot adds to every command itself: ``g(q)`` where the
+backend's ``compensates_gravity`` is true, a Panda under franka_ros2, else zero) beyond the bias.
+The measure therefore charges ``||a_t - b_c||`` with ``b_c`` the bias the command carries
+(``ToolMeasure.bias``): ``C dq + g`` on MuJoCo and CAN, ``C dq`` where the robot adds ``g``. The peg is seated when it is within the task's
 ``success_tolerance`` of the seated pose both along the insertion axis (the goal frame's z; the
 last coordinate of a point robot) and across it; the episode ends then, at the step limit, or
 by ``abort`` (a safety trip, a stop), which charges the start's distance for every remaining
@@ -40,23 +47,34 @@ class ToolMeasure(Protocol):
         """The tool point whose distance from the goal decides the episode (goal's frame of reference)."""
 
     def bias(self, q: NDArray[np.float64], dq: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Bias torques ``C(q, dq) dq + g(q)`` at ``(q, dq)``."""
+        """The bias torque a command carries at ``(q, dq)``: ``C(q, dq) dq + g(q)``, without ``g(q)``
+        where the robot adds it itself (module docstring)."""
+
+    def hold(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The command that holds the arm still at ``q``: ``g(q)``, zero where the robot adds it
+        itself (the safety filter's last command at the start of a run)."""
 
 
 class PinocchioMeasure:
     """A URDF robot's tool point and bias torques from Pinocchio. Sharing the controller's model,
     a state the controller has already computed (the very arrays of its ``JointState``) costs
     nothing more: its forward kinematics and ``nle`` are reused (``PandaModel.current``); any
-    other state is computed on the model's scratch data, leaving the controller's terms alone."""
+    other state is computed on the model's scratch data, leaving the controller's terms alone.
+    ``robot_compensates_gravity``: the backend's ``compensates_gravity``."""
 
-    def __init__(self, model: PandaModel) -> None:
+    def __init__(self, model: PandaModel, robot_compensates_gravity: bool = False) -> None:
         self.model = model
+        self.robot_compensates_gravity = bool(robot_compensates_gravity)
+        self._zero = np.zeros(model.nq)
 
     def tool_point(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
         return self.model.tool_position(q)
 
     def bias(self, q: NDArray[np.float64], dq: NDArray[np.float64]) -> NDArray[np.float64]:
-        return self.model.bias(q, dq)
+        return self.model.bias(q, dq, gravity=not self.robot_compensates_gravity)
+
+    def hold(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        return self._zero.copy() if self.robot_compensates_gravity else self.model.gravity(q)
 
 
 class PointMeasure:
@@ -71,11 +89,16 @@ class PointMeasure:
     def bias(self, q: NDArray[np.float64], dq: NDArray[np.float64]) -> NDArray[np.float64]:
         return self._zero
 
+    def hold(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        return self._zero.copy()
 
-def measure_for(robot: RobotConfig, model: PandaModel | None = None) -> ToolMeasure:
-    """The episode's measure of ``robot`` (``model``: a Pinocchio model of it to share)."""
+
+def measure_for(robot: RobotConfig, model: PandaModel | None = None,
+                robot_compensates_gravity: bool = False) -> ToolMeasure:
+    """The episode's measure of ``robot`` (``model``: a Pinocchio model of it to share;
+    ``robot_compensates_gravity``: the backend's ``compensates_gravity``)."""
     if robot.model.kind == "urdf":
-        return PinocchioMeasure(model or PandaModel(robot.model))
+        return PinocchioMeasure(model or PandaModel(robot.model), robot_compensates_gravity)
     return PointMeasure(robot.n_joints)
 
 
@@ -166,7 +189,8 @@ class Episode:
 
     def charge(self, state: JointState, commanded: NDArray[np.float64], sent: NDArray[np.float64]) -> float:
         """The reward of this tick's command at ``state`` (the state ``observe`` saw): thesis 4.1 on
-        ``commanded`` (``sent``, the filtered torque, where the controller produced no finite command)."""
+        ``commanded`` (``sent``, the filtered torque, where the controller produced no finite command);
+        its effort is the joint torque beyond the bias, whichever side compensates gravity (module docstring)."""
         action = commanded if np.isfinite(commanded).all() else sent
         d = action - self.measure.bias(state.q, state.dq)
         effort = math.sqrt(float(d @ d))

@@ -9,7 +9,9 @@ the robot file's ``[homing]`` gains and inverse-dynamics feed-forward,
     tau = RNEA(q, dq, ddq_d) + K (q_d - q) + D (dq_d - dq)
 
 (for a 'point' robot ``m ddq_d + K e + D e_dot``), through the same safety filter as every
-episode. It is a loop ``Controller`` (the IMOGIC parameter verbs do not apply to it).
+episode. Where the robot adds ``g(q)`` to every command itself (``robot_compensates_gravity``, the
+backend's ``compensates_gravity``), the feed-forward leaves it out, ``RNEA(q, dq, ddq_d) - g(q)``,
+and the hold torque is zero. It is a loop ``Controller`` (the IMOGIC parameter verbs do not apply to it).
 """
 
 from __future__ import annotations
@@ -80,7 +82,9 @@ def plan_homing(robot: RobotConfig, task: str, q: NDArray[np.float64], dq: NDArr
 class JointImpedanceTracker:
     """Joint impedance on a reference (a ``HomingPlan`` from ``t0``, or a pose to hold); see the module docstring."""
 
-    def __init__(self, robot: RobotConfig, model: PandaModel | None = None) -> None:
+    def __init__(self, robot: RobotConfig, model: PandaModel | None = None,
+                 robot_compensates_gravity: bool = False) -> None:
+        self.robot_compensates_gravity = bool(robot_compensates_gravity)
         self.stiffness_gains = robot.homing.stiffness
         self.damping_gains = robot.homing.damping
         self.n = robot.n_joints
@@ -118,8 +122,12 @@ class JointImpedanceTracker:
         if self._pin is None:
             return self._mass * ddq_d + feedback
         model, data = self._pin
-        self._hold = pin.computeGeneralizedGravity(model, data, state.q).copy()
-        return pin.rnea(model, data, state.q, state.dq, ddq_d) + feedback
+        tau = pin.rnea(model, data, state.q, state.dq, ddq_d) + feedback
+        g = pin.computeGeneralizedGravity(model, data, state.q)
+        if self.robot_compensates_gravity:
+            return tau - g
+        self._hold = g.copy()
+        return tau
 
     def hold_torque(self) -> NDArray[np.float64]:
         return self._hold

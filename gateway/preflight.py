@@ -86,7 +86,7 @@ def run_preflight(kind: str = "mujoco", task: str = "insertion_panda", duration:
         backend.reset(1.0)
     start = backend.read()
     controller = hold_controller(runner, start.q)
-    runner.safety.reset(runner.measure.bias(start.q, np.zeros_like(start.dq)))
+    runner.safety.reset(runner.measure.hold(start.q))
     period = backend.info.period
     loop = ControlLoop(backend, controller, runner.safety, clock=RealtimeClock())
     stats = loop.run(max(1, int(round(duration / period))))

@@ -142,7 +142,7 @@ class RobotGateway:
         self.name = name or robot.name
         self.runner = EpisodeRunner(task, robot, backend=backend, clock=self.clock)  # configures, activates
         self.safety = self.runner.safety
-        self.tracker = JointImpedanceTracker(robot, self.runner.model)
+        self.tracker = JointImpedanceTracker(robot, self.runner.model, backend.compensates_gravity)
         self.on_status, self.on_telemetry = on_status, on_telemetry
         self._lock = threading.Lock()
         self._state = GatewayState.IDLE
@@ -396,7 +396,7 @@ class RobotGateway:
         tracker.follow(plan, state.t)
         safety.events.clear()
         safety.counts.clear()
-        safety.reset(self.runner.measure.bias(state.q, np.zeros_like(state.dq)))
+        safety.reset(self.runner.measure.hold(state.q))
         start = plan.targets[-1]
         last = [state]
 
@@ -498,7 +498,7 @@ class RobotGateway:
         if not self._holding:
             state = backend.read()
             self.tracker.hold(state.q)
-            safety.reset(self.runner.measure.bias(state.q, np.zeros_like(state.dq)))
+            safety.reset(self.runner.measure.hold(state.q))
             self._holding = True
         self._telemetry_controller = self.tracker
         ControlLoop(backend, self.tracker, safety, clock=self.clock).run(

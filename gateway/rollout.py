@@ -72,16 +72,17 @@ class RolloutResult:
         )
 
 
-def task_controller(robot: RobotConfig, task: str) -> Controller:
+def task_controller(robot: RobotConfig, task: str, robot_compensates_gravity: bool = False) -> Controller:
     """The controller of ``task`` on ``robot``, its goal the robot file's seated pose: operational-space
-    IMOGIC on the tool's translation for a URDF robot, joint-space IMOGIC for a 'point' robot.
+    IMOGIC on the tool's translation for a URDF robot, joint-space IMOGIC for a 'point' robot (whose
+    plane has no gravity). ``robot_compensates_gravity``: the backend's ``compensates_gravity``.
     Its parameter set is a placeholder, replaced by every run's theta."""
     poses = robot.task(task)
     dim = poses.goal_position.shape[0]
     placeholder = fixed_gain_params(1.0, 1.0, dim)
     if robot.model.kind == "urdf":
         return CartesianImogicController(placeholder, Goal(poses.goal_position, poses.goal_rotation),
-                                         PandaModel(robot.model))
+                                         PandaModel(robot.model), robot_compensates_gravity=robot_compensates_gravity)
     return JointImogicController(placeholder, poses.goal_position, mass=robot.model.tool.mass)
 
 
@@ -100,12 +101,14 @@ class EpisodeRunner:
         self.task = task
         self.limits = self.robot.limits
         self.clock = clock or SimulatedClock()
-        self.controller = task_controller(self.robot, task)
+        compensates = bool(self.backend.compensates_gravity)  # who adds g(q): the backend says (hal.Backend)
+        self.controller = task_controller(self.robot, task, compensates)
         self.dim = self.controller.dim
         self.model = getattr(self.controller, "model", None)
-        self.measure = measure_for(self.robot, self.model)
+        self.measure = measure_for(self.robot, self.model, compensates)
         self.episode = Episode(self.spec, self.robot, task, self.measure)
-        self.safety = SafetyFilter(self.limits, getattr(self.controller, "tool_position", None))
+        robot_torque = self.model.gravity if compensates and self.model is not None else None  # the robot's own g(q)
+        self.safety = SafetyFilter(self.limits, getattr(self.controller, "tool_position", None), robot_torque)
         self.monitor = StabilityMonitor(self.limits.lyapunov_tolerance)
         if self.backend.state is not Lifecycle.ACTIVE:
             self.backend.configure()
@@ -146,7 +149,7 @@ class EpisodeRunner:
         safety, episode, controller = self.safety, self.episode, self.controller
         safety.events.clear()
         safety.counts.clear()
-        safety.reset(self.measure.bias(state.q, np.zeros_like(state.dq)))
+        safety.reset(self.measure.hold(state.q))
         self.monitor.events.clear()
         self.monitor.reset()
         episode.start(context, state)

@@ -40,7 +40,7 @@ def hold_controller(runner: EpisodeRunner, q: NDArray[np.float64] | None = None)
         model = runner.controller.model
         rotation = runner.robot.task(runner.task).goal_rotation
         return CartesianImogicController(fixed_gain_params(500.0, 2.0, 3), Goal(model.tool_pose(q).translation, rotation),
-                                         model)
+                                         model, robot_compensates_gravity=runner.controller.robot_compensates_gravity)
     return JointImogicController(fixed_gain_params(500.0, 1.0, runner.dim), q)
 
 

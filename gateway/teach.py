@@ -1,6 +1,8 @@
 """Teaching the seated pose: the thesis's first limitation is that the goal (the seated peg) must
 be known in advance. Here the arm is held with zero stiffness, gravity compensation only
-(``tau = g(q)``, through the safety layer, so its limits and stops still apply), an operator
+(``tau = g(q)``, through the safety layer, so its limits and stops still apply; zero where the
+backend's robot adds ``g(q)`` to every command itself, ``hal.Backend.compensates_gravity``: a Panda
+under franka_ros2 is then held by its own gravity compensation), an operator
 guides the peg into the slot by hand and confirms, and the seated pose is the mean of the tool
 frame over the last ``window_s`` before the confirmation (its spread, the standard deviation per
 axis and the largest distance from the mean, reported), measured from the joint states through
@@ -82,16 +84,22 @@ class ToolFrame:
 
 
 class GravityCompensation:
-    """Zero stiffness, zero damping: ``tau = g(q)`` (the loop's ``Controller`` protocol)."""
+    """Zero stiffness, zero damping: ``tau = g(q)`` (the loop's ``Controller`` protocol); zero, the
+    robot holding itself, when ``robot_compensates_gravity`` (the backend's ``compensates_gravity``)."""
 
-    def __init__(self, tool: ToolFrame, n_joints: int) -> None:
+    def __init__(self, tool: ToolFrame, n_joints: int, robot_compensates_gravity: bool = False) -> None:
         self.tool = tool
         self.dim = n_joints
         self.theta = None
+        self.robot_compensates_gravity = bool(robot_compensates_gravity)
         self._hold = np.zeros(n_joints)
 
+    def hold(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The command that holds the arm at ``q``: ``g(q)``, or zero where the robot adds it."""
+        return np.zeros(self.dim) if self.robot_compensates_gravity else self.tool.gravity(q)
+
     def torque(self, state: JointState) -> NDArray[np.float64]:
-        self._hold = self.tool.gravity(state.q)
+        self._hold = self.hold(state.q)
         return self._hold
 
     def hold_torque(self) -> NDArray[np.float64]:
@@ -200,9 +208,9 @@ def teach_goal(backend: Backend, safety: SafetyFilter, tool: ToolFrame, confirme
             backend.configure()
         backend.activate()
     n = len(backend.info.joint_names)
-    controller = GravityCompensation(tool, n)
+    controller = GravityCompensation(tool, n, backend.compensates_gravity)
     first = backend.read()
-    safety.reset(tool.gravity(first.q))
+    safety.reset(controller.hold(first.q))
     recent: deque[NDArray] = deque(maxlen=window)
 
     def record(tick: TickRecord) -> None:
@@ -243,7 +251,8 @@ def teach_robot(robot, task: str, backend: Backend, confirmed: Callable[[], bool
     robot.task(task)
     model = PandaModel(robot.model) if robot.model.kind == "urdf" else None
     tool = ToolFrame(model, len(robot.joint_names))
-    safety = SafetyFilter(robot.limits, None if model is None else (lambda q: tool.pose(q)[0]))
+    robot_torque = tool.gravity if backend.compensates_gravity and model is not None else None  # the robot's own g(q)
+    safety = SafetyFilter(robot.limits, None if model is None else (lambda q: tool.pose(q)[0]), robot_torque)
     env = getattr(backend, "env", None)
     if env is not None:
         if backend.state is not Lifecycle.ACTIVE:

@@ -74,7 +74,17 @@ class LifecycleError(RuntimeError):
 
 
 class Backend(ABC):
-    """Base class of backends. Subclasses implement ``_read``, ``_write`` and may hook the transitions."""
+    """Base class of backends. Subclasses implement ``_read``, ``_write`` and may hook the transitions.
+
+    ``compensates_gravity``: whether the robot behind the backend adds its own gravity torque
+    ``g(q)`` to every command it receives (franka_ros2's effort interface: libfranka's ``tau_d`` is
+    the torque *without* gravity). False (the default: MuJoCo, the CAN motors): a command is the
+    whole joint torque and whoever commands must compensate gravity. Everything above ``hal`` that
+    puts ``g(q)`` into a command (the control law, the safety filter's hold, homing, teaching) and
+    the episode's effort term read it from here.
+    """
+
+    compensates_gravity: bool = False
 
     def __init__(self, info: BackendInfo) -> None:
         self.info = info

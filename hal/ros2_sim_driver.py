@@ -11,6 +11,15 @@ Two clocks:
   rule for a silent controller, commands missing for ``watchdog_ticks`` (20) periods stop the arm:
   damping (``-damping_mode_gain * dq``) for ``damping_ticks`` periods, then zero torque.
 
+``compensate_gravity`` (``civic driver --sim --compensate-gravity``; default the robot file's
+``backends.zenoh.robot_compensates_gravity``): the driver behaves like franka_ros2, whose libfranka
+adds the arm's gravity torque to every effort command. Each applied torque is then the command plus
+``g(q)`` of the driver's own MuJoCo model at the state being stepped from (MuJoCo's recursive
+Newton-Euler with zero velocity and acceleration): ``tau_c = tau_d + g(q)``, the command clipped to
+the torque limits before (the limits bound ``tau_d``, as the Panda's own checks do); the clocked
+driver's damping and zero torque keep it too (the robot holds itself up while powered). The
+published effort is the torque applied, gravity included (as franka_ros2's measured ``tau_J``).
+
 Until the first command after start or a reset, the brakes hold: the physics does not advance
 (states are still published, the same pose each time).
 
@@ -57,8 +66,11 @@ class SimDriver:
     ``stop()``; ``problems`` keeps the last rejected inputs (bad commands, bad queries)."""
 
     def __init__(self, robot: "RobotConfig", task: str, *, listen: Sequence[str] = (DEFAULT_LISTEN,),
-                 config_file: str | Path | None = None, lockstep: bool = False) -> None:
+                 config_file: str | Path | None = None, lockstep: bool = False,
+                 compensate_gravity: bool | None = None) -> None:
         self.settings = settings_for(robot)
+        self.compensate_gravity = (self.settings.robot_compensates_gravity if compensate_gravity is None
+                                   else bool(compensate_gravity))
         self.robot_name = robot.name
         self.task = task
         self.lockstep = lockstep
@@ -101,11 +113,19 @@ class SimDriver:
             data.qfrc_actuator[self._dof])
         return self._state_pub.put(payload)
 
+    def gravity(self) -> NDArray[np.float64]:
+        """``g(q)`` of the MuJoCo model at the current positions, on the robot's joints in their order
+        (``InsertionEnv.gravity_forces``)."""
+        return self.env.gravity_forces()[self._model_index]
+
     def _step(self, tau: NDArray[np.float64]) -> None:
-        """Apply joint torques ``tau`` (the robot's joint order) for one period, as the MuJoCo
-        backend does, unless the brakes hold; publish. The physics runs on past the task's
-        episode length (a robot does not stop at the end of an episode)."""
+        """Apply joint torques ``tau`` (the robot's joint order; plus ``gravity()`` when the driver
+        compensates gravity) for one period, as the MuJoCo backend does, unless the brakes hold;
+        publish. The physics runs on past the task's episode length (a robot does not stop at the
+        end of an episode)."""
         if not self._braked:
+            if self.compensate_gravity:
+                tau = tau + self.gravity()
             scene_tau = np.empty_like(tau)
             scene_tau[self._model_index] = tau
             self.env.advance(scene_tau)
@@ -201,7 +221,8 @@ class SimDriver:
             op = request.get("op")
             if op == "info":
                 return {"schema": 1, "robot": self.robot_name, "task": self.task, "lockstep": self.lockstep,
-                        "joint_names": list(self.settings.ros_joint_names)}
+                        "joint_names": list(self.settings.ros_joint_names),
+                        "compensates_gravity": self.compensate_gravity}
             if op == "state":
                 with self._lock:
                     return {"schema": 1, "seq": self._publish()}
@@ -240,11 +261,15 @@ def free_endpoint() -> str:
 
 @contextmanager
 def spawn_driver(robot: str, task: str, *, lockstep: bool = True, endpoint: str | None = None,
-                 startup_timeout: float = 60.0) -> Iterator[tuple[str, subprocess.Popen]]:
+                 startup_timeout: float = 60.0, compensate_gravity: bool | None = None,
+                 ) -> Iterator[tuple[str, subprocess.Popen]]:
     """Run ``civic driver --sim`` for ``robot`` and ``task`` in a process of its own on ``endpoint``
-    (default a free loopback port); yields ``(endpoint, process)`` once it listens, ends it after."""
+    (default a free loopback port); yields ``(endpoint, process)`` once it listens, ends it after.
+    ``compensate_gravity`` None: as the robot file says; True/False: ``--[no-]compensate-gravity``."""
     endpoint = endpoint or free_endpoint()
     command = [sys.executable, "-m", "civic", "driver", "--sim", "--robot", robot, "--task", task, "--listen", endpoint]
+    if compensate_gravity is not None:
+        command.append("--compensate-gravity" if compensate_gravity else "--no-compensate-gravity")
     process = subprocess.Popen(command + (["--lockstep"] if lockstep else []), stdout=subprocess.PIPE,
                                stderr=subprocess.PIPE, text=True)
     try:

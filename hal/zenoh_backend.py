@@ -23,6 +23,9 @@ a read returns the newest state at once (a real-time clock paces the loop).
 Pointed at ``civic driver --sim`` (found by its sim-only queryable ``civic/<robot>/sim``), the
 backend is a ``SimulatedScene``: ``reset(context)`` asks the driver to set the friction and put the
 scene at the task's start. A real robot has no such verb (the operator mounts a part).
+
+``compensates_gravity`` is the robot file's ``backends.zenoh.robot_compensates_gravity`` (true for
+a Panda under franka_ros2, whose libfranka adds g(q) to every effort command).
 """
 
 from __future__ import annotations
@@ -85,6 +88,7 @@ class ZenohBackend(Backend):
         super().__init__(info)
         self.robot_name = robot_name
         self.settings = settings
+        self.compensates_gravity = settings.robot_compensates_gravity  # the robot adds g(q) (hal.backend.Backend)
         self.wait_for_state = wait_for_state
         self._session_args = (config_file, [] if listen is None else list(listen), list(connect or settings.connect))
         self._session = session
@@ -341,8 +345,12 @@ def probe_sim_driver(session: zenoh.Session, robot: str, connect_timeout: float 
 
 def settings_for(robot: "RobotConfig") -> ZenohSettings:
     """``robot``'s ``[backends.zenoh]`` table, parsed."""
-    source = str(getattr(robot, "path", None) or f"robots/{robot.name}.toml")
-    return ZenohSettings.from_table(robot.backends.get("zenoh", {}), tuple(robot.joint_names), source)
+    return ZenohSettings.from_table(robot.backends.get("zenoh", {}), tuple(robot.joint_names), _source(robot))
+
+
+def _source(robot: "RobotConfig") -> str:
+    """The robot file's name, as errors about its fields name it."""
+    return str(getattr(robot, "path", None) or f"robots/{robot.name}.toml")
 
 
 def from_robot(robot: "RobotConfig", task: str, *, connect: Sequence[str] = (), listen: Sequence[str] | None = None,
@@ -367,6 +375,13 @@ def from_robot(robot: "RobotConfig", task: str, *, connect: Sequence[str] = (), 
     if sim and driver is None:
         session.close()
         raise TimeoutError(f"sim driver: none answers on {sim_key(robot.name)} through {list(connect or settings.connect)}")
+    if driver is not None and bool(driver.get("compensates_gravity", False)) != settings.robot_compensates_gravity:
+        session.close()
+        raise ValueError(f"{_source(robot)}: backends.zenoh.robot_compensates_gravity: expected what the sim driver on "
+                         f"{sim_key(robot.name)} does ({str(bool(driver.get('compensates_gravity'))).lower()}: it "
+                         f"{'adds' if driver.get('compensates_gravity') else 'does not add'} g(q) to every command), "
+                         f"got {str(settings.robot_compensates_gravity).lower()}: gravity would be compensated "
+                         f"{'twice' if driver.get('compensates_gravity') else 'by nobody'}")
     common = dict(connect=connect, listen=listen, config_file=config_file, wait_for_state=wait_for_state, session=session)
     if driver is not None:
         return SimZenohBackend(robot.name, settings, info, lockstep=bool(driver.get("lockstep")), **common)

@@ -14,7 +14,15 @@ connect = ["tcp/127.0.0.1:7447"]               # the rmw_zenoh router (zenohd / 
 node = "civic"                                 # civic's ROS node name in the graph
 state_timeout_s = 0.02                         # longest a read after a write waits for a fresh joint state
 configure_timeout_s = 5.0                      # longest configure waits for the first joint state
+robot_compensates_gravity = true               # the robot adds g(q) to every command (franka_ros2/libfranka); default false
 ```
+
+``robot_compensates_gravity`` says what an effort command means on this robot: true when the robot
+adds its own gravity torque to every command (a Panda under franka_ros2: libfranka's ``tau_d`` is the
+torque without gravity), so civic must command the torque beyond gravity; false when the command is
+the whole joint torque (a ros2_control robot whose effort interface passes torques through). It is
+the backend's ``compensates_gravity`` (``hal.backend.Backend``); ``civic driver --sim`` plays the
+robot the file describes and adds g(q) when it is true.
 """
 
 from __future__ import annotations
@@ -45,6 +53,7 @@ class ZenohSettings:
     namespace: str = ""
     state_timeout_s: float = 0.02
     configure_timeout_s: float = 5.0
+    robot_compensates_gravity: bool = False
 
     @classmethod
     def from_table(cls, table: dict[str, Any], joint_names: tuple[str, ...], source: str) -> "ZenohSettings":
@@ -53,7 +62,7 @@ class ZenohSettings:
         prefix = f"{source}: backends.zenoh"
         table = dict(table or {})
         known = {"domain", "distro", "joint_states", "commands", "ros_joint_names", "command_joints", "connect", "node",
-                 "namespace", "state_timeout_s", "configure_timeout_s"}
+                 "namespace", "state_timeout_s", "configure_timeout_s", "robot_compensates_gravity"}
         unknown = sorted(set(table) - known)
         if unknown:
             raise ValueError(f"{prefix}: unknown field(s) {unknown}, expected some of {sorted(known)}")
@@ -96,6 +105,7 @@ class ZenohSettings:
             if not 0 < value <= 60:
                 raise ValueError(f"{prefix}.{name}: expected seconds in (0, 60], got {value}")
             timeouts[name] = value
-        return cls(joint_names=tuple(joint_names), ros_joint_names=tuple(ros_names),
+        compensates = field("robot_compensates_gravity", bool, False)
+        return cls(robot_compensates_gravity=compensates, joint_names=tuple(joint_names), ros_joint_names=tuple(ros_names),
                    command_joints=tuple(command_joints), domain=domain, distro=distro,
                    connect=connect, node=node, namespace=namespace, **topics, **timeouts)

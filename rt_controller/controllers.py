@@ -29,7 +29,8 @@ class Controller(Protocol):
         """Joint torques for ``state``."""
 
     def hold_torque(self) -> NDArray[np.float64]:
-        """The torque that holds the robot against gravity at the state of the last ``torque`` call."""
+        """The command that holds the robot against gravity at the state of the last ``torque`` call:
+        ``g(q)``, or zero where the robot compensates gravity itself (``hal.Backend.compensates_gravity``)."""
 
     def stiffness(self, state: JointState) -> NDArray[np.float64]:
         """The state-varying stiffness ``S_bar`` at ``state`` (thesis Fig. 4.4)."""
@@ -93,12 +94,16 @@ class CartesianImogicController:
 
     The model terms of a state are computed once (``PandaModel.current``): ``torque``,
     ``stiffness``, ``lyapunov`` and ``tool_position`` for that same tick share them.
+    ``robot_compensates_gravity`` (the backend's ``compensates_gravity``): the robot adds ``g(q)`` to
+    every command, so the torque leaves it out and the hold torque is zero.
     """
 
     def __init__(self, theta: ImogicParams, goal: Goal, model: PandaModel | None = None,
-                 gains: CartesianGains = CartesianGains(), compensation: Compensation = "nle") -> None:
+                 gains: CartesianGains = CartesianGains(), compensation: Compensation = "nle",
+                 robot_compensates_gravity: bool = False) -> None:
         self.model = model or PandaModel()
-        self.law = CartesianImogicLaw(goal, gains, compensation)
+        self.law = CartesianImogicLaw(goal, gains, compensation, robot_compensates_gravity)
+        self.robot_compensates_gravity = self.law.robot_compensates_gravity
         self.dim = 3
         self.theta = _check_dim(theta, 3)
         self._hold = np.zeros(self.model.nq)
@@ -110,7 +115,8 @@ class CartesianImogicController:
 
     def torque(self, state: JointState) -> NDArray[np.float64]:
         kin = self.kinematics(state)
-        self._hold = kin.gravity
+        if not self.robot_compensates_gravity:
+            self._hold = kin.gravity
         return self.law.torque(self.theta, kin, state.dq)
 
     def hold_torque(self) -> NDArray[np.float64]:

@@ -172,16 +172,18 @@ def log3(R: np.ndarray, out: np.ndarray) -> None:
         out[k] = angle * axis[k] / norm
 
 
-@nb.njit(nb.void(_T, _T, _M, _V, _V, _M, _M, _R, _V, _V, _M, _V, _V, _V, _V), cache=True, nogil=True)
+@nb.njit(nb.void(_T, _T, _M, _V, _V, _M, _M, _R, _V, _V, nb.boolean, _V, _M, _V, _V, _V, _V), cache=True, nogil=True)
 def cartesian_torque(S: np.ndarray, D: np.ndarray, Sxa: np.ndarray, l: np.ndarray, position: np.ndarray,
-                     rotation: np.ndarray, J: np.ndarray, dq: np.ndarray, h: np.ndarray, goal_p: np.ndarray,
-                     goal_R: np.ndarray, gains: np.ndarray, joint_damping: np.ndarray, scratch: np.ndarray,
-                     tau: np.ndarray) -> None:
-    """``tau = J^T [R_g f(x, xdot); -k_o R_g log(R_g^T R) - d_o omega] - d_n N dq - d_j dq + h``
+                     rotation: np.ndarray, J: np.ndarray, dq: np.ndarray, h: np.ndarray, g: np.ndarray,
+                     robot_gravity: bool, goal_p: np.ndarray, goal_R: np.ndarray, gains: np.ndarray,
+                     joint_damping: np.ndarray, scratch: np.ndarray, tau: np.ndarray) -> None:
+    """``tau = J^T [R_g f(x, xdot); -k_o R_g log(R_g^T R) - d_o omega] - d_n N dq - d_j dq + h [- g]``
     (``rt_controller.torque_law``), ``N dq = dq - J^T (J J^T + lambda^2 I)^-1 J dq``.
 
-    ``gains = [k_o, d_o, d_n, lambda^2]``; ``h`` the compensation (nle or gravity);
-    ``scratch`` at least K+1 floats; ``tau`` (nv,) the output.
+    ``gains = [k_o, d_o, d_n, lambda^2]``; ``h`` the compensation the closed loop needs (nle or
+    gravity); ``g`` the gravity torque g(q), subtracted when ``robot_gravity`` (the robot adds it to
+    every command itself, ``hal.Backend.compensates_gravity``: then civic's share of ``h`` is the
+    Coriolis term ``nle - g``, or nothing); ``scratch`` at least K+1 floats; ``tau`` (nv,) the output.
     """
     nv = J.shape[1]
     twist = np.empty(6)
@@ -254,6 +256,8 @@ def cartesian_torque(S: np.ndarray, D: np.ndarray, Sxa: np.ndarray, l: np.ndarra
             jw += J[r, c] * wrench[r]
             jy += J[r, c] * y[r]
         tau[c] = jw - d_n * (dq[c] - jy) - joint_damping[c] * dq[c] + h[c]
+        if robot_gravity:
+            tau[c] -= g[c]
 
 
 @nb.njit(nb.void(_T, _T, _M, _V, _R, _V, _R, _V, _V), cache=True, nogil=True)

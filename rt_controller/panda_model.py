@@ -122,11 +122,21 @@ class PandaModel:
             return self.kinematics.position.copy()
         return self.tool_pose(q).translation
 
-    def bias(self, q: NDArray[np.float64], dq: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``C(q, dq) dq + g(q)`` (a copy; the last update's ``nle`` if it was given ``q`` and ``dq``)."""
+    def bias(self, q: NDArray[np.float64], dq: NDArray[np.float64], gravity: bool = True) -> NDArray[np.float64]:
+        """``C(q, dq) dq + g(q)``, or the Coriolis and centrifugal part ``C(q, dq) dq`` alone when
+        ``gravity`` is false (a copy; from the last update's ``nle`` and ``g`` if it was given ``q``
+        and ``dq``)."""
         if q is self._at[0] and dq is self._at[1]:
-            return self.kinematics.nle.copy()
-        return pin.rnea(self.model, self._scratch, self._check("q", q), self._check("dq", dq), self._zero).copy()
+            kin = self.kinematics
+            return kin.nle.copy() if gravity else kin.nle - kin.gravity
+        nle = pin.rnea(self.model, self._scratch, self._check("q", q), self._check("dq", dq), self._zero).copy()
+        return nle if gravity else nle - pin.computeGeneralizedGravity(self.model, self._scratch, q)
+
+    def gravity(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``g(q)`` (a copy; the last update's if it was given ``q``)."""
+        if q is self._at[0]:
+            return self.kinematics.gravity.copy()
+        return pin.computeGeneralizedGravity(self.model, self._scratch, self._check("q", q)).copy()
 
     def tool_pose(self, q: ArrayLike) -> pin.SE3:
         """Forward kinematics of the tool frame at ``q``."""

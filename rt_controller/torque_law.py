@@ -14,7 +14,13 @@ compensation the closed loop is passive with storage
 spring added): its derivative is ``-xdot^T D_bar xdot - d_o |omega|^2 - d_n dq^T N dq <= 0``.
 Compensating the Coriolis term adds ``1/2 dq^T Mdot dq`` to that derivative, which has no
 sign; at the speeds of an insertion it is small against the damping, but the guarantee of
-thesis 2.3.2 is the gravity-compensated one. The joint damping ``d_j`` (per joint) slows the
+thesis 2.3.2 is the gravity-compensated one.
+
+Who adds ``g(q)`` is a property of the backend (``hal.Backend.compensates_gravity``): on MuJoCo and
+CAN motors nobody else does, so ``h`` is in the command; under franka_ros2 libfranka adds ``g(q)``
+to every command itself, and with ``robot_compensates_gravity`` the law commands ``... + h - g``
+(Coriolis only with ``"nle"``, nothing with ``"gravity"``): the torque at the joints, the command
+plus the robot's ``g(q)``, is the same closed loop. The joint damping ``d_j`` (per joint) slows the
 light wrist joints, which the operational-space force alone accelerates past their speed
 limits; like every damping term it only removes energy.
 
@@ -85,12 +91,14 @@ class CartesianGains:
 class CartesianImogicLaw:
     """Operational-space IMOGIC for the Panda's translation (see the module docstring)."""
 
-    def __init__(self, goal: Goal, gains: CartesianGains = CartesianGains(), compensation: Compensation = "nle") -> None:
+    def __init__(self, goal: Goal, gains: CartesianGains = CartesianGains(), compensation: Compensation = "nle",
+                 robot_compensates_gravity: bool = False) -> None:
         if compensation not in ("nle", "gravity"):
             raise ValueError(f"compensation: expected 'nle' or 'gravity', got {compensation!r}")
         self.goal = goal
         self.gains = gains
         self.compensation = compensation
+        self.robot_compensates_gravity = bool(robot_compensates_gravity)
         self._lambda2_eye = gains.singularity_damping**2 * np.eye(6)
         self._joint_damping = np.asarray(gains.joint_damping, dtype=float)
         self._gains = np.array([gains.orientation_stiffness, gains.orientation_damping, gains.nullspace_damping,
@@ -120,14 +128,15 @@ class CartesianImogicLaw:
         return self._weights
 
     def torque(self, theta: ImogicParams, kin: TickKinematics, dq: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Joint torques for ``theta`` at the state summarised by ``kin`` with velocities ``dq``
-        (float64, shape (7,)): one call of the compiled ``kernels.cartesian_torque``."""
+        """Joint torques to command for ``theta`` at the state summarised by ``kin`` with velocities
+        ``dq`` (float64, shape (7,)), without ``g(q)`` where the robot adds it: one call of the
+        compiled ``kernels.cartesian_torque``."""
         tau = np.empty(dq.shape[0])
         h = kin.nle if self.compensation == "nle" else kin.gravity
         goal = self.goal
         kernels.cartesian_torque(theta.S, theta.D, theta.Sx_attractor, theta.l, kin.position, kin.rotation,
-                                 kin.jacobian, dq, h, goal.position, goal.rotation, self._gains, self._joint_damping,
-                                 self._scratch(theta), tau)
+                                 kin.jacobian, dq, h, kin.gravity, self.robot_compensates_gravity, goal.position,
+                                 goal.rotation, self._gains, self._joint_damping, self._scratch(theta), tau)
         return tau
 
     def reference_torque(self, theta: ImogicParams, kin: TickKinematics, dq: ArrayLike) -> NDArray[np.float64]:
@@ -139,7 +148,8 @@ class CartesianImogicLaw:
             raise np.linalg.LinAlgError(f"J J^T + lambda^2 I: not positive definite (LAPACK info {info})")
         null_dq = dq - J.T @ task_dq
         h = kin.nle if self.compensation == "nle" else kin.gravity
-        return J.T @ self.wrench(theta, kin) - self.gains.nullspace_damping * null_dq - self._joint_damping * dq + h
+        tau = J.T @ self.wrench(theta, kin) - self.gains.nullspace_damping * null_dq - self._joint_damping * dq + h
+        return tau - kin.gravity if self.robot_compensates_gravity else tau
 
     def storage(self, theta: ImogicParams, kin: TickKinematics) -> float:
         """The potential part of the passivity storage: ``V_pot(x) + 1/2 k_o |log(R_g^T R)|^2`` (compiled)."""

@@ -22,6 +22,17 @@ Per tick, in order:
    down as a whole, so a ramping command keeps its direction (clipping each joint on its own
    lets the light wrist joints take the load first and spin up).
 
+A robot that adds a torque of its own to every command (``robot_torque(q)``: a Panda under
+franka_ros2 adds its gravity torque ``g(q)``, libfranka's ``tau_c = tau_d + g``) is filtered on the
+joint torque it will exert, the command plus ``robot_torque(q)``: the torque limit and the
+torque-rate limit (against the last command plus the robot's torque then) bound that sum, and
+``hold`` is the command's part (zero for such a robot), so the filter takes the same decisions,
+in the same physical terms, as for a robot that adds nothing and is commanded the sum. Only the
+zero-torque mode stays on the command: it commands zero, and the robot holds itself up. (The
+command's own change then differs from the sum's by the change of ``robot_torque`` in one tick;
+libfranka checks the rate of ``tau_d``, and franka_hardware rate-limits it again against the
+robot's echo, ``docs/deploy.md``.)
+
 Steps 1-5 turn whatever came in into well-formed float arrays and a mode; the per-tick
 arithmetic (the limit checks of steps 2 and 4, the mode's target and step 6) runs in the
 compiled kernels of ``safety.filter_kernel``, whose numpy reference (``bound_command``) the
@@ -104,11 +115,15 @@ _MODE_CODES = {SafetyMode.NORMAL: fk.NORMAL, SafetyMode.DAMPING: fk.DAMPING, Saf
 
 
 class SafetyFilter:
-    """Enforces ``limits`` on commands; ``tool_position(q)`` (optional) feeds the workspace check."""
+    """Enforces ``limits`` on commands; ``tool_position(q)`` (optional) feeds the workspace check;
+    ``robot_torque(q)`` (optional) is the torque the robot adds to every command itself (module
+    docstring: the torque limits bound the command plus it)."""
 
-    def __init__(self, limits: RobotLimits, tool_position: Callable[[NDArray], NDArray] | None = None) -> None:
+    def __init__(self, limits: RobotLimits, tool_position: Callable[[NDArray], NDArray] | None = None,
+                 robot_torque: Callable[[NDArray], NDArray] | None = None) -> None:
         self.limits = limits
         self.tool_position = tool_position
+        self.robot_torque = robot_torque
         self.events: list[SafetyEvent] = []
         self.counts: Counter[str] = Counter()
         n = self._n = limits.n_joints
@@ -116,6 +131,8 @@ class SafetyFilter:
         self._soft_upper = limits.position_upper - limits.position_soft_zone
         self._zero = np.zeros(n)
         self._target, self._clipped = np.empty(n), np.empty(n)  # the kernel's per-tick buffers
+        self._offset = np.zeros(n)  # robot_torque at the last usable state
+        self._sent_offset: NDArray[np.float64] | None = None  # robot_torque with the last command sent
         self._active_trips: set[str] = set()
         self._parsed_for: Any = None
         self._parsed: tuple[str | None, NDArray | None, NDArray | None] = (None, None, None)
@@ -139,6 +156,7 @@ class SafetyFilter:
             hold, problem = None, "non-finite values"
         self._last = self._zero.copy() if hold is None else np.clip(hold, -self.limits.torque_limit,
                                                                      self.limits.torque_limit)
+        self._sent_offset = None  # the robot's torque now: taken from the first state of the run
         self.mode = SafetyMode.NORMAL
         self.fault: str | None = None
         self._fault_ticks = 0
@@ -295,6 +313,23 @@ class SafetyFilter:
             return self._zero
         return arr
 
+    def _robot_offset(self, checked: tuple[NDArray, NDArray] | None) -> NDArray[np.float64]:
+        """``robot_torque`` at the state's ``q`` (at the last usable state's when this tick has none);
+        one that raises or is not ``n`` finite numbers is a ``bad_robot_torque`` fault, the last kept."""
+        if checked is None:
+            return self._offset
+        try:
+            arr, problem = _vector(self.robot_torque(checked[0]), self._n)
+        except Exception as err:
+            arr, problem = None, describe(err)
+        if arr is not None and not fk.all_finite(arr):
+            arr, problem = None, "non-finite values"
+        if arr is None:
+            self._enter(SafetyMode.DAMPING, "bad_robot_torque", fault=True, problem=problem)
+            return self._offset
+        self._offset = arr
+        return arr
+
     # -- the filter -----------------------------------------------------------------------
     def filter(self, tau: ArrayLike, state: JointState | None, hold: ArrayLike | None = None) -> NDArray[np.float64]:
         """The safe command for controller output ``tau`` at ``state`` (None: no fresh state this
@@ -312,8 +347,20 @@ class SafetyFilter:
                 self.events.append(SafetyEvent(self._last_t, self._tick, "mode_zero_torque", {"cause": self.fault}))
         dq = checked[1] if checked is not None else self._zero
         out = np.empty(self._n)
-        flags, largest = fk.command(_MODE_CODES[self.mode], tau_arr, hold_arr, dq, lim.damping_mode_gain,
-                                    lim.torque_limit, self._last, lim.max_torque_step, self._target, self._clipped, out)
+        if self.robot_torque is None or self.mode is SafetyMode.ZERO_TORQUE:
+            flags, largest = fk.command(_MODE_CODES[self.mode], tau_arr, hold_arr, dq, lim.damping_mode_gain,
+                                        lim.torque_limit, self._last, lim.max_torque_step, self._target,
+                                        self._clipped, out)
+        else:  # the kernel on the joint torque: command + the robot's own torque (module docstring)
+            off = self._robot_offset(checked)
+            sent = off if self._sent_offset is None else self._sent_offset
+            flags, largest = fk.command(_MODE_CODES[self.mode], tau_arr + off, hold_arr + off, dq,
+                                        lim.damping_mode_gain, lim.torque_limit, self._last + sent,
+                                        lim.max_torque_step, self._target, self._clipped, out)
+            out -= off
+            self._target -= off
+            self._clipped -= off
+            self._sent_offset = off
         if flags & fk.CMD_TORQUE_LIMIT:
             over = np.flatnonzero(self._clipped != self._target)
             self._trip("torque_limit", joints=over.tolist(), tau=self._target[over].tolist())

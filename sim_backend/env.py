@@ -104,6 +104,8 @@ class InsertionEnv(ABC):
         self.goal = goal
         self.mouth_height = mouth_height
         self.dt = float(model.opt.timestep)
+        self._gravity_data = mujoco.MjData(model)  # gravity_forces' scratch: its velocities stay zero
+        self._gravity_out = np.zeros(model.nv)
         self._friction_geoms = np.array([model.geom(g).id for g in CONTEXT_GEOMS])
         self._peg_geom = model.geom(PEG_GEOM).id
         self.context: float | None = None
@@ -197,6 +199,18 @@ class InsertionEnv(ABC):
     def bias_forces(self) -> NDArray[np.float64]:
         """MuJoCo's bias forces on the robot joints (gravity and Coriolis)."""
         return self.data.qfrc_bias[self.dof_index].copy()
+
+    def gravity_forces(self) -> NDArray[np.float64]:
+        """``g(q)`` on the robot joints at the current positions (a new array): MuJoCo's recursive
+        Newton-Euler without the inertial term (``mj_rne``, ``flg_acc=0``) on a scratch copy of the
+        positions whose velocities stay zero, so no Coriolis term; the simulation is left alone."""
+        m, scratch = self.model, self._gravity_data
+        scratch.qpos[:] = self.data.qpos
+        mujoco.mj_kinematics(m, scratch)
+        mujoco.mj_comPos(m, scratch)
+        mujoco.mj_comVel(m, scratch)
+        mujoco.mj_rne(m, scratch, 0, self._gravity_out)
+        return self._gravity_out[self.dof_index].copy()
 
     def _peg_contact_force(self) -> float:
         """Sum of the normal forces of the peg's contacts."""

@@ -1,5 +1,6 @@
-"""``civic driver --sim --robot NAME --task T [--listen ENDPOINT] [--lockstep]``: a MuJoCo robot that
-looks, on Zenoh, like a ros2_control robot with rmw_zenoh (``hal.ros2_sim_driver``)."""
+"""``civic driver --sim --robot NAME --task T [--listen ENDPOINT] [--lockstep] [--[no-]compensate-gravity]``:
+a MuJoCo robot that looks, on Zenoh, like a ros2_control robot with rmw_zenoh (``hal.ros2_sim_driver``);
+``--compensate-gravity`` makes it add g(q) to every command, as franka_ros2 does."""
 
 from __future__ import annotations
 
@@ -17,11 +18,13 @@ def _driver(args: argparse.Namespace) -> int:
         raise ValueError("driver: only --sim exists (a real robot runs its own ros2_control driver; see docs/deploy.md)")
     robot = load_robot(args.robot)
     listen = check_endpoint(args.listen or DEFAULT_LISTEN, "listen")
-    driver = SimDriver(robot, args.task, listen=[listen], config_file=args.zenoh_config, lockstep=args.lockstep)
+    driver = SimDriver(robot, args.task, listen=[listen], config_file=args.zenoh_config, lockstep=args.lockstep,
+                       compensate_gravity=args.compensate_gravity)
     signal.signal(signal.SIGTERM, lambda *_: driver.stop())
     s = driver.settings
     print(f"civic driver: {robot.name} ({args.task}) on {listen}, domain {s.domain}, states "
-          f"{s.joint_states}, commands {s.commands}, {'lockstep' if args.lockstep else '1 kHz clock'}", flush=True)
+          f"{s.joint_states}, commands {s.commands}, {'lockstep' if args.lockstep else '1 kHz clock'}"
+          f"{', adds g(q) to every command' if driver.compensate_gravity else ''}", flush=True)
     try:
         driver.run()
     except KeyboardInterrupt:
@@ -43,5 +46,8 @@ def register(sub, bench_sub) -> None:
     p.add_argument("--listen", help="Zenoh endpoint to listen on (default: where rmw_zenoh nodes expect their "
                                     "router, tcp/127.0.0.1:7447)")
     p.add_argument("--lockstep", action="store_true", help="step once per command received instead of a 1 kHz clock")
+    p.add_argument("--compensate-gravity", action=argparse.BooleanOptionalAction, default=None,
+                   help="add the arm's gravity torque g(q) to every command, as franka_ros2's libfranka does "
+                        "(default: the robot file's backends.zenoh.robot_compensates_gravity)")
     p.add_argument("--zenoh-config", help="Zenoh JSON5 configuration file")
     p.set_defaults(func=_driver)

@@ -12,6 +12,7 @@ from civic.cli import main
 from hal.rmw_zenoh import JOINT_STATE, RosNode
 from hal.ros2_sim_driver import free_endpoint, spawn_driver
 from hal.zenoh_session import open_session
+from tests.gateway.test_gravity_mode import GRAVITY_RTOL
 
 
 def _json(capsys, *argv: str) -> dict:
@@ -31,7 +32,10 @@ def test_rollout_through_zenoh_lockstep_is_mujocos(capsys, driver):
     zenoh = _json(capsys, *rollout, "--backend", "zenoh", "--connect", driver)
     assert zenoh["backend"] == "zenoh" and mujoco["backend"] == "mujoco"
     assert zenoh["success"] == mujoco["success"] is True
-    assert zenoh["return"] == pytest.approx(mujoco["return"], rel=0.01)
+    # panda.toml's robot compensates gravity: civic commands the torque beyond g(q), the driver adds its
+    # MuJoCo g(q) (equal to Pinocchio's to about 1e-14 N m); the safety filter decides on the same joint
+    # torque: the episodes agree to rounding (GRAVITY_RTOL, tests/gateway/test_gravity_mode.py)
+    assert zenoh["return"] == pytest.approx(mujoco["return"], rel=GRAVITY_RTOL)
     assert zenoh["steps"] == mujoco["steps"]
     latency = zenoh["loop"]["backend"]["state_to_command_us"]
     assert latency["median"] > 0 and zenoh["loop"]["backend"]["samples"]["fresh"] >= zenoh["steps"]
@@ -42,7 +46,7 @@ def test_bench_backend_beside_mujoco(capsys, driver):
     data = _json(capsys, "bench", "backend", "--backend", "zenoh", "--stiffness", "3553", "--json")
     assert list(data["backends"]) == ["mujoco", "zenoh"]
     mujoco, zenoh = data["backends"]["mujoco"], data["backends"]["zenoh"]
-    assert zenoh["ticks"] == mujoco["ticks"] > 100 and zenoh["return"] == mujoco["return"]
+    assert zenoh["ticks"] == mujoco["ticks"] > 100 and zenoh["return"] == pytest.approx(mujoco["return"], rel=GRAVITY_RTOL)
     for result in (mujoco, zenoh):
         assert result["tick_rate_hz"] > 0
         assert 0 < result["read_us"]["median"] <= result["read_us"]["p99"]

@@ -34,12 +34,15 @@ def _torques(n_ticks: int) -> np.ndarray:
     return 3.0 * np.sin(2 * np.pi * 2.0 * t + np.arange(7)[None, :])
 
 
-def test_lockstep_driver_steps_exactly_as_the_mujoco_backend(lockstep_driver):
+def test_lockstep_driver_steps_exactly_as_the_mujoco_backend_plus_gravity(lockstep_driver):
+    """panda.toml's robot compensates gravity (franka_ros2), so the driver adds g(q) of its MuJoCo
+    model to every command: the MuJoCo backend commanded ``tau + g(q)`` moves bit for bit alike."""
     endpoint, _ = lockstep_driver
     zb = from_robot(ROBOT, TASK, connect=[endpoint])
     mb = mujoco_from_robot(ROBOT, TASK)
     try:
         assert isinstance(zb, SimZenohBackend) and isinstance(zb, SimulatedScene)
+        assert zb.compensates_gravity and not mb.compensates_gravity
         for b in (zb, mb):
             b.configure()
             b.activate()
@@ -49,7 +52,7 @@ def test_lockstep_driver_steps_exactly_as_the_mujoco_backend(lockstep_driver):
             assert np.array_equal(sz.q, sm.q) and np.array_equal(sz.dq, sm.dq)
             assert sz.t == pytest.approx(sm.t, abs=1e-12)
             zb.write(tau)
-            mb.write(tau)
+            mb.write(tau + mb.env.gravity_forces())
         stats = zb.statistics()
         assert stats["samples"]["fresh"] >= 301 and stats["samples"]["missing"] == 0
         assert stats["state_to_command_us"]["median"] > 0
@@ -179,8 +182,10 @@ def test_killing_the_driver_trips_the_watchdog_within_its_ticks():
 
 
 def _free_running_stop(limits) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """Joint states of a free-running driver after 30 commands then silence: seqs, efforts, velocities."""
-    with spawn_driver("panda", TASK, lockstep=False) as (endpoint, _):
+    """Joint states of a free-running driver after 30 commands then silence: seqs, efforts, velocities.
+    The driver does not add gravity here (``--no-compensate-gravity``): its published effort is then
+    the stop rule's torque alone."""
+    with spawn_driver("panda", TASK, lockstep=False, compensate_gravity=False) as (endpoint, _):
         with open_session(listen=[], connect=[endpoint]) as session:
             node = RosNode(session, "controller")
             states = node.subscription("/joint_states", JOINT_STATE, capacity=8192)

@@ -14,6 +14,11 @@ def test_defaults_follow_ros2_control_and_rmw_zenoh():
     assert s.command_joints == JOINTS
 
 
+def test_who_compensates_gravity_is_the_robot_files_and_nobody_by_default():
+    assert not ZenohSettings.from_table({}, JOINTS, "r.toml").robot_compensates_gravity
+    assert ZenohSettings.from_table({"robot_compensates_gravity": True}, JOINTS, "r.toml").robot_compensates_gravity
+
+
 def test_command_joints_in_the_controllers_order():
     order = list(reversed(JOINTS))
     s = ZenohSettings.from_table({"command_joints": order, "domain": 7, "joint_states": "panda/joint_states"},
@@ -30,6 +35,8 @@ def test_command_joints_in_the_controllers_order():
     ({"distro": "rolling"}, r"r.toml: backends.zenoh.distro: expected one of"),
     ({"state_timeout_s": 0}, r"r.toml: backends.zenoh.state_timeout_s: expected seconds in \(0, 60\], got 0"),
     ({"topic": "/x"}, r"r.toml: backends.zenoh: unknown field\(s\) \['topic'\]"),
+    ({"robot_compensates_gravity": 1}, r"r.toml: backends.zenoh.robot_compensates_gravity: expected bool, got '1'"),
+    ({"robot_compensates_gravity": "yes"}, r"r.toml: backends.zenoh.robot_compensates_gravity: expected bool"),
 ])
 def test_bad_field_is_named(table, message):
     with pytest.raises(ValueError, match=message):
