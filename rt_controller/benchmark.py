@@ -8,6 +8,10 @@ The numpy reference implementation of the law (``reference_torque``) is timed be
 the headline K. Timings are medians and 99th percentiles over many ticks, with the garbage
 collector off as in the loop; the kernels were compiled (or loaded from numba's cache) at
 import, ``kernel_load_s``.
+
+``robot_compensates_gravity`` times the same ticks with the robot adding g(q) itself
+(``hal.Backend.compensates_gravity``): the law's kernel with its flag, and the loop's compute
+(model update, law, safety filter) with and without the filter deciding on command + g(q).
 """
 
 from __future__ import annotations
@@ -19,10 +23,13 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import pinocchio as pin
 
+from hal.backend import JointState
+from robots import load_robot
 from rt_controller import kernels
 from rt_controller.panda_model import PANDA_READY_Q, PandaModel
 from rt_controller.params import ParamSpace
 from rt_controller.torque_law import CartesianImogicLaw, Goal
+from safety import SafetyFilter
 
 
 @dataclass(frozen=True)
@@ -104,6 +111,7 @@ def run_tick_benchmark(ticks: int = 20000, components: tuple[int, ...] = (1, 2, 
             return law.reference_torque(theta, model.update(q, dq), dq)
         _time_ticks(numpy_tick, warm)
         numpy_reference = _percentiles(_time_ticks(numpy_tick, states))
+        gravity_mode = _gravity_mode_timings(model, goal, theta, states, warm)
     finally:
         if gc_was_enabled:
             gc.enable()
@@ -121,4 +129,35 @@ def run_tick_benchmark(ticks: int = 20000, components: tuple[int, ...] = (1, 2, 
         "numpy_law_p99_us": numpy_reference[1],
         "kernel_load_s": kernels.compile_seconds,
         "components": [asdict(t) | {"ratio": t.median_us / reference[0]} for t in timings],
+        "robot_compensates_gravity": gravity_mode,
     }
+
+
+def _gravity_mode_timings(model: PandaModel, goal: Goal, theta, states, warm) -> dict:
+    """Median and p99 (us) of the law, and of the loop's compute (update, law, safety filter), with
+    civic compensating gravity and with the robot compensating it (module docstring)."""
+    limits = load_robot("panda").limits
+    out: dict[str, dict[str, float]] = {}
+    for name, robot in (("civic", False), ("robot", True)):
+        law = CartesianImogicLaw(goal, robot_compensates_gravity=robot)
+
+        def law_tick(q, dq, law=law):
+            return law.torque(theta, model.update(q, dq), dq)
+        _time_ticks(law_tick, warm)
+        law_us = _percentiles(_time_ticks(law_tick, states))
+        safety = SafetyFilter(limits, robot_torque=model.gravity if robot else None)
+        seq = [0]
+
+        def loop_tick(q, dq, law=law, safety=safety, robot=robot):
+            kin = model.update(q, dq)
+            tau = law.torque(theta, kin, dq)
+            seq[0] += 1
+            return safety.filter(tau, JointState(seq[0] * 1e-3, q, dq, q, seq[0]), hold=None if robot else kin.gravity)
+        for timed in (warm, states):  # a fresh run each time: the watchdog's memory starts again
+            safety.reset(np.zeros(7) if robot else model.gravity(timed[0][0]))
+            seq[0] = 0
+            samples = _time_ticks(loop_tick, timed)
+        loop_us = _percentiles(samples)
+        out[name] = {"law_median_us": law_us[0], "law_p99_us": law_us[1], "loop_compute_median_us": loop_us[0],
+                     "loop_compute_p99_us": loop_us[1]}
+    return out

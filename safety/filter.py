@@ -347,20 +347,14 @@ class SafetyFilter:
                 self.events.append(SafetyEvent(self._last_t, self._tick, "mode_zero_torque", {"cause": self.fault}))
         dq = checked[1] if checked is not None else self._zero
         out = np.empty(self._n)
-        if self.robot_torque is None or self.mode is SafetyMode.ZERO_TORQUE:
-            flags, largest = fk.command(_MODE_CODES[self.mode], tau_arr, hold_arr, dq, lim.damping_mode_gain,
-                                        lim.torque_limit, self._last, lim.max_torque_step, self._target,
-                                        self._clipped, out)
-        else:  # the kernel on the joint torque: command + the robot's own torque (module docstring)
+        off = sent = self._zero  # the robot's own torque now and with the last command (module docstring)
+        if self.robot_torque is not None:
             off = self._robot_offset(checked)
             sent = off if self._sent_offset is None else self._sent_offset
-            flags, largest = fk.command(_MODE_CODES[self.mode], tau_arr + off, hold_arr + off, dq,
-                                        lim.damping_mode_gain, lim.torque_limit, self._last + sent,
-                                        lim.max_torque_step, self._target, self._clipped, out)
-            out -= off
-            self._target -= off
-            self._clipped -= off
             self._sent_offset = off
+        flags, largest = fk.command(_MODE_CODES[self.mode], tau_arr, hold_arr, dq, lim.damping_mode_gain,
+                                    lim.torque_limit, off, sent, self._last, lim.max_torque_step, self._target,
+                                    self._clipped, out)
         if flags & fk.CMD_TORQUE_LIMIT:
             over = np.flatnonzero(self._clipped != self._target)
             self._trip("torque_limit", joints=over.tolist(), tau=self._target[over].tolist())

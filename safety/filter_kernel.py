@@ -7,12 +7,16 @@ mode changes, the watchdog's counter) and hands the arithmetic of every tick to 
 - ``check_state(q, dq, soft_lower, soft_upper, velocity_limit) -> flags``: ``STATE_NONFINITE``
   (NaN/inf in ``q`` or ``dq``), ``STATE_POSITION`` (a joint inside a soft zone),
   ``STATE_VELOCITY`` (a joint above its speed limit);
-- ``command(mode, tau, hold, dq, damping_gain, torque_limit, last, max_step, target, clipped,
-  out) -> (flags, largest)``: the mode's target (``tau``; ``hold - K_d dq`` in damping; zero),
-  brought within the torque limits by scaling its part beyond ``hold`` as a whole, then within
-  one rate step of ``last`` by scaling the whole change. Writes the target, the saturated
-  target and the output; ``flags`` has ``CMD_TORQUE_LIMIT`` when saturation changed the
+- ``command(mode, tau, hold, dq, damping_gain, torque_limit, offset, last_offset, last, max_step,
+  target, clipped, out) -> (flags, largest)``: the mode's target (``tau``; ``hold - K_d dq`` in
+  damping; zero), brought within the torque limits by scaling its part beyond ``hold`` as a whole,
+  then within one rate step of ``last`` by scaling the whole change. Writes the target, the
+  saturated target and the output; ``flags`` has ``CMD_TORQUE_LIMIT`` when saturation changed the
   target, ``CMD_TORQUE_RATE`` when the rate step did; ``largest`` is the largest change asked.
+  ``offset`` is the torque the robot adds to this command itself (its gravity compensation; zero
+  for a robot that adds nothing), ``last_offset`` what it added to ``last``: both limits apply to
+  the joint torque, command plus offset, and the outputs are commands again (offset removed). The
+  zero-torque mode commands zero and ignores the offsets (the robot's own torque stays its own).
 
 ``reference_check_state`` and ``reference_command`` (the mode's target, then ``bound_command``)
 are the same in numpy, the reference the tests hold the kernels to. Both kernels have explicit signatures: they compile or load from
@@ -90,14 +94,16 @@ def _finite_or_zero(v: float) -> float:
     return v if math.isfinite(v) else 0.0
 
 
-@nb.njit(nb.types.Tuple((nb.int64, nb.float64))(nb.int64, _R, _R, _R, _R, _R, _R, nb.float64, _V, _V, _V),
+@nb.njit(nb.types.Tuple((nb.int64, nb.float64))(nb.int64, _R, _R, _R, _R, _R, _R, _R, _R, nb.float64, _V, _V, _V),
          cache=True, nogil=True)
 def command(mode: int, tau: NDArray, hold: NDArray, dq: NDArray, damping_gain: NDArray, torque_limit: NDArray,
-            last: NDArray, max_step: float, target: NDArray, clipped: NDArray, out: NDArray) -> tuple[int, float]:
+            offset: NDArray, last_offset: NDArray, last: NDArray, max_step: float, target: NDArray, clipped: NDArray,
+            out: NDArray) -> tuple[int, float]:
     """The safe command of one tick (module docstring). A NaN/inf entry of ``hold`` counts as zero;
     ``dq`` must be finite (the filter zeroes a non-finite state's speeds) and so must ``tau`` in
-    ``NORMAL`` (a non-finite command switches the filter to damping first)."""
+    ``NORMAL`` (a non-finite command switches the filter to damping first), and the offsets."""
     n = tau.shape[0]
+    robot = mode != ZERO_TORQUE  # whether the offsets count
     within = True
     for i in range(n):
         if mode == DAMPING:
@@ -107,7 +113,8 @@ def command(mode: int, tau: NDArray, hold: NDArray, dq: NDArray, damping_gain: N
         else:
             t = tau[i]
         target[i] = t
-        if not abs(t) <= torque_limit[i]:
+        o = offset[i] if robot else 0.0
+        if not abs(t + o) <= torque_limit[i]:
             within = False
     flags = 0
     if within:
@@ -118,8 +125,9 @@ def command(mode: int, tau: NDArray, hold: NDArray, dq: NDArray, damping_gain: N
         room = math.inf
         for i in range(n):
             lim = torque_limit[i]
-            h = min(max(_finite_or_zero(hold[i]), -lim), lim)
-            extra = target[i] - h
+            o = offset[i] if robot else 0.0
+            h = min(max(_finite_or_zero(hold[i]) + o, -lim), lim)
+            extra = target[i] + o - h
             if extra > 0:
                 r = (lim - h) / extra
             elif extra < 0:
@@ -131,18 +139,21 @@ def command(mode: int, tau: NDArray, hold: NDArray, dq: NDArray, damping_gain: N
         scale = min(max(room, 0.0), 1.0)
         for i in range(n):
             lim = torque_limit[i]
-            h = min(max(_finite_or_zero(hold[i]), -lim), lim)
-            clipped[i] = min(max(h + scale * (target[i] - h), -lim), lim)
+            o = offset[i] if robot else 0.0
+            h = min(max(_finite_or_zero(hold[i]) + o, -lim), lim)
+            clipped[i] = min(max(h + scale * (target[i] + o - h), -lim), lim) - o
     largest = 0.0
     for i in range(n):
-        d = abs(clipped[i] - last[i])
+        o, lo = (offset[i], last_offset[i]) if robot else (0.0, 0.0)
+        d = abs((clipped[i] + o) - (last[i] + lo))
         if d > largest:
             largest = d
     if largest > max_step:
         flags |= CMD_TORQUE_RATE
         ratio = max_step / largest
         for i in range(n):
-            out[i] = last[i] + (clipped[i] - last[i]) * ratio
+            o, lo = (offset[i], last_offset[i]) if robot else (0.0, 0.0)
+            out[i] = (last[i] + lo) + ((clipped[i] + o) - (last[i] + lo)) * ratio - o
     else:
         for i in range(n):
             out[i] = clipped[i]
@@ -172,9 +183,10 @@ def bound_command(target: NDArray[np.float64], hold: NDArray[np.float64], last: 
 
 
 def reference_command(mode: int, tau: NDArray, hold: NDArray, dq: NDArray, damping_gain: NDArray,
-                      torque_limit: NDArray, last: NDArray, max_step: float, target: NDArray, clipped: NDArray,
-                      out: NDArray) -> tuple[int, float]:
-    """``command`` in numpy: the mode's target, then ``bound_command``."""
+                      torque_limit: NDArray, offset: NDArray, last_offset: NDArray, last: NDArray, max_step: float,
+                      target: NDArray, clipped: NDArray, out: NDArray) -> tuple[int, float]:
+    """``command`` in numpy: the mode's target, then ``bound_command`` on the joint torque (command
+    plus ``offset``; the zero-torque mode without offsets), the offset removed again."""
     if not np.isfinite(hold).all():
         hold = np.nan_to_num(hold, nan=0.0, posinf=0.0, neginf=0.0)
     if mode == DAMPING:
@@ -184,10 +196,13 @@ def reference_command(mode: int, tau: NDArray, hold: NDArray, dq: NDArray, dampi
         target[:] = 0.0
     else:
         target[:] = tau
-    command_, clipped_, largest = bound_command(target, hold, last, torque_limit, max_step)
-    clipped[:] = clipped_
-    out[:] = command_
-    return (CMD_TORQUE_LIMIT if clipped_ is not target else 0) | (CMD_TORQUE_RATE if largest > max_step else 0), largest
+    if mode == ZERO_TORQUE:
+        offset = last_offset = np.zeros_like(target)
+    joint = target + offset
+    command_, clipped_, largest = bound_command(joint, hold + offset, last + last_offset, torque_limit, max_step)
+    clipped[:] = clipped_ - offset
+    out[:] = command_ - offset
+    return (CMD_TORQUE_LIMIT if clipped_ is not joint else 0) | (CMD_TORQUE_RATE if largest > max_step else 0), largest
 
 
 compile_seconds = time.perf_counter() - _t0

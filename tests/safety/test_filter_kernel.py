@@ -18,6 +18,7 @@ SOFT_UPPER = PANDA.position_upper - PANDA.position_soft_zone
 any_float = st.floats(allow_nan=True, allow_infinity=True, width=64)
 finite = st.floats(-1e308, 1e308, allow_nan=False)
 moderate = st.floats(-500.0, 500.0, allow_nan=False)
+ZERO = np.zeros(7)
 
 
 def assert_close(actual, expected):
@@ -47,7 +48,7 @@ def test_command_equals_the_reference(mode, tau, hold, dq, last):
     results = []
     for kernel in (fk.command, fk.reference_command):
         target, clipped, out = np.empty(7), np.empty(7), np.empty(7)
-        flags, largest = kernel(mode, tau, hold, dq, PANDA.damping_mode_gain, PANDA.torque_limit, last,
+        flags, largest = kernel(mode, tau, hold, dq, PANDA.damping_mode_gain, PANDA.torque_limit, ZERO, ZERO, last,
                                 PANDA.max_torque_step, target, clipped, out)
         results.append((flags, largest, target, clipped, out))
     (f1, l1, *arrays1), (f2, l2, *arrays2) = results
@@ -56,3 +57,29 @@ def test_command_equals_the_reference(mode, tau, hold, dq, last):
     for a, b in zip(arrays1, arrays2):
         assert_close(a, b)
     assert np.all(np.abs(arrays1[2] - last) <= PANDA.max_torque_step * (1 + 1e-12))
+
+
+@given(st.sampled_from([fk.NORMAL, fk.DAMPING, fk.ZERO_TORQUE]), arrays(np.float64, 7, elements=moderate),
+       arrays(np.float64, 7, elements=moderate), arrays(np.float64, 7, elements=st.floats(-5.0, 5.0)),
+       arrays(np.float64, 7, elements=st.floats(-87.0, 87.0)), arrays(np.float64, 7, elements=st.floats(-40.0, 40.0)),
+       arrays(np.float64, 7, elements=st.floats(-0.1, 0.1)))
+def test_command_with_the_robots_own_torque_equals_the_reference(mode, tau, hold, dq, last, offset, change):
+    """A robot that adds ``offset`` (its g(q)) to the command: both limits on command + offset, the
+    change from ``last`` (sent with ``offset - change`` added) on the joint torque too; zero torque
+    commands zero."""
+    last_offset = offset - change
+    results = []
+    for kernel in (fk.command, fk.reference_command):
+        target, clipped, out = np.empty(7), np.empty(7), np.empty(7)
+        flags, largest = kernel(mode, tau, hold, dq, PANDA.damping_mode_gain, PANDA.torque_limit, offset,
+                                last_offset, last, PANDA.max_torque_step, target, clipped, out)
+        results.append((flags, largest, target, clipped, out))
+    (f1, l1, *arrays1), (f2, l2, *arrays2) = results
+    assert f1 == f2
+    assert_close(l1, l2)
+    for a, b in zip(arrays1, arrays2):
+        assert_close(a, b)
+    joint, last_joint = (arrays1[2], last) if mode == fk.ZERO_TORQUE else (arrays1[2] + offset, last + last_offset)
+    assert np.all(np.abs(joint - last_joint) <= PANDA.max_torque_step * (1 + 1e-12))
+    if not f1 & fk.CMD_TORQUE_RATE:
+        assert np.all(np.abs(joint) <= PANDA.torque_limit * (1 + 1e-12))
