@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import pytest
 
+from gateway.protocol import RolloutRequest
+from gateway.robot_gateway import RobotGateway
 from gateway.rollout import EpisodeRunner
+from hal.registry import create_backend
 from hal.ros2_sim_driver import spawn_driver
 from hal.zenoh_backend import from_robot
 from robots import load_robot
@@ -75,3 +78,41 @@ def test_a_robot_file_that_disagrees_with_the_driver_is_refused(driver, tmp_path
     path.write_text(text)
     with pytest.raises(ValueError, match=r"panda\.toml: backends\.zenoh\.robot_compensates_gravity: .*twice"):
         from_robot(load_robot(path), TASK, connect=[driver])
+
+
+def _seat_then_home(backend) -> tuple[bool, dict]:
+    """The gateway seats the peg (3553 N/m), then homes it back to the start: (seated, homing figures)."""
+    gateway = RobotGateway(ROBOT, TASK, backend)
+    try:
+        request = RolloutRequest(task=TASK, context=0.9, params=_theta(3553.0).to_dict(), request_id="seat")
+        seated = gateway.rollout(request).success
+        gateway.home()
+        return seated, gateway.status()["last_homing"]
+    finally:
+        gateway.close()
+
+
+def test_homing_with_the_robot_compensating_gravity_is_the_mujoco_homing(driver):
+    """The homing tracker's feed-forward is RNEA - g(q) where the robot adds g(q): the gateway homes
+    from the seated pose in the same ticks to the same pose; compensating twice, it does not settle."""
+    seated_m, mujoco = _seat_then_home(create_backend("mujoco", ROBOT, TASK))
+    backend = from_robot(ROBOT, TASK, connect=[driver])
+    try:
+        seated_z, zenoh = _seat_then_home(backend)
+    finally:
+        backend.close()
+    assert seated_m and seated_z and mujoco["reached"] and zenoh["reached"]
+    assert zenoh["ticks"] == mujoco["ticks"]
+    assert zenoh["max_error"] == pytest.approx(mujoco["max_error"], rel=1e-6, abs=1e-12)
+    backend = from_robot(ROBOT, TASK, connect=[driver])
+    backend.compensates_gravity = False  # civic adds g(q) too
+    try:
+        gateway = RobotGateway(ROBOT, TASK, backend)
+        try:
+            homed = gateway.home()
+            twice = gateway.status()["last_homing"]
+        finally:
+            gateway.close()
+    finally:
+        backend.close()
+    assert not homed["ok"] and not twice["reached"] and twice["max_error"] > 10 * ROBOT.homing.tolerance
