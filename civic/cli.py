@@ -230,6 +230,9 @@ def _preflight(args: argparse.Namespace) -> int:
         lat = link["state_to_command_us"]
         console.print(f"{args.backend}: state received -> command published: median {lat.get('median', 0):.1f} us, "
                       f"p99 {lat.get('p99', 0):.1f} us; samples {link.get('samples')}")
+    who = "the robot (civic commands the torque beyond g(q))" if result["robot_compensates_gravity"] else "civic"
+    console.print(f"gravity compensated by {who}; the hold drifted {result['hold_drift_rad']:.3g} rad (a wrong "
+                  f"robot_compensates_gravity shows as the arm rising or sagging)")
     checks = Table(title="safety checks")
     checks.add_column("check")
     checks.add_column("result")

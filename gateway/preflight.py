@@ -94,5 +94,6 @@ def run_preflight(kind: str = "mujoco", task: str = "insertion_panda", duration:
     checks = _safety_checks(runner.limits, start.q, runner.dim)
     return {
         "backend": kind, "task": task, "duration_s": stats.ticks * period, "loop": stats.to_dict(),
-        "hold_drift_rad": drift, "safety_checks": checks, "all_passed": all(c["passed"] for c in checks),
+        "hold_drift_rad": drift, "robot_compensates_gravity": bool(backend.compensates_gravity),
+        "safety_checks": checks, "all_passed": all(c["passed"] for c in checks),
     }

@@ -14,6 +14,7 @@ def test_preflight_passes_every_check_and_reports_loop_phases():
     assert result["loop"]["ticks"] == 200
     assert set(result["loop"]["compute_us"]) == {"median", "p90", "p99", "max"}
     assert result["hold_drift_rad"] < 0.05  # holding, not moving
+    assert result["robot_compensates_gravity"] is False
 
 
 def test_unknown_backend_is_named():
@@ -38,4 +39,6 @@ def test_preflight_through_zenoh_to_a_free_running_driver():
     loop = result["loop"]
     assert loop["ticks"] == 300 and set(loop["read_us"]) == {"median", "p90", "p99", "max"}
     assert loop["backend"]["samples"]["fresh"] >= 1
+    assert result["robot_compensates_gravity"] is True  # robots/panda.toml: franka_ros2 adds g(q)
+    assert result["hold_drift_rad"] < 0.05
     assert set(loop["backend"]["state_to_command_us"]) == {"median", "p90", "p99", "max"}
