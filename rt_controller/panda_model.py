@@ -129,7 +129,8 @@ class PandaModel:
         if q is self._at[0] and dq is self._at[1]:
             kin = self.kinematics
             return kin.nle.copy() if gravity else kin.nle - kin.gravity
-        nle = pin.rnea(self.model, self._scratch, self._check("q", q), self._check("dq", dq), self._zero).copy()
+        q, dq = self._check("q", q), self._check("dq", dq)
+        nle = pin.rnea(self.model, self._scratch, q, dq, self._zero).copy()
         return nle if gravity else nle - pin.computeGeneralizedGravity(self.model, self._scratch, q)
 
     def gravity(self, q: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -100,6 +100,9 @@ def test_the_effort_is_the_same_number_whichever_side_compensates(model, seed):
     assert np.linalg.norm(a - g - civic.bias(q, dq)) > effort + 1.0  # charging the other bias would differ
     np.testing.assert_array_equal(robot.hold(q), np.zeros(7))
     np.testing.assert_allclose(civic.hold(q), g, atol=1e-12)
+    model.update(q, dq)  # the tick's own terms (the cached path) give the same Coriolis part
+    np.testing.assert_allclose(model.bias(q, dq, gravity=False), robot.bias(q.copy(), dq.copy()), atol=1e-12)
+    np.testing.assert_allclose(model.bias(q, dq, gravity=False), model.bias(q, dq) - g, atol=1e-12)
 
 
 def test_the_filter_decides_on_the_joint_torque_the_robot_will_exert(model):
