@@ -86,7 +86,7 @@ def run_preflight(kind: str = "mujoco", task: str = "insertion_panda", duration:
         backend.reset(1.0)
     start = backend.read()
     controller = hold_controller(runner, start.q)
-    runner.safety.reset(runner.measure.bias(start.q, np.zeros_like(start.dq)))
+    runner.safety.reset(runner.measure.hold(start.q))
     period = backend.info.period
     loop = ControlLoop(backend, controller, runner.safety, clock=RealtimeClock())
     stats = loop.run(max(1, int(round(duration / period))))
@@ -94,5 +94,6 @@ def run_preflight(kind: str = "mujoco", task: str = "insertion_panda", duration:
     checks = _safety_checks(runner.limits, start.q, runner.dim)
     return {
         "backend": kind, "task": task, "duration_s": stats.ticks * period, "loop": stats.to_dict(),
-        "hold_drift_rad": drift, "safety_checks": checks, "all_passed": all(c["passed"] for c in checks),
+        "hold_drift_rad": drift, "robot_compensates_gravity": bool(backend.compensates_gravity),
+        "safety_checks": checks, "all_passed": all(c["passed"] for c in checks),
     }
