@@ -34,7 +34,7 @@ def finished(directory: Path) -> dict:
 
 
 for arg in sys.argv[1:]:
-    label, _, directory = arg.partition("=")
+    label, _, directory = arg.rpartition("=")
     s = finished(Path(directory))
     to95 = s["rollouts_to_95"]
     final = s["final_eval_success"]
