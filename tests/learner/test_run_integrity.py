@@ -185,11 +185,17 @@ def _alive(pid: int) -> bool:
 
 def test_a_checkpoint_from_before_a_field_resumes_only_if_the_field_keeps_its_earlier_value(trained, tmp_path, client):
     """A stored config without a field added later is read with the value that reproduces the
-    run (``EARLIER_FIELDS``): without ``context_ridge`` (earlier 0.0, the default) it resumes;
-    without ``kl_grid`` (earlier 0: the bound over the samples; the default is now 25) it is refused."""
+    run (``EARLIER_FIELDS``): without ``context_ridge`` (earlier 0.0) it resumes as a run without
+    the ridge and is refused as one with the default 0.1; without ``kl_grid`` (earlier 0: the
+    bound over the samples; the default is 25) it is refused."""
+    from dataclasses import replace
+
     run = copy(trained, tmp_path)
+    edit_checkpoint(run, lambda state: state["config"].update(context_ridge=0.0))
     edit_checkpoint(run, lambda state: state["config"].pop("context_ridge"))
-    assert Trainer(CONFIG, client, run).iteration == 2
+    assert Trainer(replace(CONFIG, context_ridge=0.0), client, run).iteration == 2
+    with pytest.raises(ValueError, match="context_ridge"):
+        Trainer(CONFIG, client, run)
     edit_checkpoint(run, lambda state: state["config"].pop("kl_grid"))
     with pytest.raises(ValueError, match="kl_grid"):
-        Trainer(CONFIG, client, run)
+        Trainer(replace(CONFIG, context_ridge=0.0), client, run)
