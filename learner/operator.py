@@ -12,7 +12,11 @@ per part, running success, the prompt) and reads single keys: ``c`` confirm, ``s
 ``a`` abort; after a rollout ``k`` keep, ``j`` jammed, ``d`` dropped, ``t`` safety stop,
 ``x`` discard; ``r`` recover, ``e`` the e-stop, live at every prompt and while the arm moves
 (a reader thread sends it to the robot at once). Keys typed before a prompt is on screen are
-dropped, so a stray key cannot confirm the next mount; the e-stop key never is.
+dropped, so a stray key cannot confirm the next mount; the e-stop key never is. When the input
+ends (EOF: stdin from /dev/null, a closed pipe) no answer can come: the waiting prompt, and every
+later one, raises ``OperatorGone`` and the session aborts. On a console that is not a terminal
+(output to a pipe or a file, where the live screen is not drawn) each prompt is also printed as
+lines, so the question is always seen.
 """
 
 from __future__ import annotations
@@ -36,7 +40,7 @@ from rich.text import Text
 
 from learner.catalogue import Catalogue
 from learner.robot_link import SimulatedParts
-from learner.session import MountPrompt, Outcome, SessionView
+from learner.session import MountPrompt, OperatorGone, Outcome, SessionView
 
 
 class SimulatedOperator:
@@ -121,7 +125,8 @@ class TerminalOperator:
         self.stream = stream or sys.stdin
         self.console = console or Console()
         self.estop: Callable[[str], None] | None = None
-        self._keys: queue.Queue[str] = queue.Queue()
+        self._keys: queue.Queue[str | None] = queue.Queue()  # None: the input ended
+        self._ended = False
         self._moving: str | None = None
         self._lock = threading.Lock()
         self._view: SessionView | None = None
@@ -156,8 +161,10 @@ class TerminalOperator:
             try:
                 data = os.read(fd, 1)
             except OSError:
-                return
-            if not data:
+                data = b""
+            if not data:  # EOF: the flag first, so a prompt that drained the queue still sees it
+                self._ended = True
+                self._keys.put(None)
                 return
             key = data.decode(errors="ignore").lower()
             with self._lock:
@@ -212,8 +219,17 @@ class TerminalOperator:
             self._keys.put(ESTOP_KEY)
         self._prompt = Text(f"{text}\n{choices}")  # only now on screen (the key reader refreshes it too)
         self._refresh()
+        if not self.console.is_terminal:  # the live screen is drawn on a terminal only
+            self.console.print(f"{text}\n{choices}", highlight=False, markup=False)
         while True:
-            key = self._keys.get()
+            try:  # once the input has ended, only what it sent before is left to read
+                key = self._keys.get(block=not self._ended)
+            except queue.Empty:
+                key = None
+            if key is None:
+                self._prompt = Text(f"{text}\n-> no answer: the input ended")
+                self._note(f"{text.splitlines()[0]} -> no answer (EOF on the input)")
+                raise OperatorGone("EOF on the input")
             if key in keys:
                 answer = keys[key]
                 self._prompt = Text(f"{text}\n-> {answer}")

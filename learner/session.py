@@ -67,6 +67,11 @@ class SessionAborted(Exception):
     """The operator aborted; the journal holds everything so far (``--resume`` continues)."""
 
 
+class OperatorGone(Exception):
+    """The operator's input ended (EOF on the terminal) while a prompt waited: the session
+    aborts as if the operator had answered ``abort`` (the prompt is asked again on resume)."""
+
+
 @dataclass(frozen=True)
 class SessionConfig:
     """A session: the protocol's numbers (``train``, as ``civic train``'s), the ``catalogue``
@@ -143,7 +148,8 @@ class SessionView:
 
 
 class Operator(Protocol):
-    """The person (or a simulation of one) in the loop."""
+    """The person (or a simulation of one) in the loop. A prompt whose answer can never come
+    (the terminal's input ended) raises ``OperatorGone``: the session aborts, nothing lost."""
 
     def mount(self, prompt: MountPrompt) -> str:
         """``confirm``, ``skip``, ``abort`` or ``estop``."""
@@ -275,7 +281,10 @@ class Session:
             if nxt["answer"] != "abort":
                 return nxt["answer"]
             del self._replay[self._cursor:]  # what followed the abort was its consequence: go on live
-        answer = live()
+        try:
+            answer = live()
+        except OperatorGone as gone:
+            self._abort(f"no answer at the {kind} prompt: {gone}")
         if answer not in choices:
             raise ValueError(f"{kind}: expected one of {choices}, got {answer!r:.40}")
         self._record("answer", kind=kind, answer=answer)

@@ -119,3 +119,80 @@ def test_the_terminal_protocol_as_a_person_drives_it(tmp_path):
         if r["type"] == "motion":
             assert last_answer == ("mount", "confirm")
     assert records[-1]["type"] == "end" and records[-1]["status"] == "aborted"
+
+
+def _interrupted_journal(directory: Path) -> Path:
+    """A session journal cut where a kill leaves it: the first rollout moving, no result."""
+    from learner.catalogue import parse_catalogue
+    from learner.operator import SimulatedOperator
+    from learner.robot_link import InProcessRobot
+    from learner.session import Session, SessionConfig
+    from learner.trainer import TrainConfig
+
+    robot = InProcessRobot("insertion2d")
+    try:
+        catalogue = parse_catalogue({"part": [{"name": "soft", "friction": 0.4}]})
+        config = SessionConfig(TrainConfig(task="insertion2d", algo="creps", seed=0, iterations=1, rollouts=1), catalogue)
+        Session(directory / "whole", robot, SimulatedOperator(robot, catalogue), config).run()
+    finally:
+        robot.close()
+    lines = (directory / "whole" / "journal.jsonl").read_text().splitlines(keepends=True)
+    first_motion = next(i for i, line in enumerate(lines) if '"type": "motion"' in line)
+    killed = directory / "killed"
+    killed.mkdir()
+    (killed / "journal.jsonl").write_text("".join(lines[: first_motion + 1]))
+    return killed
+
+
+def test_resume_without_the_simulated_operator_shows_its_prompt_and_aborts_cleanly_on_eof(tmp_path):
+    """``civic session --resume DIR`` at a terminal whose input is /dev/null: the interrupted
+    prompt is on screen, EOF aborts (status 3, how to resume), the journal keeps every record and
+    the prompt is asked again by the next resume; with the output to a pipe the prompt is printed."""
+    killed = _interrupted_journal(tmp_path)
+    before = (killed / "journal.jsonl").read_text()
+    piped = tmp_path / "piped"
+    shutil.copytree(killed, piped)
+    command = (f"cd {shlex.quote(str(ROOT))} && PYTHONPATH={shlex.quote(str(ROOT))} {shlex.quote(sys.executable)} -m civic "
+               f"session --resume {killed} < /dev/null; echo EXIT=$?; sleep 60")
+    pane = Pane(command)
+    try:
+        screen = pane.wait_for("EXIT=", timeout=120)
+    finally:
+        pane.kill()
+    assert "INTERRUPTED: rollout 0-0-init-0 on 'soft'" in screen and "EXIT=3" in screen
+    assert f"civic session --resume {killed} continues it" in screen.replace("\n", "")
+    after = (killed / "journal.jsonl").read_text()
+    assert after.startswith(before)  # nothing lost or rewritten
+    added = [json.loads(line) for line in after[len(before):].splitlines()]
+    assert [r["type"] for r in added] == ["resumed", "prompt", "end"]
+    assert added[1]["kind"] == "interrupted" and added[2]["status"] == "aborted" and "EOF" in added[2]["reason"]
+
+    run = subprocess.run([sys.executable, "-m", "civic", "session", "--resume", str(piped)], cwd=ROOT,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)}, stdin=subprocess.DEVNULL, capture_output=True,
+                         text=True, timeout=120)
+    assert run.returncode == 3, run.stderr[-2000:]
+    assert "INTERRUPTED: rollout 0-0-init-0" in run.stdout and "[r] rerun  [x] discard" in run.stdout
+    assert f"civic session --resume {piped} continues it" in run.stdout
+
+
+def test_every_terminal_prompt_raises_operator_gone_on_eof():
+    import io
+
+    from rich.console import Console
+
+    from learner.operator import TerminalOperator
+    from learner.session import MountPrompt, OperatorGone, Outcome
+
+    read, write = os.pipe()
+    os.close(write)  # the input has ended
+    out = io.StringIO()
+    with open(read, "rb", buffering=0) as stream, TerminalOperator(stream=stream, console=Console(file=out)) as operator:
+        prompts = {"MOUNT part 'soft'": lambda: operator.mount(MountPrompt("soft", 1, 1, 0.4, "train", 0, 0)),
+                   "RESULT of r-1": lambda: operator.relabel(Outcome("r-1", "soft", "train", True, -1.0, None, 0.5,
+                                                                     None, False)),
+                   "INTERRUPTED: rollout r-2": lambda: operator.interrupted({"rollout": "r-2", "part": "soft"}),
+                   "E-STOPPED": operator.after_estop}
+        for text, ask in prompts.items():
+            with pytest.raises(OperatorGone):
+                ask()
+            assert text in out.getvalue()  # printed: this console is not a terminal
