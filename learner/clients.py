@@ -34,6 +34,8 @@ _REFUSALS = ("rollout:", "busy:")
 _TRANSIENT = ("busy:", "rollout: busy", "rollout: homing")
 # An episode ended by an e-stop or a shutdown measured the operator, not the parameters.
 _INTERRUPTIONS = ("estop", "shutdown", "safety: estop", "safety: shutdown")
+_ESTOPS = ("estop", "safety: estop", "rollout: estopped")  # left by an operator's recover only
+RECOVER_POLL_S = 0.5
 
 
 class RolloutClient(Protocol):
@@ -107,8 +109,11 @@ class ZenohClient:
     goes away or its session closes, when it does not answer within ``timeout`` seconds, when it
     refuses (busy, homing, e-stopped, in fault, shutting down), or when an e-stop or shutdown
     ended the episode (that return measured the operator, not the parameters). A silent,
-    stopped or faulted gateway sits out the rest of the batch; a busy or homing one is asked
-    again after a pause. Replies come back in request order, each request answered exactly once.
+    stopping or faulted gateway sits out the rest of the batch; a busy or homing one is asked
+    again after a pause; an e-stopped one waits for an operator's recover (the log says
+    "gateway X e-stopped; waiting for recover"; its status is asked every ``RECOVER_POLL_S``),
+    then takes rollouts again: with one gateway the batch waits, with several the others run
+    the rollouts meanwhile. Replies come back in request order, each request answered exactly once.
     ``timings`` holds, per answer, its round trip and the wall time the gateway spent serving it
     (the reply's attachment).
     """
@@ -163,10 +168,11 @@ class ZenohClient:
                                    f"--connect and the Zenoh credentials)")
             time.sleep(0.01)
 
-    def _ask(self, gateway: str, request: RolloutRequest) -> tuple[RolloutReply | None, str, bool]:
-        """One attempt on ``gateway``: its reply, or None, why the request is to be run again
-        elsewhere, and whether the gateway sits out the rest of the batch (silent, stopped, in
-        fault) rather than being asked again after a pause (busy, homing)."""
+    def _ask(self, gateway: str, request: RolloutRequest) -> tuple[RolloutReply | None, str, str]:
+        """One attempt on ``gateway``: its reply, or None, why the request is to be run again,
+        and what the gateway does next: ``pause`` (busy, homing: asked again after a pause),
+        ``recover`` (e-stopped: wait for the operator's recover) or ``sit_out`` (silent, stopping,
+        in fault: the rest of the batch runs elsewhere)."""
         inbox: queue.SimpleQueue = queue.SimpleQueue()  # put on Zenoh's own thread (O(us), no Zenoh call); None: finalised
         t0 = time.perf_counter()
         self.session.get(f"civic/{gateway}/rollout", zenoh.handlers.Callback(inbox.put, lambda: inbox.put(None), indirect=False),
@@ -176,23 +182,46 @@ class ZenohClient:
                 reply = inbox.get(timeout=0.05)
             except queue.Empty:
                 if not self._alive[gateway].is_set():
-                    return None, "its liveliness token went away", False
+                    return None, "its liveliness token went away", "pause"
                 continue
             if reply is None:
-                return None, "its session closed before it answered", False
+                return None, "its session closed before it answered", "pause"
             if reply.ok is None:
-                return None, f"no answer ({reply.err.payload.to_string()[:80]}) within {self.timeout} s", True
+                return None, f"no answer ({reply.err.payload.to_string()[:80]}) within {self.timeout} s", "sit_out"
             answer = RolloutReply.from_json(reply.ok.payload.to_bytes())
             attachment = reply.ok.attachment
             served = json.loads(attachment.to_bytes()).get("served_s") if attachment is not None else None
             self.timings.append({"gateway": gateway, "request_id": request.request_id,
                                  "round_trip_s": time.perf_counter() - t0, "served_s": served})
             if answer.error and answer.error.startswith(_REFUSALS):
-                transient = answer.error.startswith(_TRANSIENT)
-                return None, f"it refused: {answer.error[:120]}", not transient
+                after = "pause" if answer.error.startswith(_TRANSIENT) else (
+                    "recover" if answer.error.startswith(_ESTOPS) else "sit_out")
+                return None, f"it refused: {answer.error[:120]}", after
             if answer.aborted and answer.aborted.startswith(_INTERRUPTIONS):
-                return None, f"its episode was stopped from outside: {answer.aborted[:120]}", True
-            return answer, "", False
+                after = "recover" if answer.aborted.startswith(_ESTOPS) else "sit_out"
+                return None, f"its episode was stopped from outside: {answer.aborted[:120]}", after
+            return answer, "", "pause"
+
+    def _state(self, gateway: str) -> str | None:
+        """The state ``gateway``'s status reports (None: no answer)."""
+        for reply in self.session.get(f"civic/{gateway}/status", timeout=min(self.timeout, 5.0)):
+            if reply.ok is not None:
+                try:
+                    return str(json.loads(reply.ok.payload.to_bytes()).get("state"))
+                except (ValueError, AttributeError):
+                    return None
+        return None
+
+    def _wait_recovered(self, gateway: str, over) -> bool:
+        """Wait until ``gateway`` is no longer e-stopped (an operator recovered it): True, or
+        False once ``over()`` (the batch is done or failed without it)."""
+        _log.warning("gateway %s e-stopped; waiting for recover", gateway)
+        while not over():
+            if self._alive[gateway].is_set() and self._state(gateway) not in ("estopped", None):
+                _log.warning("gateway %s recovered; rollouts continue", gateway)
+                return True
+            time.sleep(RECOVER_POLL_S)
+        return False
 
     def run(self, requests: list[RolloutRequest]) -> list[RolloutReply]:
         pending: queue.SimpleQueue[int] = queue.SimpleQueue()
@@ -216,7 +245,7 @@ class ZenohClient:
                         return
                     continue
                 try:
-                    reply, why, sit_out = self._ask(gateway, requests[i])
+                    reply, why, after = self._ask(gateway, requests[i])
                 except BaseException as err:  # a reply that does not parse: stop the batch, say which
                     failure.append(err)
                     done.release()
@@ -224,10 +253,13 @@ class ZenohClient:
                 if reply is None:
                     with lock:
                         self.reruns += 1
-                    _log.warning("gateway %s: rollout %s (%d) to be run again on another gateway: %s",
-                                 gateway, requests[i].request_id, i, why)
+                    _log.warning("gateway %s: rollout %s (%d) to be run again%s: %s", gateway, requests[i].request_id,
+                                 i, "" if len(self.gateways) == 1 else " on another gateway", why)
                     pending.put(i)
-                    if sit_out:
+                    if after == "sit_out":
+                        return
+                    if after == "recover" and not self._wait_recovered(gateway, lambda: bool(failure) or all(
+                            r is not None for r in results)):
                         return
                     time.sleep(0.05)
                     continue

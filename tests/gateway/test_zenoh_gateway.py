@@ -226,3 +226,42 @@ def test_a_second_gateway_with_a_taken_name_refuses_to_start(tmp_path):
         assert stop_gateways([other]) == [0]
     finally:
         assert stop_gateways([first]) == [0]
+
+
+def test_training_through_one_gateway_waits_for_the_recover_after_an_estop(tmp_path):
+    """``civic train --gateway NAME`` with one gateway: an e-stop during a rollout does not end the
+    training; the trainer says it waits (terminal and train.log), the operator recovers, the
+    e-stopped rollout runs again and the log holds each rollout once, as an in-process run's."""
+    (gateway,) = start_gateways(["gwr"])
+    common = ["--task", "insertion2d", "--algo", "creps", "--seeds", "0", "--iterations", "1", "--rollouts", "4",
+              "--eval-contexts", "2", "--init-k0", "300", "--json"]  # soft: every episode runs its 3 s
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env.pop("ZENOH_CONFIG", None)
+    out, err = tmp_path / "zenoh", (tmp_path / "stderr.txt").open("w+")
+    train = subprocess.Popen([sys.executable, "-m", "civic", "train", *common, "--out", str(out), "--gateway", "gwr",
+                              "--zenoh-config", "examples/zenoh/learner.json5", "--connect", gateway.endpoint],
+                             cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=err)
+    waiting = "gateway gwr e-stopped; waiting for recover"
+    try:
+        with client_session("operator.json5", [gateway.endpoint]) as operator:
+            assert wait_until(lambda: (_status(operator, "gwr").get("server") or {}).get("running"), 120, 0.002)
+            operator.put("civic/gwr/estop", "operator-7")
+            log = out / "train.log"
+            assert wait_until(lambda: log.exists() and waiting in log.read_text(), timeout=60), \
+                (log.read_text() if log.exists() else "no train.log", err.seek(0) or err.read()[-2000:])
+            assert _status(operator, "gwr")["state"] == "estopped" and train.poll() is None  # it waits
+            (answer,) = get_one(operator, "civic/gwr/recover", "operator-7", timeout=30.0)
+            assert json.loads(answer)["ok"]
+        assert train.wait(300) == 0, (err.seek(0) or err.read()[-3000:])
+    finally:
+        if train.poll() is None:
+            train.kill()
+            train.wait()
+        assert stop_gateways([gateway]) == [0]
+    err.seek(0)
+    assert waiting in err.read()  # on the terminal too
+    local = subprocess.run([sys.executable, "-m", "civic", "train", *common, "--out", str(tmp_path / "local"),
+                            "--workers", "1"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert local.returncode == 0, local.stderr[-3000:]
+    ours, theirs = ((d / "seed_0" / "rollouts.jsonl").read_text().splitlines() for d in (out, tmp_path / "local"))
+    assert len(ours) == 2 + 4 + 2 and ours == theirs  # each rollout once, the e-stopped one re-run in full
