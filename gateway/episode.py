@@ -82,7 +82,7 @@ def measure_for(robot: RobotConfig, model: PandaModel | None = None) -> ToolMeas
 @dataclass(frozen=True)
 class EpisodeSummary:
     """An episode so far: ``success``; ``aborted`` (why it was cut short, else None);
-    ``insertion_time_s`` (None until seated); ``return_``; ``steps``; ``distance`` (m) of the last
+    ``insertion_time_s`` (None until seated); ``return_``; ``steps`` (control steps run); ``distance`` (m) of the last
     state from the seated pose; ``peak_torque``, the largest commanded effort beyond the bias."""
 
     context: float
@@ -180,14 +180,14 @@ class Episode:
 
     def abort(self, reason: str, state: JointState | None = None) -> None:
         """End the episode now, charged as a failure that never moved: the start's distance cost
-        for every remaining step. ``state``: the last state, for the reported distance."""
+        for every remaining step (``steps`` stays the control steps that ran: 0 for an episode
+        refused before it moved). ``state``: the last state, for the reported distance."""
         if self.done:
             return
         if state is not None:
             self.distance = self.distance_at(state.q)
         remaining = self.spec.max_steps - self.steps
         self.return_ -= self._reward.alpha * self.start_distance * remaining
-        self.steps = self.spec.max_steps
         self.aborted = reason
         self._ended = True
 

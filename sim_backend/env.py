@@ -188,7 +188,7 @@ class InsertionEnv(ABC):
     @property
     def done(self) -> bool:
         """Whether the current episode has ended."""
-        return self.success or self.steps >= self.spec.max_steps
+        return self.success or self.aborted is not None or self.steps >= self.spec.max_steps
 
     def distance(self) -> float:
         """Distance (m) of the peg from its seated pose."""
@@ -251,12 +251,12 @@ class InsertionEnv(ABC):
     def abort(self, reason: str) -> None:
         """End the episode now (a safety trip, an operator stop). It is charged as a failure
         that never moved: the distance cost of the start pose for every remaining step, so a
-        controller cannot save effort by tripping the safety layer near the hole."""
+        controller cannot save effort by tripping the safety layer near the hole. ``steps``
+        stays the number of steps that ran."""
         if self.done:
             return
         remaining = self.spec.max_steps - self.steps
         self.return_ -= self.spec.reward.alpha * self.start_distance * remaining
-        self.steps = self.spec.max_steps
         self.aborted = reason
 
     def info(self) -> EpisodeInfo:

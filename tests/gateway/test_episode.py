@@ -58,4 +58,5 @@ def test_a_stop_ends_the_episode_as_an_abort(runners):
     result = runner.run(fixed_gain_params(4000.0, 1.0, 2), 0.6, stop=lambda: "estop: operator" if len(ticks) >= 5 else None,
                         on_tick=ticks.append)
     assert len(ticks) == 5 and result.info["aborted"] == "estop: operator" and not result.info["success"]
-    assert result.info["steps"] == runner.spec.max_steps
+    assert result.info["steps"] == 5  # the steps that ran, not the horizon
+    assert runner.refuse(0.6, "rejected: a bad parameter set").info["steps"] == 0  # nothing ran

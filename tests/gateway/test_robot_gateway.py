@@ -113,6 +113,8 @@ def test_estop_during_an_episode_reaches_zero_torque_within_the_configured_ticks
         status = gateway.status()
         stop = status["last_stop"]
         assert status["state"] == "estopped" and status["estop_source"] == "operator-1"
+        ran = status["last_episode"]["loop"]["ticks"]
+        assert 0 < reply.steps == ran < task_spec("insertion_panda").max_steps  # the steps run before the stop
         assert stop["estop_tripped_after_tick"] - stop["estop_requested_after_tick"] <= 1  # the next tick
         limits = gateway.robot.limits
         ramp = int(np.ceil(limits.torque_limit.max() / limits.max_torque_step))
@@ -189,6 +191,7 @@ def test_bad_requests_are_refused_and_telemetry_runs_at_100_hz():
         bad["S"] = (-np.asarray(bad["S"])).tolist()
         rejected = gateway.rollout(RolloutRequest(task="insertion2d", context=0.6, params=bad))
         assert "S[0]: expected positive definite" in rejected.error and rejected.aborted.startswith("rejected")
+        assert rejected.steps == 0 and rejected.stiffness_trace == []  # nothing ran
         reply = gateway.rollout(request())
         assert reply.error is None and reply.success
     finally:

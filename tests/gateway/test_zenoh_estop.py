@@ -58,6 +58,7 @@ def test_estop_during_an_episode_reaches_zero_torque_within_the_configured_ticks
             (raw,) = replies
             reply = RolloutReply.from_json(raw)
             assert reply.error is None and reply.aborted == "safety: estop" and len(reply.stiffness_trace) < 300  # cut short
+            assert 0 < reply.steps < 3000 and len(reply.stiffness_trace) == -(-reply.steps // 10)  # the steps run
             status = _status(learner, "gwe")
             assert status["state"] == "estopped" and status["estop_source"] == "zenoh estop: operator-7"
             assert status["server"]["estops"] == 1  # the viewer's never arrived
