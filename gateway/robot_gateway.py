@@ -19,9 +19,10 @@ other backend) homes the arm before each episode, as on a robot, the friction co
 the scene where it can be (``ContextScene``) or by the operator's part.
 
 Callbacks ``on_status(dict)`` (every transition) and ``on_telemetry(dict)`` (every 10th tick:
-time, q, dq, commanded and safe torque, stiffness norm, safety mode, state) run on a publisher
-thread, never in the tick: the tick writes telemetry into a preallocated ring that the publisher
-drains.
+time, q, dq, commanded and safe torque, stiffness norm, safety mode, state; in a stop sequence
+also each tick whose safety mode changed and the tick that reached zero torque, so a stop's
+damping and zero-torque phases are both seen) run on a publisher thread, never in the tick: the
+tick writes telemetry into a preallocated ring that the publisher drains.
 """
 
 from __future__ import annotations
@@ -333,9 +334,10 @@ class RobotGateway:
                 self._estop_ticks = (self._estop_ticks[0], self._telemetry_ticks)
         return f"{cause} by {source}" if source is not None else cause
 
-    def _telemetry(self, tick: TickRecord) -> None:
+    def _telemetry(self, tick: TickRecord, force: bool = False) -> None:
+        """Count the tick; sample every ``TELEMETRY_EVERY``-th (and a ``force``d one) into the ring."""
         self._telemetry_ticks += 1
-        if self._telemetry_ticks % TELEMETRY_EVERY == 0:
+        if force or self._telemetry_ticks % TELEMETRY_EVERY == 0:
             norm = float(np.linalg.norm(self._telemetry_controller.stiffness(tick.state), 2))
             self._ring.push(tick, norm, self.safety.mode, self._state)
 
@@ -461,8 +463,14 @@ class RobotGateway:
         def zero() -> bool:
             return safety.mode is SafetyMode.ZERO_TORQUE and not np.any(safety.last_command)
 
+        mode = [safety.mode]
+
+        def on_tick(tick: TickRecord) -> None:  # a mode change and the zero-torque tick are always sampled
+            changed, mode[0] = safety.mode is not mode[0], safety.mode
+            self._telemetry(tick, force=changed or zero())
+
         bound = limits.damping_ticks + int(np.ceil(limits.torque_limit.max() / limits.max_torque_step)) + 2
-        stats = ControlLoop(backend, self.tracker, safety, clock=self.clock).run(bound, until=zero, on_tick=self._telemetry)
+        stats = ControlLoop(backend, self.tracker, safety, clock=self.clock).run(bound, until=zero, on_tick=on_tick)
         reached = zero()
         if backend.state is Lifecycle.ACTIVE:
             backend.deactivate()

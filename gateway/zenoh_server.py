@@ -5,7 +5,9 @@
   a request that finds the gateway busy, homing, in fault or e-stopped gets one that says so.
 - ``civic/<name>/status``: queryable, and published on every change of the gateway's status.
 - ``civic/<name>/telemetry``: published while running, at most every ``telemetry_period`` s of
-  robot time (100 Hz): time, q, dq, commanded and safe torque, stiffness norm, safety mode.
+  robot time (100 Hz): time, q, dq, commanded and safe torque, stiffness norm, safety mode; a
+  sample that changes the state, the safety mode or whether any torque is applied (a stop's
+  damping, its zero torque) is published whatever the period.
 - ``civic/<name>/estop``: subscriber; any message stops the robot (the safety layer's damping,
   then zero torque) until a ``recover``.
 - ``civic/<name>/recover``: queryable; leaves estopped/fault, replies the status.
@@ -118,6 +120,7 @@ class GatewayServer:
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._last_telemetry_t = -float("inf")
+        self._last_phase: tuple | None = None
         self._current: str | None = None
 
     def _post(self, kind: str, item: Any) -> None:
@@ -244,8 +247,10 @@ class GatewayServer:
             if self.recorder is not None:
                 self.recorder.telemetry(item)
             t = float(item.get("t", 0.0))
-            if t < self._last_telemetry_t or t - self._last_telemetry_t >= self.telemetry_period - 1e-9:
-                self._last_telemetry_t = t
+            phase = (item.get("state"), item.get("safety_mode"), any(item.get("tau_safe") or ()))
+            if t < self._last_telemetry_t or t - self._last_telemetry_t >= self.telemetry_period - 1e-9 \
+                    or phase != self._last_phase:
+                self._last_telemetry_t, self._last_phase = t, phase
                 self._telemetry_pub.put(json.dumps(item))
         elif self.recorder is not None:
             (self.recorder.start if kind == "start" else self.recorder.finish)(item)

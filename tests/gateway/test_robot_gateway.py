@@ -96,10 +96,11 @@ def test_a_scene_reset_rollout_is_the_in_process_episode():
 
 
 def test_estop_during_an_episode_reaches_zero_torque_within_the_configured_ticks():
-    statuses, replies = [], []
+    statuses, replies, samples = [], [], []
     gateway = None
 
     def telemetry(sample: dict) -> None:
+        samples.append(sample)
         if sample["state"] == "running" and not replies:
             replies.append("estop sent")
             gateway.estop("operator-1")
@@ -120,6 +121,9 @@ def test_estop_during_an_episode_reaches_zero_torque_within_the_configured_ticks
         ramp = int(np.ceil(limits.torque_limit.max() / limits.max_torque_step))
         assert stop["ticks_to_zero_torque"] is not None and stop["ticks_to_zero_torque"] <= limits.damping_ticks + ramp
         assert np.all(gateway.backend.env.data.ctrl == 0.0) and gateway.backend.state is Lifecycle.INACTIVE
+        stopping = [x for x in samples if x["state"] == "estopped"]  # the stop's telemetry: damping, then zero
+        assert [m for m in dict.fromkeys(x["safety_mode"] for x in stopping)] == ["damping", "zero_torque"]
+        assert not np.any(stopping[-1]["tau_safe"]) and stopping[-1]["safety_mode"] == "zero_torque"
         refused = gateway.rollout(request("panda", "after"))
         assert refused.error == "rollout: estopped by operator-1; recover first"
         assert gateway.home()["error"] == "home: estopped by operator-1; recover first"

@@ -70,6 +70,8 @@ def test_estop_during_an_episode_reaches_zero_torque_within_the_configured_ticks
                 return [s for s in _drain(telemetry, samples) if s["state"] == "estopped"]
 
             assert wait_until(lambda: len(estopped()) >= stop["ticks_to_zero_torque"] // 10, timeout=10)
+            assert wait_until(lambda: any(s["safety_mode"] == "zero_torque" and not np.any(s["tau_safe"])
+                                          for s in estopped()), timeout=10)  # the stop's end is in the stream
             stopping = estopped()
             # the state changes when the e-stop arrives, the filter trips at the next tick: one sample may lag
             assert stopping and {s["safety_mode"] for s in stopping[1:]} <= {"damping", "zero_torque"}
@@ -98,5 +100,6 @@ def test_estop_during_an_episode_reaches_zero_torque_within_the_configured_ticks
     modes = [m.data for topic, m in decoded if topic == "/civic/gwe/safety_mode"]
     assert len(efforts) >= len(samples) - len(stopping) + stop["ticks_to_zero_torque"] // 10  # episode and stop
     assert np.abs(efforts[-1]).max() < np.abs(efforts[len(efforts) - len(stopping)]).max()
-    assert modes[0] == "normal" and modes[-1] in ("damping", "zero_torque")
+    assert modes[0] == "normal" and "damping" in modes and modes[-1] == "zero_torque"
+    assert not np.any(efforts[-1])  # recorded to the tick that reached zero torque
     assert any(topic == "/diagnostics" and m.status[0].name.endswith("/estop") for topic, m in decoded)
