@@ -49,13 +49,14 @@ class McapRecorder:
 
     ``start(request)`` announces an episode, ``telemetry(sample)`` takes the gateway's samples (a
     dict with ``t``, ``q``, ``dq``, ``tau_commanded``, ``tau_safe``, ``stiffness_norm``,
-    ``safety_mode`` and the gateway's ``state``), ``finish(reply)`` hands over its reply. The
-    gateway's telemetry thread and the thread that ran the episode do not keep step, so nothing
-    here depends on which arrives first: an announced episode's file opens with its first
-    running (or homing) sample, takes every later sample but a ready or idle gateway's (an
-    e-stop's damping and zero torque come after the reply), and is closed, with the reply's
-    safety events and summary, when the next episode's file opens or at ``close``. A refused
-    request (no sample ever runs) leaves no file. ``files`` lists what was written.
+    ``safety_mode`` and the gateway's ``state``), ``finish(reply)`` hands over its reply, after
+    every sample of its episode (``RobotGateway.rollout`` returns once its telemetry, the stop's
+    damping and zero torque included, has been delivered; the server hands both over in that
+    order). An announced episode's file opens with its first running (or homing) sample, takes
+    every later sample but a ready or idle gateway's, and is finished and closed, with the
+    reply's safety events and summary, by ``finish``: a complete MCAP file as soon as its episode
+    ends. A refused request (no sample ever runs) leaves no file; a sample outside an episode
+    (an e-stop between episodes) is in the telemetry stream only. ``files`` lists what was written.
     """
 
     def __init__(self, directory: str | Path, name: str, joint_names: tuple[str, ...]) -> None:
@@ -71,20 +72,19 @@ class McapRecorder:
         self._schemas: dict[str, Any] = {}
         self._seq = 0
         self._last_t = 0.0
-        self._reply: RolloutReply | None = None  # the open file's episode's reply, once it came
         self._pending: RolloutRequest | None = None  # announced, no sample yet
-        self._pending_reply: RolloutReply | None = None
 
     def start(self, request: RolloutRequest) -> None:
         """Announce an episode (one announced before that never ran was refused: forgotten)."""
-        self._pending, self._pending_reply = request, None
+        self._pending = request
 
     def finish(self, reply: RolloutReply) -> None:
-        """The reply of the last announced episode (written when its file closes)."""
-        if self._pending is not None:
-            self._pending_reply = reply
-        elif self._writer is not None and self._reply is None:
-            self._reply = reply
+        """The reply of the announced episode: written into its file, which is finished and closed
+        (a request that ran no sample was refused: no file)."""
+        self._pending = None
+        if self._writer is not None:
+            self._write_reply(reply)
+            self._close()
 
     def telemetry(self, sample: dict) -> None:
         """One sample: opens the announced episode's file, or goes into the open one."""
@@ -93,16 +93,16 @@ class McapRecorder:
             return
         if self._pending is not None and state in ("running", "homing"):
             self._close()
-            self._open(self._pending, self._pending_reply)
-            self._pending, self._pending_reply = None, None
+            self._open(self._pending)
+            self._pending = None
         if self._writer is not None:
             self._write_sample(sample)
 
     def close(self) -> None:
-        """Close the open file (the gateway stops)."""
+        """Close the open file (the gateway stops before its episode's reply)."""
         self._close()
 
-    def _open(self, request: RolloutRequest, reply: RolloutReply | None) -> None:
+    def _open(self, request: RolloutRequest) -> None:
         rid = _SAFE.sub("_", request.request_id)[:80] or "episode"
         path = self.directory / f"{self.name}_{len(self.files):04d}_{rid}.mcap"
         self._stream = path.open("wb")
@@ -110,7 +110,6 @@ class McapRecorder:
         self._schemas = {t: self._writer.register_msgdef(t, d) for t, d in self._msgdefs.items()}
         self._seq = 0
         self._last_t = 0.0
-        self._reply = reply
         self.files.append(path)
 
     def _write(self, topic: str, datatype: str, message: dict, t: float) -> None:
@@ -148,8 +147,6 @@ class McapRecorder:
     def _close(self) -> None:
         if self._writer is None:
             return
-        if self._reply is not None:
-            self._write_reply(self._reply)
         self._writer.finish()
         self._stream.close()
-        self._writer, self._stream, self._reply = None, None, None
+        self._writer, self._stream = None, None

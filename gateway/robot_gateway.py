@@ -22,7 +22,10 @@ Callbacks ``on_status(dict)`` (every transition) and ``on_telemetry(dict)`` (eve
 time, q, dq, commanded and safe torque, stiffness norm, safety mode, state; in a stop sequence
 also each tick whose safety mode changed and the tick that reached zero torque, so a stop's
 damping and zero-torque phases are both seen) run on a publisher thread, never in the tick: the
-tick writes telemetry into a preallocated ring that the publisher drains.
+tick writes telemetry into a preallocated ring that the publisher drains. ``rollout`` returns once
+every sample of its episode (its stop included) has been handed to ``on_telemetry``, so a
+subscriber sees an episode's telemetry before its reply (``gateway.recording`` closes the
+episode's file on the reply).
 """
 
 from __future__ import annotations
@@ -160,6 +163,8 @@ class RobotGateway:
         self._stopped = False
         self._estop_ticks: tuple[int, int | None] | None = None  # (loop ticks run when asked, when tripped)
         self._ring = TelemetryRing(robot.n_joints)
+        self._delivered = 0  # ring rows handed to on_telemetry
+        self._delivery = threading.Condition()
         self._telemetry_ticks = 0
         self._telemetry_controller: Controller = self.runner.controller
         self._status_out: deque[dict] = deque()
@@ -243,9 +248,19 @@ class RobotGateway:
         future = self._submit(f"rollout {request.request_id!r}", lambda: self._rollout_job(request),
                               lambda: self._refusal("rollout"))
         try:
-            return future.result()
+            reply = future.result()
         except GatewayRefusal as err:
             return RolloutReply(request_id=request.request_id, error=str(err))
+        self._await_telemetry()
+        return reply
+
+    def _await_telemetry(self, timeout: float = 2.0) -> None:
+        """Wait until the publisher has handed every sample written so far to ``on_telemetry``
+        (at most ``timeout`` s: a stuck subscriber delays a reply, never withholds it)."""
+        target = self._ring.written
+        self._wake.set()
+        with self._delivery:
+            self._delivery.wait_for(lambda: self._delivered >= target or not self._publisher.is_alive(), timeout)
 
     def home(self) -> dict:
         """Home to the task's start pose (blocks); ``{"ok", "error", "status"}``."""
@@ -522,14 +537,19 @@ class RobotGateway:
             self._wake.clear()
             while self._status_out:
                 self._call(self.on_status, self._status_out.popleft())
-            for sample in self._ring.drain():
-                self._call(self.on_telemetry, sample)
+            self._deliver_telemetry()
             if self._closing and not self._loop_thread.is_alive():
                 while self._status_out:
                     self._call(self.on_status, self._status_out.popleft())
-                for sample in self._ring.drain():
-                    self._call(self.on_telemetry, sample)
+                self._deliver_telemetry()
                 return
+
+    def _deliver_telemetry(self) -> None:
+        for sample in self._ring.drain():
+            self._call(self.on_telemetry, sample)
+        with self._delivery:
+            self._delivered = self._ring.read
+            self._delivery.notify_all()
 
     def _call(self, callback: Callable[[dict], None] | None, payload: dict) -> None:
         if callback is None:

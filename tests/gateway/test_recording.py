@@ -1,5 +1,6 @@
 """An episode's MCAP file reads back with its ROS 2 schemas: joint states, command, stiffness, safety
-events; telemetry that lags the reply, a stop's tail and a refused request land where they belong."""
+events; it is finished when its episode's reply comes, its stop's tail in it; a refused request
+leaves no file."""
 
 from dataclasses import dataclass
 
@@ -25,27 +26,39 @@ def _sample(t: float, state: str, q0: float = 0.0, k: float = 0.0, mode: str = "
             "tau_safe": torque, "stiffness_norm": k, "safety_mode": mode, "state": state}
 
 
+def _complete(path) -> bool:
+    """Whether ``path`` is a finished MCAP file (its summary written), readable while the gateway runs."""
+    with path.open("rb") as stream:
+        try:
+            summary = make_reader(stream).get_summary()
+        except Exception:  # noqa: BLE001 - an unfinished file fails in the reader's own ways
+            return False
+    return summary is not None and summary.statistics is not None and summary.statistics.message_count > 0
+
+
 def test_episode_reads_back_with_ros2_schemas(tmp_path):
     recorder = McapRecorder(tmp_path, "gw0", ("x", "y"))
     request = RolloutRequest("insertion2d", 0.5, THETA, "seed 0/it 1")
     event = {"t": 0.02, "tick": 20, "kind": "torque_limit", "values": {"joint": 0, "tau": 3.0}}
     recorder.start(request)
     recorder.telemetry(_sample(-0.01, "ready"))  # the gateway's hold before the episode: not recorded
-    for i in range(2):
+    for i in range(3):
         recorder.telemetry(_sample(0.01 * i, "running", q0=0.1 * i, k=900.0 + i))
-    recorder.finish(RolloutReply("seed 0/it 1", return_=-4.5, success=True, safety_events=[event]))
-    recorder.telemetry(_sample(0.02, "running", q0=0.2, k=902.0))  # telemetry lags the reply
-    recorder.telemetry(_sample(0.03, "estopped", q0=0.3, k=0.0, mode="zero_torque"))  # the stop's tail
-    recorder.start(request)  # asked again, refused: no file, and the tail still goes to the first one
+    recorder.telemetry(_sample(0.03, "estopped", q0=0.3, k=0.0, mode="damping"))  # the stop, before the reply
     recorder.telemetry(_sample(0.04, "estopped", q0=0.4, k=0.0, mode="zero_torque"))
+    recorder.finish(RolloutReply("seed 0/it 1", return_=-4.5, success=True, safety_events=[event]))
+    (path,) = recorder.files
+    assert _complete(path)  # finished when its episode ends, not when the next one starts
+    recorder.start(request)  # asked again, refused: no file
+    recorder.telemetry(_sample(0.05, "estopped", q0=0.5, k=0.0, mode="zero_torque"))  # outside an episode
     recorder.finish(RolloutReply("seed 0/it 1", error="rollout: estopped by op; recover first"))
-    recorder.telemetry(_sample(0.05, "ready", q0=0.5))
-    assert len(recorder.files) == 1
+    recorder.telemetry(_sample(0.06, "ready", q0=0.6))
+    assert recorder.files == [path]
     recorder.start(RolloutRequest("insertion2d", 0.5, THETA, "next"))
-    recorder.telemetry(_sample(0.0, "running"))  # the next episode's first sample closes the first file
-    recorder.close()
-    path, second = recorder.files
-    assert second.name == "gw0_0001_next.mcap"
+    recorder.telemetry(_sample(0.0, "running"))
+    recorder.close()  # the gateway stopped before the reply: the file is still finished
+    _, second = recorder.files
+    assert second.name == "gw0_0001_next.mcap" and _complete(second)
     assert path.name == "gw0_0000_seed_0_it_1.mcap"
     by_topic: dict[str, list] = {}
     with path.open("rb") as stream:
@@ -58,6 +71,7 @@ def test_episode_reads_back_with_ros2_schemas(tmp_path):
     assert list(by_topic["/civic/gw0/commanded_effort"][0].ros_msg.effort) == [3.0, 4.0]
     assert list(joints[-1].ros_msg.effort) == [0.0, 0.0]
     assert [m.ros_msg.data for m in by_topic["/civic/gw0/stiffness_norm"]] == [900.0, 901.0, 902.0, 0.0, 0.0]
+    assert [m.ros_msg.data for m in by_topic["/civic/gw0/safety_mode"]] == ["normal"] * 3 + ["damping", "zero_torque"]
     assert by_topic["/civic/gw0/safety_mode"][-1].ros_msg.data == "zero_torque"
     (diag,) = by_topic["/diagnostics"]
     status = diag.ros_msg.status[0]

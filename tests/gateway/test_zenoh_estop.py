@@ -16,6 +16,7 @@ from mcap_ros2.decoder import DecoderFactory
 from gateway.protocol import RolloutReply, RolloutRequest
 from robots import load_robot
 from rt_controller.controllers import fixed_gain_params
+from tests.gateway.test_recording import _complete
 from tests.gateway.zenoh_helpers import client_session, get_one, start_gateways, stop_gateways, wait_until
 
 
@@ -87,6 +88,11 @@ def test_estop_during_an_episode_reaches_zero_torque_within_the_configured_ticks
             quick = RolloutRequest("insertion2d", 0.5, fixed_gain_params(5000.0, 1.0, 2).to_dict(), "after")
             after = RolloutReply.from_json(get_one(learner, "civic/gwe/rollout", quick.to_json(), timeout=60.0)[0])
             assert after.error is None and after.success
+            def finished() -> bool:  # the last episode's file, finished while the gateway runs
+                files = list(tmp_path.glob("gwe_*_after.mcap"))
+                return len(files) == 1 and _complete(files[0])
+
+            assert wait_until(finished, timeout=10), {f.name: f.stat().st_size for f in tmp_path.glob("*.mcap")}
             telemetry.undeclare()
     finally:
         codes = stop_gateways([gw])
