@@ -164,16 +164,20 @@ def _landscape(args: argparse.Namespace) -> int:
     return 0
 
 
-def _gateway_client(args: argparse.Namespace):
-    """A ``ZenohClient`` for ``--gateway``, its re-runs logged to stderr and ``OUT/train.log``."""
+def _train_log(out: str) -> None:
+    """The learner's log (a resume, ``--gateway``'s re-runs and waits) to stderr and ``OUT/train.log``."""
     import logging
     from pathlib import Path
 
+    Path(out).mkdir(parents=True, exist_ok=True)
+    handlers = [logging.StreamHandler(sys.stderr), logging.FileHandler(Path(out) / "train.log")]
+    logging.basicConfig(level=logging.INFO, handlers=handlers, format="%(asctime)s %(name)s: %(levelname)s %(message)s")
+
+
+def _gateway_client(args: argparse.Namespace):
+    """A ``ZenohClient`` for ``--gateway``."""
     from learner.clients import ZenohClient
 
-    Path(args.out).mkdir(parents=True, exist_ok=True)
-    handlers = [logging.StreamHandler(sys.stderr), logging.FileHandler(Path(args.out) / "train.log")]
-    logging.basicConfig(level=logging.INFO, handlers=handlers, format="%(asctime)s %(name)s: %(levelname)s %(message)s")
     connect = [e for group in args.connect or [] for e in group.split(",") if e]
     return ZenohClient.open([g for g in args.gateway.split(",") if g], args.zenoh_config, connect=connect)
 
@@ -183,6 +187,7 @@ def _train(args: argparse.Namespace) -> int:
 
     if (args.zenoh_config or args.connect) and not args.gateway:
         raise ValueError("--zenoh-config/--connect: expected together with --gateway NAME[,NAME...]")
+    _train_log(args.out)
     client = _gateway_client(args) if args.gateway else None
     try:
         summary = run_experiment(args.task, args.algo, args.seeds, args.out, workers=args.workers, client=client,

@@ -6,12 +6,16 @@ times (Fig. 4.5).
 
 A run directory holds one experiment: ``experiment.json`` (written before the first rollout)
 records its task, algorithm, seeds and protocol, and a later run into the same directory with
-other arguments is refused (the same arguments resume it). Every file is written atomically.
+other arguments is refused (the same arguments resume it, saying so on the ``civic.learner`` log:
+"resuming seed S from iteration I"). Every file is written atomically. ``rollouts_run`` counts
+every rollout in the seeds' ``rollouts.jsonl`` (a resumed run's earlier ones included);
+``rollouts_per_s`` is this process's rate (its rollouts over its wall time).
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import time
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -27,6 +31,7 @@ from learner.trainer import HISTORY_KEYS, TrainConfig, Trainer
 from rt_controller.controllers import fixed_gain_params
 from sim_backend.tasks import task_spec
 
+_log = logging.getLogger("civic.learner")
 PROFILE_CONTEXTS = (0.3, 0.9, 1.5)
 MAX_SEEDS = 1000
 
@@ -169,6 +174,9 @@ def run_experiment(task: str, algo: str, seeds: list[int], out: str | Path, work
             for seed in seeds:
                 trainer = Trainer(replace(base, seed=seed), client, out / f"seed_{seed}")
                 rollouts_before += trainer.log_lines
+                if trainer.iteration > 0:
+                    _log.warning("resuming seed %d from iteration %d (%d rollouts in %s)", seed, trainer.iteration,
+                                 trainer.log_lines, trainer.log_path)
                 bar = progress.add_task(f"  seed {seed}", total=base.iterations + 1, completed=trainer.iteration, status="")
                 progress.advance(overall, trainer.iteration)
 
@@ -184,13 +192,13 @@ def run_experiment(task: str, algo: str, seeds: list[int], out: str | Path, work
         if own_client:
             client.close()
     wall = time.perf_counter() - t0
-    rollouts = sum(t.log_lines for t in trainers) - rollouts_before
+    rollouts = sum(t.log_lines for t in trainers)
     summary = {
         **summarize(trainers),
         "insertion_time_s": times,
         "wall_time_s": wall,
         "rollouts_run": rollouts,
-        "rollouts_per_s": rollouts / wall if wall > 0 else None,
+        "rollouts_per_s": (rollouts - rollouts_before) / wall if wall > 0 else None,
         "workers": getattr(client, "workers", None),
     }
     for trainer in trainers:  # policy files that a session's --init starts from (learner.policy)

@@ -181,3 +181,33 @@ def _alive(pid: int) -> bool:
             return f.read().split(")")[-1].split()[0] != "Z"
     except FileNotFoundError:
         return False
+
+
+def test_a_killed_civic_train_continued_counts_every_rollout_and_says_it_resumed(tmp_path):
+    """``civic train`` killed (SIGKILL) after its first checkpoint, then run again into the same
+    ``--out``: the continuation says "resuming seed S from iteration I" (terminal and train.log) and
+    the summary's ``rollouts_run`` counts every rollout of ``rollouts.jsonl``, the first process's too."""
+    out = tmp_path / "run"
+    command = [sys.executable, "-m", "civic", "train", "--task", "insertion2d", "--algo", "creps", "--seeds", "0",
+               "--iterations", "2", "--rollouts", "3", "--eval-contexts", "2", "--workers", "1", "--out", str(out),
+               "--json"]
+    env = {**os.environ, "PYTHONPATH": os.getcwd()}
+    victim = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    checkpoint = out / "seed_0" / "checkpoint.json"
+    try:
+        deadline = time.monotonic() + 300  # a condition wait, not a timing assertion
+        while not checkpoint.exists() and victim.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        victim.send_signal(signal.SIGKILL)
+    finally:
+        victim.wait(timeout=60)
+    assert victim.returncode == -signal.SIGKILL
+    iteration = json.loads(checkpoint.read_text())["iteration"]
+    assert 1 <= iteration <= 2
+    again = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    said = f"resuming seed 0 from iteration {iteration}"
+    assert said in again.stderr and said in (out / "train.log").read_text()
+    logged = (out / "seed_0" / "rollouts.jsonl").read_text().splitlines()
+    assert len(logged) == 2 + 2 * (3 + 2)
+    assert json.loads((out / "summary.json").read_text())["rollouts_run"] == len(logged)
