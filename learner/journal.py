@@ -5,7 +5,9 @@ the session goes on, so a session killed at any instant loses at most the record
 A record is ``{"seq": n, "type": ..., "wall_time": ..., **fields}``; ``seq`` counts from 0.
 A line cut short by a kill (no final newline, or not JSON) is the one torn record: reading
 drops it, and opening the journal to append moves it into a ``torn`` record, so the file stays
-one JSON object per line.
+one JSON object per line. A new journal's file comes into being with its first record, written
+atomically (``learner.files.write_atomic``): a kill before or during it leaves no journal, never
+an empty or half one that a new session would refuse and a resume could not read.
 """
 
 from __future__ import annotations
@@ -14,6 +16,8 @@ import json
 import os
 import time
 from pathlib import Path
+
+from learner.files import write_atomic
 
 
 class JournalError(ValueError):
@@ -56,27 +60,32 @@ class Journal:
         if torn is not None:  # cut the torn bytes off and keep what they said as a record of its own
             with self.path.open("r+b") as f:
                 f.truncate(good)
-        self._file = self.path.open("a", encoding="utf-8")
-        if fresh:
-            directory = os.open(self.path.parent, os.O_RDONLY)
-            try:
-                os.fsync(directory)
-            finally:
-                os.close(directory)
+        self._file = None if fresh else self.path.open("a", encoding="utf-8")  # fresh: created by the first write
         if torn is not None:
             self.write("torn", text=torn[:2000])
 
     def write(self, type_: str, **fields) -> dict:
         """Append one record and make it durable before returning it."""
         record = {"seq": len(self.records), "type": type_, "wall_time": round(time.time(), 3), **fields}
-        self._file.write(json.dumps(record) + "\n")
-        self._file.flush()
-        os.fsync(self._file.fileno())
+        line = json.dumps(record) + "\n"
+        if self._file is None:  # the first record creates the file, atomically
+            write_atomic(self.path, line)
+            directory = os.open(self.path.parent, os.O_RDONLY)
+            try:
+                os.fsync(directory)
+            finally:
+                os.close(directory)
+            self._file = self.path.open("a", encoding="utf-8")
+        else:
+            self._file.write(line)
+            self._file.flush()
+            os.fsync(self._file.fileno())
         self.records.append(record)
         return record
 
     def close(self) -> None:
-        self._file.close()
+        if self._file is not None:
+            self._file.close()
 
     def __enter__(self) -> "Journal":
         return self

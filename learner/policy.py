@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from learner.features import RBF
+from learner.files import write_atomic
 from learner.parameterization import ImpedanceFamily, family_for
 from learner.reps import CREPS, EREPS
 from learner.trainer import TrainConfig, Trainer, make_learner
@@ -89,9 +90,9 @@ def policy_of(config: TrainConfig, learner: CREPS, source: dict | None = None) -
 
 
 def export_trainer(trainer: Trainer, path: str | Path, source: dict | None = None) -> Policy:
-    """Write ``trainer``'s current policy to ``path``."""
+    """Write ``trainer``'s current policy to ``path``, atomically (a kill leaves the old file or the new one)."""
     policy = policy_of(trainer.config, trainer.learner, {"iteration": trainer.iteration, **(source or {})})
-    Path(path).write_text(json.dumps(policy.to_dict(), indent=1))
+    write_atomic(path, json.dumps(policy.to_dict(), indent=1))
     return policy
 
 

@@ -47,6 +47,7 @@ import numpy as np
 
 from gateway.protocol import RolloutRequest
 from learner.catalogue import Catalogue
+from learner.files import write_atomic
 from learner.journal import Journal, JournalError, read_journal
 from learner.parameterization import ImpedanceFamily
 from learner.policy import Policy
@@ -567,7 +568,7 @@ class Session:
             self.journal.write("end", status="complete")
             return summary
         finally:
-            (self.out / "summary.json").write_text(json.dumps(self.summary(), indent=1))
+            write_atomic(self.out / "summary.json", json.dumps(self.summary(), indent=1))
 
     def summary(self) -> dict:
         """``civic train``'s summary format for one seed, plus success per part."""

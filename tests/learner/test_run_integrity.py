@@ -211,3 +211,38 @@ def test_a_killed_civic_train_continued_counts_every_rollout_and_says_it_resumed
     logged = (out / "seed_0" / "rollouts.jsonl").read_text().splitlines()
     assert len(logged) == 2 + 2 * (3 + 2)
     assert json.loads((out / "summary.json").read_text())["rollouts_run"] == len(logged)
+
+
+def test_a_policy_export_and_a_first_journal_record_cut_short_leave_no_half_file(tmp_path):
+    """A write cut short (here by the file-size limit, as a full disk or a kill would cut it):
+    ``policy.json`` keeps the old policy, and a new session's journal does not exist, rather than
+    holding half a record (which a new session would refuse and a resume could not read)."""
+    script = textwrap.dedent("""
+        import json, os, resource, signal, sys
+        from learner.journal import Journal
+        from learner.policy import export_trainer
+        from learner.trainer import TrainConfig, Trainer
+        out = sys.argv[1]
+        trainer = Trainer(TrainConfig("insertion2d", "creps", 0), None, os.path.join(out, "seed_0"))
+        export_trainer(trainer, os.path.join(out, "policy.json"), {"run": "first"})
+        os.makedirs(os.path.join(out, "session"))
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (256, 256))  # every file of this process stops at 256 bytes
+        failed = []
+        for write in (lambda: export_trainer(trainer, os.path.join(out, "policy.json"), {"run": "second"}),
+                      lambda: Journal(os.path.join(out, "session", "journal.jsonl")).write("start", pad="x" * 1000)):
+            try:
+                write()
+            except OSError as err:
+                failed.append(err.errno)
+        print(json.dumps(failed))
+    """)
+    run = subprocess.run([sys.executable, "-c", script, str(tmp_path)], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "PYTHONPATH": os.getcwd()})
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert len(json.loads(run.stdout)) == 2  # both writes were cut short
+    from learner.policy import load_policy
+
+    assert load_policy(tmp_path / "policy.json").source["run"] == "first"  # the old file, whole
+    assert sorted(os.listdir(tmp_path)) == ["policy.json", "seed_0", "session"]  # no temporary left behind
+    assert os.listdir(tmp_path / "session") == []  # no journal: a new session can start here
