@@ -113,13 +113,18 @@ class ZenohClient:
     again after a pause; an e-stopped one waits for an operator's recover (the log says
     "gateway X e-stopped; waiting for recover"; its status is asked every ``RECOVER_POLL_S``),
     then takes rollouts again: with one gateway the batch waits, with several the others run
-    the rollouts meanwhile. Replies come back in request order, each request answered exactly once.
+    the rollouts meanwhile. With ``estopped="reply"`` (a session, whose own protocol asks the
+    operator to recover) an e-stopped episode's reply, or an e-stopped gateway's refusal, is
+    the answer instead. Replies come back in request order, each request answered exactly once.
     ``timings`` holds, per answer, its round trip and the wall time the gateway spent serving it
     (the reply's attachment).
     """
 
     def __init__(self, gateways: Sequence[str], session: "zenoh.Session", *, timeout: float = 120.0,
-                 discover_timeout: float = 15.0) -> None:
+                 discover_timeout: float = 15.0, estopped: str = "wait") -> None:
+        if estopped not in ("wait", "reply"):
+            raise ValueError(f"estopped: expected 'wait' or 'reply', got {estopped!r:.40}")
+        self.estopped = estopped
         if not gateways:
             raise ValueError("gateway: expected at least one gateway name")
         self.gateways = tuple(check_name(g, "gateway") for g in gateways)
@@ -193,13 +198,15 @@ class ZenohClient:
             served = json.loads(attachment.to_bytes()).get("served_s") if attachment is not None else None
             self.timings.append({"gateway": gateway, "request_id": request.request_id,
                                  "round_trip_s": time.perf_counter() - t0, "served_s": served})
+            estop = (answer.error or answer.aborted or "").startswith(_ESTOPS)
+            if estop and self.estopped == "reply":
+                return answer, "", "pause"
             if answer.error and answer.error.startswith(_REFUSALS):
-                after = "pause" if answer.error.startswith(_TRANSIENT) else (
-                    "recover" if answer.error.startswith(_ESTOPS) else "sit_out")
+                after = "pause" if answer.error.startswith(_TRANSIENT) else ("recover" if estop else "sit_out")
                 return None, f"it refused: {answer.error[:120]}", after
             if answer.aborted and answer.aborted.startswith(_INTERRUPTIONS):
-                after = "recover" if answer.aborted.startswith(_ESTOPS) else "sit_out"
-                return None, f"its episode was stopped from outside: {answer.aborted[:120]}", after
+                return None, f"its episode was stopped from outside: {answer.aborted[:120]}", \
+                    "recover" if estop else "sit_out"
             return answer, "", "pause"
 
     def _state(self, gateway: str) -> str | None:

@@ -112,14 +112,14 @@ class InProcessRobot:
 class ZenohRobot:
     """A robot gateway (``civic gateway``) named ``name``, reached over the Zenoh ``session``:
     rollouts through ``learner.clients.ZenohClient`` (its liveliness watch and its re-asking of a
-    busy gateway), the e-stop as a put on ``civic/<name>/estop``, ``recover`` and ``status`` as
-    queries. The gateway homes the arm between episodes itself, so ``home`` waits until it
-    reports ready."""
+    busy gateway; an e-stopped episode's reply comes back, for the session to recover), the
+    e-stop as a put on ``civic/<name>/estop``, ``recover`` and ``status`` as queries. The gateway
+    homes the arm between episodes itself, so ``home`` waits until it reports ready."""
 
     def __init__(self, name: str, session, *, timeout: float = 120.0, ready_timeout: float = 120.0) -> None:
         from learner.clients import ZenohClient
 
-        self.client = ZenohClient([name], session, timeout=timeout)
+        self.client = ZenohClient([name], session, timeout=timeout, estopped="reply")  # the session recovers
         self.name = self.client.gateways[0]
         self.session = session
         self.ready_timeout = ready_timeout

@@ -4,6 +4,8 @@ put the gateway obeys, recover and status as queries."""
 from __future__ import annotations
 
 import json
+import threading
+import time
 
 import pytest
 
@@ -53,3 +55,43 @@ def test_a_session_runs_through_a_zenoh_gateway(served, tmp_path):
     assert remote.status()["state"] == "ready"
     records = [json.loads(line) for line in (tmp_path / "journal.jsonl").read_text().splitlines()]
     assert [r["where"] for r in records if r["type"] == "estop"] == ["mount felt"]
+
+
+class EstopInMotion(SimulatedOperator):
+    """A simulated operator who presses the e-stop while the first rollout moves on the gateway."""
+
+    session = None
+    server = None
+
+    def motion(self, rollout):
+        if rollout is not None and self.session is not None and not getattr(self, "pressed", False):
+            self.pressed = True
+
+            def press() -> None:
+                while self.server.status()["server"]["running"] is None:  # until the gateway runs it
+                    time.sleep(0.001)
+                self.session.estop("operator in motion")
+
+            threading.Thread(target=press, daemon=True).start()
+
+
+@pytest.mark.timeout(120)
+def test_an_estop_during_a_rollout_over_zenoh_comes_back_for_the_operators_recover(served, tmp_path):
+    """The e-stopped episode's reply reaches the session (not re-run by the client, not waited on):
+    the session asks the operator to recover, discards the rollout and goes on."""
+    robot, server, remote = served
+    catalogue = parse_catalogue({"part": [{"name": "rubber", "friction": 1.4}]})
+    config = SessionConfig(TrainConfig(task="insertion2d", algo="creps", seed=3, iterations=1, rollouts=1,
+                                       k0_ref=300.0), catalogue)  # soft: the episode runs its 3 s
+    operator = EstopInMotion(robot, catalogue, seed=3)
+    session = Session(tmp_path, remote, operator, config)
+    operator.session, operator.server = session, server
+    summary = session.run()
+    assert summary["complete"]
+    assert server.counts["estops"] == 1 and server.counts["recovers"] == 1
+    records = [json.loads(line) for line in (tmp_path / "journal.jsonl").read_text().splitlines()]
+    (result,) = [r["result"] for r in records if r["type"] == "rollout_result" and r["rollout"] == "3-0-init-0"]
+    assert result["estopped"] and result["aborted"] == "safety: estop" and result["steps"] < 3000
+    assert [r["where"] for r in records if r["type"] == "estop"] == ["rollout 3-0-init-0"]
+    outcome = next(r for r in records if r["type"] == "outcome" and r["rollout"] == "3-0-init-0")
+    assert outcome["label"] == "discard"
