@@ -263,7 +263,9 @@ _REPLY_TYPES: dict[str, tuple[type, ...]] = {
 class RolloutReply:
     """The outcome of a ``RolloutRequest``; ``error`` is set (and the rest empty) when the
     request was refused (bad parameters, unknown task, context out of range). ``return_`` is
-    None when no episode was scored."""
+    None when no episode was scored. ``steps`` is the number of control steps that ran (0 when
+    nothing moved; fewer than the task's limit when a stop or a safety trip cut the episode short,
+    whose return still charges the rest, thesis 4.1)."""
 
     request_id: str
     error: str | None = None
