@@ -47,6 +47,7 @@ import numpy as np
 
 from gateway.protocol import RolloutRequest
 from learner.catalogue import Catalogue
+from learner.files import write_atomic
 from learner.journal import Journal, JournalError, read_journal
 from learner.parameterization import ImpedanceFamily
 from learner.policy import Policy
@@ -65,6 +66,11 @@ RESULT_FIELDS = ("error", "return", "success", "insertion_time_s", "aborted", "s
 
 class SessionAborted(Exception):
     """The operator aborted; the journal holds everything so far (``--resume`` continues)."""
+
+
+class OperatorGone(Exception):
+    """The operator's input ended (EOF on the terminal) while a prompt waited: the session
+    aborts as if the operator had answered ``abort`` (the prompt is asked again on resume)."""
 
 
 @dataclass(frozen=True)
@@ -143,7 +149,8 @@ class SessionView:
 
 
 class Operator(Protocol):
-    """The person (or a simulation of one) in the loop."""
+    """The person (or a simulation of one) in the loop. A prompt whose answer can never come
+    (the terminal's input ended) raises ``OperatorGone``: the session aborts, nothing lost."""
 
     def mount(self, prompt: MountPrompt) -> str:
         """``confirm``, ``skip``, ``abort`` or ``estop``."""
@@ -275,7 +282,10 @@ class Session:
             if nxt["answer"] != "abort":
                 return nxt["answer"]
             del self._replay[self._cursor:]  # what followed the abort was its consequence: go on live
-        answer = live()
+        try:
+            answer = live()
+        except OperatorGone as gone:
+            self._abort(f"no answer at the {kind} prompt: {gone}")
         if answer not in choices:
             raise ValueError(f"{kind}: expected one of {choices}, got {answer!r:.40}")
         self._record("answer", kind=kind, answer=answer)
@@ -558,7 +568,7 @@ class Session:
             self.journal.write("end", status="complete")
             return summary
         finally:
-            (self.out / "summary.json").write_text(json.dumps(self.summary(), indent=1))
+            write_atomic(self.out / "summary.json", json.dumps(self.summary(), indent=1))
 
     def summary(self) -> dict:
         """``civic train``'s summary format for one seed, plus success per part."""

@@ -96,10 +96,11 @@ def test_a_scene_reset_rollout_is_the_in_process_episode():
 
 
 def test_estop_during_an_episode_reaches_zero_torque_within_the_configured_ticks():
-    statuses, replies = [], []
+    statuses, replies, samples = [], [], []
     gateway = None
 
     def telemetry(sample: dict) -> None:
+        samples.append(sample)
         if sample["state"] == "running" and not replies:
             replies.append("estop sent")
             gateway.estop("operator-1")
@@ -113,11 +114,16 @@ def test_estop_during_an_episode_reaches_zero_torque_within_the_configured_ticks
         status = gateway.status()
         stop = status["last_stop"]
         assert status["state"] == "estopped" and status["estop_source"] == "operator-1"
+        ran = status["last_episode"]["loop"]["ticks"]
+        assert 0 < reply.steps == ran < task_spec("insertion_panda").max_steps  # the steps run before the stop
         assert stop["estop_tripped_after_tick"] - stop["estop_requested_after_tick"] <= 1  # the next tick
         limits = gateway.robot.limits
         ramp = int(np.ceil(limits.torque_limit.max() / limits.max_torque_step))
         assert stop["ticks_to_zero_torque"] is not None and stop["ticks_to_zero_torque"] <= limits.damping_ticks + ramp
         assert np.all(gateway.backend.env.data.ctrl == 0.0) and gateway.backend.state is Lifecycle.INACTIVE
+        stopping = [x for x in samples if x["state"] == "estopped"]  # the stop's telemetry: damping, then zero
+        assert [m for m in dict.fromkeys(x["safety_mode"] for x in stopping)] == ["damping", "zero_torque"]
+        assert not np.any(stopping[-1]["tau_safe"]) and stopping[-1]["safety_mode"] == "zero_torque"
         refused = gateway.rollout(request("panda", "after"))
         assert refused.error == "rollout: estopped by operator-1; recover first"
         assert gateway.home()["error"] == "home: estopped by operator-1; recover first"
@@ -189,6 +195,7 @@ def test_bad_requests_are_refused_and_telemetry_runs_at_100_hz():
         bad["S"] = (-np.asarray(bad["S"])).tolist()
         rejected = gateway.rollout(RolloutRequest(task="insertion2d", context=0.6, params=bad))
         assert "S[0]: expected positive definite" in rejected.error and rejected.aborted.startswith("rejected")
+        assert rejected.steps == 0 and rejected.stiffness_trace == []  # nothing ran
         reply = gateway.rollout(request())
         assert reply.error is None and reply.success
     finally:

@@ -16,6 +16,7 @@ from mcap_ros2.decoder import DecoderFactory
 from gateway.protocol import RolloutReply, RolloutRequest
 from robots import load_robot
 from rt_controller.controllers import fixed_gain_params
+from tests.gateway.test_recording import _complete
 from tests.gateway.zenoh_helpers import client_session, get_one, start_gateways, stop_gateways, wait_until
 
 
@@ -58,6 +59,7 @@ def test_estop_during_an_episode_reaches_zero_torque_within_the_configured_ticks
             (raw,) = replies
             reply = RolloutReply.from_json(raw)
             assert reply.error is None and reply.aborted == "safety: estop" and len(reply.stiffness_trace) < 300  # cut short
+            assert 0 < reply.steps < 3000 and len(reply.stiffness_trace) == -(-reply.steps // 10)  # the steps run
             status = _status(learner, "gwe")
             assert status["state"] == "estopped" and status["estop_source"] == "zenoh estop: operator-7"
             assert status["server"]["estops"] == 1  # the viewer's never arrived
@@ -69,6 +71,8 @@ def test_estop_during_an_episode_reaches_zero_torque_within_the_configured_ticks
                 return [s for s in _drain(telemetry, samples) if s["state"] == "estopped"]
 
             assert wait_until(lambda: len(estopped()) >= stop["ticks_to_zero_torque"] // 10, timeout=10)
+            assert wait_until(lambda: any(s["safety_mode"] == "zero_torque" and not np.any(s["tau_safe"])
+                                          for s in estopped()), timeout=10)  # the stop's end is in the stream
             stopping = estopped()
             # the state changes when the e-stop arrives, the filter trips at the next tick: one sample may lag
             assert stopping and {s["safety_mode"] for s in stopping[1:]} <= {"damping", "zero_torque"}
@@ -84,6 +88,11 @@ def test_estop_during_an_episode_reaches_zero_torque_within_the_configured_ticks
             quick = RolloutRequest("insertion2d", 0.5, fixed_gain_params(5000.0, 1.0, 2).to_dict(), "after")
             after = RolloutReply.from_json(get_one(learner, "civic/gwe/rollout", quick.to_json(), timeout=60.0)[0])
             assert after.error is None and after.success
+            def finished() -> bool:  # the last episode's file, finished while the gateway runs
+                files = list(tmp_path.glob("gwe_*_after.mcap"))
+                return len(files) == 1 and _complete(files[0])
+
+            assert wait_until(finished, timeout=10), {f.name: f.stat().st_size for f in tmp_path.glob("*.mcap")}
             telemetry.undeclare()
     finally:
         codes = stop_gateways([gw])
@@ -97,5 +106,6 @@ def test_estop_during_an_episode_reaches_zero_torque_within_the_configured_ticks
     modes = [m.data for topic, m in decoded if topic == "/civic/gwe/safety_mode"]
     assert len(efforts) >= len(samples) - len(stopping) + stop["ticks_to_zero_torque"] // 10  # episode and stop
     assert np.abs(efforts[-1]).max() < np.abs(efforts[len(efforts) - len(stopping)]).max()
-    assert modes[0] == "normal" and modes[-1] in ("damping", "zero_torque")
+    assert modes[0] == "normal" and "damping" in modes and modes[-1] == "zero_torque"
+    assert not np.any(efforts[-1])  # recorded to the tick that reached zero torque
     assert any(topic == "/diagnostics" and m.status[0].name.endswith("/estop") for topic, m in decoded)
