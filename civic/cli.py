@@ -194,7 +194,7 @@ def _train(args: argparse.Namespace) -> int:
                                  iterations=args.iterations, rollouts=args.rollouts, epsilon=args.epsilon,
                                  eval_contexts=args.eval_contexts, reuse=args.reuse,
                                  prior_strength=args.prior_strength, bound_step=args.bound_step,
-                                 family=args.family, k0_ref=args.init_k0)
+                                 family=args.family, k0_ref=args.init_k0, context_ridge=args.context_ridge)
     except ValueError as err:
         message = str(err)
         raise ValueError(f"argument --init-k0: {message}" if message.startswith("k0_ref:") else message) from None
@@ -353,6 +353,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="hold each update's policy KL to --epsilon (default on)")
     train.add_argument("--family", choices=("full", "reduced", "reduced_free_damping"), default="full",
                        help="learned subspace of eq. 3.1's phi")
+    train.add_argument("--context-ridge", type=number(0.0), default=0.1,
+                       help="CREPS: ridge on the context features' weights (0: none, as runs before it existed)")
     train.add_argument("--init-k0", type=number(0.0, open_low=True),
                        help="N/m: the initial mean's stiffness near the goal (default: the task's reference)")
     train.add_argument("--workers", type=integer(1, 1024), help="rollout processes (default: one per core)")

@@ -24,7 +24,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from gateway.protocol import RolloutRequest
 from learner.clients import InProcessClient, RolloutClient
-from learner.files import check_writable_dir, write_atomic
+from learner.files import check_writable_dir, read_json_object, write_atomic
 from learner.plots import plot_learning_curves, plot_stiffness_profiles
 from learner.policy import export_trainer
 from learner.trainer import HISTORY_KEYS, TrainConfig, Trainer, with_earlier_fields
@@ -66,12 +66,7 @@ def read_summary(directory: Path) -> dict:
     path = directory / "summary.json"
     if not path.is_file():
         raise ValueError(f"runs: no summary.json in {str(directory)!r:.80}")
-    try:
-        summary = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ValueError(f"runs: {path} unreadable ({err!s:.80})") from None
-    if not isinstance(summary, dict):
-        raise ValueError(f"runs: {path}: expected a JSON object")
+    summary = read_json_object(path, "runs")
     for key, kind in SUMMARY_KEYS.items():
         if not isinstance(summary.get(key), kind):
             raise ValueError(f"runs: {path}: {key}: expected a {kind.__name__}, got {summary.get(key)!r:.40}")
@@ -91,6 +86,8 @@ def claim_run_dir(out: Path, manifest: dict) -> None:
             existing = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError) as err:
             raise ValueError(f"out: {path} unreadable ({err!s:.80}); use another --out") from None
+        if not isinstance(existing, dict):
+            raise ValueError(f"out: {path}: expected a JSON object, got {type(existing).__name__}; use another --out")
     elif (out / "summary.json").exists():  # a run from before manifests: its summary says what it was
         try:
             summary = json.loads((out / "summary.json").read_text())

@@ -4,6 +4,7 @@ rename it over the target (``os.replace`` is atomic on POSIX)."""
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -46,3 +47,15 @@ def check_writable_dir(path: str | Path, option: str = "--out") -> Path:
     except OSError as err:
         raise ValueError(f"{option}: cannot write into {str(path)!r:.120} ({err.strerror or err})") from None
     return path
+
+
+def read_json_object(path: Path, field: str) -> dict:
+    """The JSON object in ``path``; a ValueError starting with ``field`` and naming the file when
+    it cannot be read or holds something else."""
+    try:
+        value = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"{field}: {path} unreadable ({err!s:.80})") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"{field}: {path}: expected a JSON object, got {type(value).__name__}")
+    return value

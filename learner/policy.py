@@ -66,11 +66,13 @@ class Policy:
         """The family the policy lives in, from its ``task``, ``variant`` and initial ``k0``."""
         return family_for(**self.family)
 
-    def learner(self, epsilon: float, reuse: int, prior_strength: float) -> CREPS:
-        """A fresh learner whose search distribution is this policy's (no reused batches)."""
+    def learner(self, **options) -> CREPS:
+        """A fresh learner whose search distribution is this policy's (no reused batches), with
+        the update's ``options`` (``learner.trainer.update_options``; EREPS takes no context grid
+        or ridge)."""
         W, cov = np.asarray(self.W), np.asarray(self.cov)
-        options = dict(epsilon=epsilon, reuse=reuse, prior_strength=prior_strength)
         if self.centers is None:
+            options = {k: v for k, v in options.items() if k not in ("kl_contexts", "context_ridge")}
             learner: CREPS = EREPS(W[0], cov, **options)
         else:
             learner = CREPS(W[0], cov, RBF(self.centers, self.width), **options)

@@ -21,6 +21,7 @@ from scipy.stats import spearmanr
 from gateway.protocol import RolloutRequest
 from learner.clients import InProcessClient, RolloutClient
 from learner.experiment import run_experiment, summarize
+from learner.files import read_json_object, write_atomic
 from learner.plots import plot_insertion_times, plot_stiffness_over_seeds, plot_training_figure
 from learner.trainer import TrainConfig, Trainer
 from rt_controller.controllers import fixed_gain_params
@@ -125,7 +126,9 @@ def finished_seeds(run_dir: Path, seeds: list[int], iterations: int) -> list[int
     done = []
     for seed in seeds:
         path = run_dir / f"seed_{seed}" / "checkpoint.json"
-        if path.is_file() and json.loads(path.read_text()).get("iteration") == iterations + 1:
+        if not path.is_file():
+            continue
+        if read_json_object(path, "report").get("iteration") == iterations + 1:
             done.append(seed)
     return done
 
@@ -136,11 +139,15 @@ def reproduce(out: str | Path, quick: bool = False, workers: int | None = None, 
     and ``results.json``; returns the results. With ``report`` nothing is trained: each
     configuration's finished seeds (of ``seeds``) make the figures, and ``results.json`` lists them."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     proto = protocol(quick)
     seeds = seeds or proto.pop("seeds")
     proto.pop("seeds", None)
     proto.update(overrides)
+    if report and not any(finished_seeds(out / f"{task}_{algo}", seeds, proto["iterations"])
+                          for task in tasks for algo in algos):
+        raise ValueError(f"report: no seed of {seeds} has finished {proto['iterations']} iterations in any "
+                         f"configuration under {str(out)!r:.80}; nothing written")
+    out.mkdir(parents=True, exist_ok=True)
     client = InProcessClient(workers)
     runs: dict = {task: {} for task in tasks}
     profiles: dict = {}
@@ -175,5 +182,5 @@ def reproduce(out: str | Path, quick: bool = False, workers: int | None = None, 
     times = {task: results["claims"][task]["insertion_time_s"] for task in profiles}
     if times:
         plot_insertion_times(times, out / "fig4_5.png", "time to seat: learned (mean over seeds) vs hand-tuned fixed")
-    (out / "results.json").write_text(json.dumps(results))
+    write_atomic(out / "results.json", json.dumps(results))
     return results

@@ -53,7 +53,7 @@ from learner.parameterization import ImpedanceFamily
 from learner.policy import Policy
 from learner.reps import CREPS
 from learner.robot_link import SessionRobot
-from learner.trainer import TrainConfig, family_of, make_learner
+from learner.trainer import TrainConfig, family_of, make_learner, update_options
 
 LABELS = ("ok", "jammed", "dropped", "safety_stop", "discard")
 FAILURES = ("jammed", "dropped", "safety_stop")
@@ -101,7 +101,9 @@ class SessionConfig:
 
     def learner(self) -> CREPS:
         t = self.train
-        return make_learner(t) if self.init is None else self.init.learner(t.epsilon, t.reuse, t.prior_strength)
+        if self.init is None:
+            return make_learner(t)
+        return self.init.learner(**update_options(t, np.asarray(self.init.W).shape[1]))
 
 
 @dataclass(frozen=True)

@@ -18,8 +18,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import math
 import os
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -129,17 +131,26 @@ def family_of(config: TrainConfig) -> ImpedanceFamily:
     return family_for(config.task, config.family, config.k0_ref)
 
 
+def update_options(config: TrainConfig, size: int) -> dict:
+    """The REPS update's options of ``config`` for a parameter vector of ``size`` entries (the
+    context grid and ridge only for CREPS)."""
+    options = dict(epsilon=config.epsilon, reuse=config.reuse, prior_strength=config.prior_strength,
+                   bound_step=config.bound_step, min_std=np.full(size, config.min_std))
+    if config.algo == "creps":
+        grid = np.linspace(*CONTEXT_RANGE, config.kl_grid) if config.kl_grid else None
+        options.update(kl_contexts=grid, context_ridge=config.context_ridge)
+    return options
+
+
 def make_learner(config: TrainConfig) -> CREPS:
     """The configured search distribution over the task's learned parameters."""
     family = family_of(config)
     mean0, cov0 = np.zeros(family.size), config.init_std**2 * np.eye(family.size)
-    options = dict(epsilon=config.epsilon, reuse=config.reuse, prior_strength=config.prior_strength,
-                   bound_step=config.bound_step, min_std=np.full(family.size, config.min_std))
+    options = update_options(config, family.size)
     if config.algo == "ereps":
         return EREPS(mean0, cov0, **options)
     features = RBF.spanning(*CONTEXT_RANGE, config.n_rbf, overlap=config.rbf_overlap)
-    grid = np.linspace(*CONTEXT_RANGE, config.kl_grid) if config.kl_grid else None
-    return CREPS(mean0, cov0, features, kl_contexts=grid, context_ridge=config.context_ridge, **options)
+    return CREPS(mean0, cov0, features, **options)
 
 
 class Trainer:
@@ -168,8 +179,13 @@ class Trainer:
         return self.out / "rollouts.jsonl"
 
     def _resume(self) -> None:
-        if not self.checkpoint_path.exists():
-            write_atomic(self.log_path, "")  # a first iteration cut short: start over
+        if not self.checkpoint_path.exists():  # a first iteration cut short: start over, keeping its log
+            if self.log_path.is_file() and self.log_path.stat().st_size > 0:
+                kept = self.log_path.with_name(f"{self.log_path.name}.{time.strftime('%Y%m%dT%H%M%S')}.without-checkpoint")
+                self.log_path.rename(kept)
+                logging.getLogger("civic.train").warning("%s has no checkpoint.json: its rollouts were moved to %s "
+                                                          "and the seed starts over", self.out, kept.name)
+            write_atomic(self.log_path, "")
             return
         state = self._read_checkpoint()
         if with_earlier_fields(state["config"]) != asdict(self.config):

@@ -1,6 +1,8 @@
 """The CAN backend against the simulated motor board on python-can's virtual buses."""
 
 import can
+import time
+
 import numpy as np
 import pytest
 
@@ -223,6 +225,11 @@ def test_replies_are_matched_by_bus_and_id(backend):
         rogue.send(can.Message(arbitration_id=0, data=bytes([1, 0, 0, 0, 0, 0]), is_extended_id=False))
         rogue.send(can.Message(arbitration_id=0x55, data=bytes([3, 0, 0, 0, 0, 0]), is_extended_id=False))
         state = b.read()
+        for _ in range(50):  # a starved board thread answers after the reply timeout: a later read takes it
+            if state.seq > before.seq:
+                break
+            time.sleep(0.01)
+            state = b.read()
         assert state.seq == before.seq + 1
         assert np.all(np.abs(state.q - b.board.env.q) < 1e-3)  # neither frame was taken for a motor
         assert b.statistics()["foreign_frames"] >= 2

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from learner.reproduce import FIGURE_CONTEXTS, reproduce
 
 
@@ -21,3 +23,16 @@ def test_reproduce_writes_figures_and_results(tmp_path):
     assert set(claims["insertion_time_s"]["fixed"]) == {str(mu) for mu in FIGURE_CONTEXTS}
     assert len(claims["spearman_context_vs_goal_stiffness"]) == 1
     assert set(saved["profiles"]["insertion2d"]["learned"][0]["contexts"]) == {str(mu) for mu in FIGURE_CONTEXTS}
+
+
+def test_a_report_with_no_finished_seed_is_refused_and_writes_nothing(tmp_path):
+    """``--report`` where nothing finished (a typo in --out, another protocol's run) is an error,
+    creates no directory and leaves an existing results.json as it was."""
+    with pytest.raises(ValueError, match="report: no seed"):
+        reproduce(tmp_path / "typo", quick=True, workers=1, quiet=True, report=True)
+    assert not (tmp_path / "typo").exists()
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "results.json").write_text('{"kept": true}')
+    with pytest.raises(ValueError, match="report: no seed"):
+        reproduce(tmp_path / "full", quick=True, workers=1, quiet=True, report=True)
+    assert (tmp_path / "full" / "results.json").read_text() == '{"kept": true}'

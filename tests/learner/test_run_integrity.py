@@ -264,3 +264,15 @@ def test_a_checkpoint_from_before_a_field_resumes_only_if_the_field_keeps_its_ea
     edit_checkpoint(run, lambda state: state["config"].pop("kl_grid"))
     with pytest.raises(ValueError, match="kl_grid"):
         Trainer(replace(CONFIG, context_ridge=0.0), client, run)
+
+
+def test_a_log_without_a_checkpoint_is_kept_aside_not_wiped(trained, tmp_path, client):
+    """Rollouts logged before any checkpoint (or whose checkpoint was deleted) are moved beside
+    the log, the seed starts over: nothing on disk is lost."""
+    run = copy(trained, tmp_path)
+    logged = (run / "rollouts.jsonl").read_text()
+    (run / "checkpoint.json").unlink()
+    assert Trainer(CONFIG, client, run).iteration == 0
+    kept = list(run.glob("rollouts.jsonl.*.without-checkpoint"))
+    assert len(kept) == 1 and kept[0].read_text() == logged
+    assert (run / "rollouts.jsonl").read_text() == ""
