@@ -36,6 +36,9 @@ def finished(directory: Path) -> dict:
 for arg in sys.argv[1:]:
     label, _, directory = arg.rpartition("=")
     s = finished(Path(directory))
+    if not s["seeds"]:
+        print(f"| {label} | 0 | no finished seed in {directory} | | | | | |")
+        continue
     to95 = s["rollouts_to_95"]
     final = s["final_eval_success"]
     kl = np.array([k for seed in s["kl_step"] for k in seed if k is not None], dtype=float)
