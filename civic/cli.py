@@ -169,8 +169,8 @@ def _train_log(out: str) -> None:
     import logging
     from pathlib import Path
 
-    Path(out).mkdir(parents=True, exist_ok=True)
-    handlers = [logging.StreamHandler(sys.stderr), logging.FileHandler(Path(out) / "train.log")]
+    # opened at the first record, once the run has made OUT: a refused invocation leaves no file
+    handlers = [logging.StreamHandler(sys.stderr), logging.FileHandler(Path(out) / "train.log", delay=True)]
     logging.basicConfig(level=logging.INFO, handlers=handlers, format="%(asctime)s %(name)s: %(levelname)s %(message)s")
 
 

@@ -15,6 +15,15 @@ from learner.files import atomic_path  # noqa: E402
 COLORS = {"creps": "tab:blue", "ereps": "tab:orange"}
 
 
+def _save(fig, path: Path) -> Path:
+    """Lay ``fig`` out, write it to ``path`` as a PNG (atomically) and close it."""
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def _mean_and_sd(ax, runs: dict[str, dict], key: str) -> None:
     """One curve per algorithm: the mean over seeds of ``runs[algo][key]`` per iteration
     (iteration 0 the initial policy) in a band of one standard deviation, a success rate's
@@ -40,11 +49,7 @@ def plot_learning_curves(runs: dict[str, dict], key: str, ylabel: str, path: Pat
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_stiffness_profiles(profiles: list[dict], path: Path, title: str) -> Path:
@@ -64,11 +69,7 @@ def plot_stiffness_profiles(profiles: list[dict], path: Path, title: str) -> Pat
     ax.set_title(title)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_training_figure(runs: dict[str, dict], path: Path, title: str) -> Path:
@@ -83,11 +84,7 @@ def plot_training_figure(runs: dict[str, dict], path: Path, title: str) -> Path:
     axes[1].set_ylim(-0.05, 1.05)
     axes[0].legend()
     fig.suptitle(title)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def _padded(traces: list[list[float]]) -> np.ndarray:
@@ -124,11 +121,7 @@ def plot_stiffness_over_seeds(learned: dict[float, list[list[float]]], fixed: di
     ax.set_title(title)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_insertion_times(times: dict[str, dict[str, dict[str, float | None]]], path: Path, title: str) -> Path:
@@ -150,8 +143,4 @@ def plot_insertion_times(times: dict[str, dict[str, dict[str, float | None]]], p
         ax.grid(alpha=0.3, axis="y")
         ax.legend(fontsize=8)
     fig.suptitle(title)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)

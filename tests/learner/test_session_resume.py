@@ -109,6 +109,7 @@ def test_an_estop_and_a_refused_recover_replay_from_the_journal(tmp_path):
     from learner.robot_link import InProcessRobot
     from learner.session import Session, SessionConfig
     from learner.trainer import TrainConfig
+    from tests.learner.operators import EstopOnce
 
     class StubbornRobot(InProcessRobot):
         """A gateway that refuses the first recover (the fault is still there)."""
@@ -121,20 +122,11 @@ def test_an_estop_and_a_refused_recover_replay_from_the_journal(tmp_path):
                 return {"ok": False, "error": "recover: the stop sequence has not finished"}
             return super().recover(source)
 
-    class EstopFirst(SimulatedOperator):
-        pressed = False
-
-        def mount(self, prompt):
-            if not self.pressed:
-                self.pressed = True
-                return "estop"
-            return super().mount(prompt)
-
     robot = StubbornRobot("insertion2d")
     try:
         catalogue = parse_catalogue({"part": [{"name": "felt", "friction": 0.4}, {"name": "rubber", "friction": 1.3}]})
         config = SessionConfig(TrainConfig(task="insertion2d", algo="creps", seed=5, iterations=1, rollouts=2), catalogue)
-        first = Session(tmp_path, robot, EstopFirst(robot, catalogue, seed=5), config).run()
+        first = Session(tmp_path, robot, EstopOnce(robot, catalogue, seed=5), config).run()
         kinds = [r["type"] for r in records(tmp_path)]
         assert kinds.count("recover_refused") == 1 and kinds.count("recovered") == 1
         again = Session(tmp_path, robot, SimulatedOperator(robot, catalogue, seed=5), resume=True).run()

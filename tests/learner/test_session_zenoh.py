@@ -17,18 +17,7 @@ from learner.robot_link import InProcessRobot, ZenohRobot
 from learner.session import Session, SessionConfig
 from learner.trainer import TrainConfig
 from tests.gateway.zenoh_helpers import free_endpoint
-
-
-class EstopOnce(SimulatedOperator):
-    """A simulated operator who presses the e-stop at the first mount prompt, then recovers."""
-
-    pressed = False
-
-    def mount(self, prompt):
-        if not self.pressed:
-            self.pressed = True
-            return "estop"
-        return super().mount(prompt)
+from tests.learner.operators import EstopOnce
 
 
 @pytest.fixture

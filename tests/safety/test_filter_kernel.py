@@ -37,6 +37,23 @@ def test_check_state_equals_the_reference(q, dq):
     assert fk.all_finite(q) == bool(np.isfinite(q).all())
 
 
+def compiled_equals_reference(mode, tau, hold, dq, offset, last_offset, last):
+    """Run the compiled and the reference command kernel on one input, assert they agree
+    (flags equal, values close), and return the compiled one's flags and (target, clipped, out)."""
+    results = []
+    for kernel in (fk.command, fk.reference_command):
+        target, clipped, out = np.empty(7), np.empty(7), np.empty(7)
+        flags, largest = kernel(mode, tau, hold, dq, PANDA.damping_mode_gain, PANDA.torque_limit, offset,
+                                last_offset, last, PANDA.max_torque_step, target, clipped, out)
+        results.append((flags, largest, target, clipped, out))
+    (f1, l1, *arrays1), (f2, l2, *arrays2) = results
+    assert f1 == f2
+    assert_close(l1, l2)
+    for a, b in zip(arrays1, arrays2):
+        assert_close(a, b)
+    return f1, arrays1
+
+
 @given(st.sampled_from([fk.NORMAL, fk.DAMPING, fk.ZERO_TORQUE]), st.one_of(
     arrays(np.float64, 7, elements=finite), arrays(np.float64, 7, elements=moderate)),
     arrays(np.float64, 7, elements=any_float), st.one_of(arrays(np.float64, 7, elements=finite),
@@ -45,17 +62,7 @@ def test_check_state_equals_the_reference(q, dq):
 def test_command_equals_the_reference(mode, tau, hold, dq, last):
     """``tau`` and ``dq`` finite: the filter switches a non-finite command to damping and zeroes a
     non-finite state's speeds before the kernel sees them."""
-    results = []
-    for kernel in (fk.command, fk.reference_command):
-        target, clipped, out = np.empty(7), np.empty(7), np.empty(7)
-        flags, largest = kernel(mode, tau, hold, dq, PANDA.damping_mode_gain, PANDA.torque_limit, ZERO, ZERO, last,
-                                PANDA.max_torque_step, target, clipped, out)
-        results.append((flags, largest, target, clipped, out))
-    (f1, l1, *arrays1), (f2, l2, *arrays2) = results
-    assert f1 == f2
-    assert_close(l1, l2)
-    for a, b in zip(arrays1, arrays2):
-        assert_close(a, b)
+    _, arrays1 = compiled_equals_reference(mode, tau, hold, dq, ZERO, ZERO, last)
     assert np.all(np.abs(arrays1[2] - last) <= PANDA.max_torque_step * (1 + 1e-12))
 
 
@@ -68,17 +75,7 @@ def test_command_with_the_robots_own_torque_equals_the_reference(mode, tau, hold
     change from ``last`` (sent with ``offset - change`` added) on the joint torque too; zero torque
     commands zero."""
     last_offset = offset - change
-    results = []
-    for kernel in (fk.command, fk.reference_command):
-        target, clipped, out = np.empty(7), np.empty(7), np.empty(7)
-        flags, largest = kernel(mode, tau, hold, dq, PANDA.damping_mode_gain, PANDA.torque_limit, offset,
-                                last_offset, last, PANDA.max_torque_step, target, clipped, out)
-        results.append((flags, largest, target, clipped, out))
-    (f1, l1, *arrays1), (f2, l2, *arrays2) = results
-    assert f1 == f2
-    assert_close(l1, l2)
-    for a, b in zip(arrays1, arrays2):
-        assert_close(a, b)
+    f1, arrays1 = compiled_equals_reference(mode, tau, hold, dq, offset, last_offset, last)
     joint, last_joint = (arrays1[2], last) if mode == fk.ZERO_TORQUE else (arrays1[2] + offset, last + last_offset)
     assert np.all(np.abs(joint - last_joint) <= PANDA.max_torque_step * (1 + 1e-12))
     if not f1 & fk.CMD_TORQUE_RATE:
