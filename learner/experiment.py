@@ -83,11 +83,9 @@ def claim_run_dir(out: Path, manifest: dict) -> None:
     path = out / "experiment.json"
     if path.exists():
         try:
-            existing = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as err:
-            raise ValueError(f"out: {path} unreadable ({err!s:.80}); use another --out") from None
-        if not isinstance(existing, dict):
-            raise ValueError(f"out: {path}: expected a JSON object, got {type(existing).__name__}; use another --out")
+            existing = read_json_object(path, "out")
+        except ValueError as err:
+            raise ValueError(f"{err}; use another --out") from None
     elif (out / "summary.json").exists():  # a run from before manifests: its summary says what it was
         try:
             summary = json.loads((out / "summary.json").read_text())
@@ -97,7 +95,7 @@ def claim_run_dir(out: Path, manifest: dict) -> None:
     else:
         write_atomic(path, json.dumps(manifest, indent=1))
         return
-    if isinstance(existing, dict) and isinstance(existing.get("protocol"), dict):
+    if isinstance(existing.get("protocol"), dict):
         existing = {**existing, "protocol": with_earlier_fields(existing["protocol"])}
     if existing != manifest:
         differs = sorted(k for k in set(existing) | set(manifest) if existing.get(k) != manifest.get(k))

@@ -25,9 +25,9 @@ state-dependent weight vanishes), ``D^0`` critically damped for the task's effec
 ``omega = alpha exp(-l1 alpha^2 / 4)``, ``alpha = x^T S^1 (x - 2 x^1)``: zero at the goal, growing
 with the distance, so stiff in free space and ``k0`` near the hole, thesis Fig. 4.4), ``D^1``.
 
-``B`` says what is learned. ``full``: every entry of ``phi`` (2D: 15, Panda: 28). ``reduced``
-(9 on both tasks), the default, ties entries so the budget can support them, and keeps every
-kind of parameter the thesis learns:
+``B`` says what is learned. ``full``: every entry of ``phi`` (2D: 15, Panda: 28; training's
+default, ``TrainConfig.family``). ``reduced`` (9 on both tasks; ``family_for``'s default) ties
+entries, and keeps every kind of parameter the thesis learns:
 
 - ``S^0``'s Cholesky factor with one off-diagonal entry (anisotropic: the axial and lateral
   stiffness differ and the principal axes may tilt in the plane of the approach);

@@ -143,22 +143,21 @@ def reproduce(out: str | Path, quick: bool = False, workers: int | None = None, 
     seeds = seeds or proto.pop("seeds")
     proto.pop("seeds", None)
     proto.update(overrides)
-    if report and not any(finished_seeds(out / f"{task}_{algo}", seeds, proto["iterations"])
-                          for task in tasks for algo in algos):
+    used = {f"{task}_{algo}": finished_seeds(out / f"{task}_{algo}", seeds, proto["iterations"]) if report else seeds
+            for task in tasks for algo in algos}
+    if not any(used.values()):
         raise ValueError(f"report: no seed of {seeds} has finished {proto['iterations']} iterations in any "
                          f"configuration under {str(out)!r:.80}; nothing written")
     out.mkdir(parents=True, exist_ok=True)
     client = InProcessClient(workers)
     runs: dict = {task: {} for task in tasks}
     profiles: dict = {}
-    used: dict = {}
     try:
         for task in tasks:
             options = {"k0_ref": COLD_START_K0[task], **proto}
             for algo in algos:
                 run_dir = out / f"{task}_{algo}"
-                these = finished_seeds(run_dir, seeds, proto["iterations"]) if report else seeds
-                used[f"{task}_{algo}"] = these
+                these = used[f"{task}_{algo}"]
                 if these and report:
                     runs[task][algo] = summarize(_final_trainers(task, algo, these, run_dir, client, options))
                 elif these:

@@ -28,8 +28,9 @@ parameters (EREPS: ``psi(s) = [1]``). An update
    down to ``epsilon`` (bisection on ``log kappa``); so the thesis's KL bound is what limits
    every step. Given ``kl_contexts`` (a grid over the known context distribution), ``KL_step``
    is the mean over them instead: the expectation the bound is about, so the policy cannot move
-   far at contexts the batch happened not to sample. ``prior_strength`` > 0 adds a fixed pull on top (the earlier default, kept for
-   the ablation).
+   far at contexts the batch happened not to sample. ``context_ridge`` shrinks the context
+   features' weights (not the bias) in every fit. ``prior_strength`` > 0 adds a fixed pull on
+   top (the earlier default, kept for the ablation).
 
 Sample reuse (``reuse`` = earlier batches kept) weighs every kept sample by mixture importance
 sampling (the balance heuristic; Peters's ``mixtureIS``): ``q_i ~ pi_now(theta_i | s_i) /
@@ -108,7 +109,8 @@ def solve_dual(returns: ArrayLike, epsilon: float, phi: ArrayLike | None = None,
 @dataclass(frozen=True)
 class UpdateInfo:
     """What an update did: the dual's ``eta``, the weights' ``kl`` and ``ess``, samples used,
-    the KL divergence of the new policy from the old (``kl_step``, over the samples' contexts) and the pull ``kappa`` the step bound needed."""
+    the KL divergence of the new policy from the old (``kl_step``, over the samples' contexts or
+    the ``kl_contexts`` grid) and the pull ``kappa`` the step bound needed."""
 
     eta: float
     kl: float
@@ -222,7 +224,8 @@ class CREPS:
         uniform when only the current batch is kept."""
         sizes = np.array([h[1].shape[0] for h in self._history], dtype=float)
         log_each = np.stack([self._log_density(psi, theta, h[3], h[4]) for h in self._history])
-        log_q = self._log_density(psi, theta, self.W, self.cov) - logsumexp(log_each, axis=0, b=(sizes / sizes.sum())[:, None])
+        # the newest batch was sampled from the current policy: its row is pi_now
+        log_q = log_each[-1] - logsumexp(log_each, axis=0, b=(sizes / sizes.sum())[:, None])
         q = np.exp(log_q - log_q.max())
         return q / q.sum()
 
