@@ -4,7 +4,7 @@ NaN, infinities and 1e308 included."""
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -21,10 +21,12 @@ moderate = st.floats(-500.0, 500.0, allow_nan=False)
 ZERO = np.zeros(7)
 
 
-def assert_close(actual, expected):
+def assert_close(actual, expected, floor=0.0):
+    """Equal where not finite, within 1e-12 of the larger of ``expected``'s and ``floor``'s scale:
+    a value computed as ``(x + offset) - offset`` is only known to ``offset``'s rounding."""
     actual, expected = np.asarray(actual, float), np.asarray(expected, float)
     assert np.array_equal(np.isnan(actual), np.isnan(expected))
-    scale = max(float(np.abs(expected[np.isfinite(expected)]).max(initial=0.0)), np.finfo(float).tiny)
+    scale = max(float(np.abs(expected[np.isfinite(expected)]).max(initial=0.0)), floor, np.finfo(float).tiny)
     both = np.isfinite(expected)
     assert np.array_equal(actual[~both], expected[~both])
     assert np.abs(actual[both] - expected[both]).max(initial=0.0) <= 1e-12 * scale
@@ -47,10 +49,11 @@ def compiled_equals_reference(mode, tau, hold, dq, offset, last_offset, last):
                                 last_offset, last, PANDA.max_torque_step, target, clipped, out)
         results.append((flags, largest, target, clipped, out))
     (f1, l1, *arrays1), (f2, l2, *arrays2) = results
+    offsets = float(np.abs(np.concatenate([offset, last_offset])).max())
     assert f1 == f2
-    assert_close(l1, l2)
+    assert_close(l1, l2, offsets)
     for a, b in zip(arrays1, arrays2):
-        assert_close(a, b)
+        assert_close(a, b, offsets)
     return f1, arrays1
 
 
@@ -70,6 +73,7 @@ def test_command_equals_the_reference(mode, tau, hold, dq, last):
        arrays(np.float64, 7, elements=moderate), arrays(np.float64, 7, elements=st.floats(-5.0, 5.0)),
        arrays(np.float64, 7, elements=st.floats(-87.0, 87.0)), arrays(np.float64, 7, elements=st.floats(-40.0, 40.0)),
        arrays(np.float64, 7, elements=st.floats(-0.1, 0.1)))
+@example(mode=fk.NORMAL, tau=np.full(7, 6.6e-46), hold=ZERO, dq=ZERO, last=ZERO, offset=np.ones(7), change=ZERO)
 def test_command_with_the_robots_own_torque_equals_the_reference(mode, tau, hold, dq, last, offset, change):
     """A robot that adds ``offset`` (its g(q)) to the command: both limits on command + offset, the
     change from ``last`` (sent with ``offset - change`` added) on the joint torque too; zero torque
