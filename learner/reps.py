@@ -279,16 +279,61 @@ class CREPS:
                 "history": [[h.tolist() for h in entry] for entry in self._history]}
 
     def load_state_dict(self, state: dict) -> None:
-        """Restore ``state_dict``'s state."""
-        self.W = np.asarray(state["W"], dtype=float)
-        self.cov = np.asarray(state["cov"], dtype=float)
-        self._x0 = None if state["x0"] is None else np.asarray(state["x0"], dtype=float)
+        """Restore ``state_dict``'s state, checked first against this learner's ``m`` features and
+        ``d`` parameters: every array finite and of its shape, every covariance positive definite,
+        at most ``reuse + 1`` kept batches. A ValueError naming the field (``W``, ``history[2].cov``),
+        its value cut short and what was expected otherwise; nothing is changed then."""
+        m, d = self.W.shape
+        missing = [key for key in ("W", "cov", "x0", "history") if key not in state]
+        if missing:
+            raise ValueError(f"{missing[0]}: missing (expected the keys W, cov, x0, history)")
+        W = _checked_array(state["W"], "W", (m, d))
+        cov = _checked_covariance(state["cov"], "cov", d)
+        x0 = None if state["x0"] is None else _checked_array(state["x0"], "x0", (m,))
+        history = state["history"]
+        if not isinstance(history, list) or len(history) > self.reuse + 1:
+            raise ValueError(f"history: expected a list of at most {self.reuse + 1} batches (reuse + 1), "
+                             f"got {history!r:.60}")
+        batches = []
+        for i, entry in enumerate(history):
+            if not isinstance(entry, list) or len(entry) != 5:
+                raise ValueError(f"history[{i}]: expected batches of (features, params, returns, W, cov), got "
+                                 f"{len(entry) if isinstance(entry, list) else entry!r:.40} entries per batch (a "
+                                 "checkpoint of an earlier civic?); start it in another --out")
+            psi = _checked_array(entry[0], f"history[{i}].features", (None, m))
+            n = psi.shape[0]
+            batches.append((psi, _checked_array(entry[1], f"history[{i}].params", (n, d)),
+                            _checked_array(entry[2], f"history[{i}].returns", (n,)),
+                            _checked_array(entry[3], f"history[{i}].W", (m, d)),
+                            _checked_covariance(entry[4], f"history[{i}].cov", d)))
+        self.W, self.cov, self._x0 = W, cov, x0
         self._history.clear()
-        for entry in state["history"]:
-            if len(entry) != 5:
-                raise ValueError(f"history: expected batches of (features, params, returns, W, cov), got {len(entry)} "
-                                 "entries per batch (a checkpoint of an earlier civic); start it in another --out")
-            self._history.append(tuple(np.asarray(a, dtype=float) for a in entry))
+        self._history.extend(batches)
+
+
+def _checked_array(value: object, field: str, shape: tuple[int | None, ...]) -> NDArray[np.float64]:
+    """``value`` as a finite float array of ``shape`` (None: any positive length); a ValueError
+    naming ``field``, the value (cut short) and the expected shape otherwise."""
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        array = None
+    fits = (array is not None and array.ndim == len(shape)
+            and all(n > 0 if want is None else n == want for n, want in zip(array.shape, shape)))
+    if not fits or not np.all(np.isfinite(array)):
+        want = "(" + ", ".join("n" if n is None else str(n) for n in shape) + ("," if len(shape) == 1 else "") + ")"
+        got = ("not an array of numbers" if array is None else f"shape {array.shape}" if not fits
+               else f"shape {array.shape} with non-finite entries")
+        raise ValueError(f"{field}: expected a finite {want} array, got {got}: {value!r:.60}")
+    return array
+
+
+def _checked_covariance(value: object, field: str, d: int) -> NDArray[np.float64]:
+    """``value`` as a finite symmetric positive-definite (d, d) matrix (``_checked_array``'s errors)."""
+    cov = _checked_array(value, field, (d, d))
+    if not np.allclose(cov, cov.T) or np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() <= 0:
+        raise ValueError(f"{field}: expected a symmetric positive-definite ({d}, {d}) matrix, got {value!r:.60}")
+    return cov
 
 
 def _bias_only(contexts: ArrayLike) -> NDArray[np.float64]:

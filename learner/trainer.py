@@ -8,10 +8,12 @@ Every rollout is a line of ``rollouts.jsonl``; after every iteration a checkpoin
 learner's state, the generator's state, the history, the number of log lines and the SHA-256 of
 those lines, written atomically (write then rename). A killed run resumes exactly: the log is
 cut back to the checkpoint's length first. The checkpoint is checked, not trusted: its fields
-and their types, its config against this run's, the history's length against its iteration,
-the log's line count and digest against it, and every iteration's train and eval means in the
-log against the history. A mismatch (a deleted or truncated log, an edited history) is a
-ValueError naming the file, never a silent resume.
+and their types, its config against this run's, the learner's arrays against the config's
+feature and parameter counts (shapes, finite, covariances positive definite), the history's
+length against its iteration, the log's line count and digest against it, and every
+iteration's train and eval means in the log against the history. A mismatch (a deleted or
+truncated log, an edited history or ``W``) is a ValueError naming the file and the field, never
+a silent resume, and changes no file.
 """
 
 from __future__ import annotations
@@ -192,11 +194,14 @@ class Trainer:
             raise ValueError(f"checkpoint {self.checkpoint_path}: written by config {state['config']}, "
                              f"expected {asdict(self.config)}; use another --out")
         prefix = self._verify_log(state)
-        try:
+        try:  # checked against this config's features and parameters before anything is changed
             self.learner.load_state_dict(state["learner"])
+        except ValueError as err:
+            raise self._corrupt(f"learner.{err}") from None
+        try:
             self.rng.bit_generator.state = state["rng"]
         except (KeyError, TypeError, ValueError) as err:
-            raise self._corrupt(f"learner or generator state unreadable ({type(err).__name__}: {err!s:.80})") from None
+            raise self._corrupt(f"generator state unreadable ({type(err).__name__}: {err!s:.80})") from None
         self.iteration = state["iteration"]
         self.history = state["history"]
         self.log_lines = state["log_lines"]

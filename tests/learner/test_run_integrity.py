@@ -61,7 +61,8 @@ def test_an_untouched_run_resumes(trained, tmp_path, client):
 @pytest.mark.parametrize("change, message", [
     (lambda s: s.pop("history"), "missing 'history'"),
     (lambda s: s.pop("rng"), "missing 'rng'"),
-    (lambda s: s["learner"].clear(), "learner or generator state unreadable"),
+    (lambda s: s["learner"].clear(), "learner.W: missing"),
+    (lambda s: s["rng"].clear(), "generator state unreadable"),
     (lambda s: s.update(iteration=1), "history.eval_success: expected 1 values"),
     (lambda s: s.update(iteration="2"), "iteration: expected int"),
     (lambda s: s["history"]["eval_return"].__setitem__(1, -1.0), "history of iteration 1"),
@@ -75,6 +76,37 @@ def test_an_edited_checkpoint_is_an_error_naming_the_file(trained, tmp_path, cli
     with pytest.raises(ValueError, match="checkpoint .*checkpoint.json") as err:
         Trainer(CONFIG, client, run)
     assert message in str(err.value)
+
+
+def _drop_last_column(rows):
+    return [row[:-1] for row in rows]
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda s: s["learner"].update(W=_drop_last_column(s["learner"]["W"])), r"learner.W: expected a finite \(3, 15\) array, got shape \(3, 14\): \[\["),
+    (lambda s: s["learner"].update(W=s["learner"]["W"][:2]), r"learner.W: expected a finite \(3, 15\) array, got shape \(2, 15\)"),
+    (lambda s: s["learner"]["W"][1].__setitem__(4, float("nan")), r"learner.W: expected a finite \(3, 15\) array, got shape \(3, 15\) with non-finite entries"),
+    (lambda s: s["learner"].update(W="big"), r"learner.W: expected a finite \(3, 15\) array, got not an array of numbers: 'big'"),
+    (lambda s: s["learner"]["cov"][0].__setitem__(0, float("inf")), r"learner.cov: expected a finite \(15, 15\) array"),
+    (lambda s: s["learner"]["cov"][0].__setitem__(0, -1.0), r"learner.cov: expected a symmetric positive-definite \(15, 15\)"),
+    (lambda s: s["learner"].update(x0=[1.0, "x"]), r"learner.x0: expected a finite \(3,\) array, got not an array of numbers"),
+    (lambda s: s["learner"]["history"][0].__setitem__(1, _drop_last_column(s["learner"]["history"][0][1])),
+     r"learner.history\[0\].params: expected a finite \(2, 15\) array, got shape \(2, 14\)"),
+    (lambda s: s["learner"]["history"][0][2].__setitem__(0, float("-inf")), r"learner.history\[0\].returns: expected a finite \(2,\)"),
+    (lambda s: s["learner"].update(history=s["learner"]["history"] * 5), r"learner.history: expected a list of at most 4 batches"),
+])
+def test_an_edited_learner_state_is_refused_naming_the_field_and_changes_no_file(trained, tmp_path, client, change,
+                                                                                  message):
+    """A hand-edited ``W`` (a dropped column, a NaN), covariance or kept batch in checkpoint.json is
+    refused when the run resumes, not at the next matmul: one line naming the file, the field, the
+    value and the expected shape; every file of the run directory is left as it was."""
+    run = copy(trained, tmp_path)
+    edit_checkpoint(run, change)
+    before = {path.name: path.read_bytes() for path in run.iterdir()}
+    with pytest.raises(ValueError, match=message) as err:
+        Trainer(CONFIG, client, run)
+    assert f"checkpoint {run / 'checkpoint.json'}: " in str(err.value) and "\n" not in str(err.value)
+    assert {path.name: path.read_bytes() for path in run.iterdir()} == before
 
 
 def test_an_unreadable_checkpoint_is_an_error(trained, tmp_path, client):
