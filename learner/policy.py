@@ -9,16 +9,17 @@ seed directory's ``checkpoint.json``).
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from learner.features import RBF
-from learner.files import write_atomic
+from learner.files import read_json_object, write_atomic
 from learner.parameterization import ImpedanceFamily, family_for
-from learner.reps import CREPS, EREPS
-from learner.trainer import TrainConfig, Trainer, make_learner
+from learner.reps import CREPS, EREPS, checked_array, checked_covariance
+from learner.trainer import ALGOS, TrainConfig, Trainer, make_learner, with_earlier_fields
 
 KIND = "civic.policy"
 SCHEMA = 1
@@ -44,22 +45,47 @@ class Policy:
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "policy") -> "Policy":
-        """Validate ``data``; a bad field is a ValueError naming it."""
+        """Validate ``data``: a bad field is a ValueError naming ``where``, the field, its value (cut
+        short) and what was expected. ``W`` (m, d) must have as many columns as ``family`` learns
+        parameters and a row per feature (the bias and one per RBF centre; EREPS: the bias only),
+        ``cov`` be a positive-definite (d, d) matrix, all finite."""
         if not isinstance(data, dict) or data.get("kind") != KIND or data.get("schema") != SCHEMA:
             raise ValueError(f"{where}: expected a civic policy (kind {KIND!r}, schema {SCHEMA}), "
                              f"got kind {data.get('kind') if isinstance(data, dict) else data!r:.40}")
         for name in ("task", "algo", "W", "cov", "family"):
             if name not in data:
                 raise ValueError(f"{where}.{name}: missing")
-        W, cov = np.asarray(data["W"], dtype=float), np.asarray(data["cov"], dtype=float)
-        if W.ndim != 2 or cov.shape != (W.shape[1], W.shape[1]) or not (np.all(np.isfinite(W)) and np.all(np.isfinite(cov))):
-            raise ValueError(f"{where}.W, cov: expected finite (m, d) and (d, d) arrays, got {W.shape} and {cov.shape}")
+        algo, fields = data["algo"], data["family"]
+        if algo not in ALGOS:
+            raise ValueError(f"{where}.algo: expected one of {ALGOS}, got {algo!r:.40}")
+        if not isinstance(fields, dict) or sorted(fields) != ["k0", "task", "variant"]:
+            raise ValueError(f"{where}.family: expected an object with task, variant and k0, got {fields!r:.60}")
+        if fields["task"] != data["task"]:
+            raise ValueError(f"{where}.family.task: expected the policy's task {data['task']!r:.40}, "
+                             f"got {fields['task']!r:.40}")
+        try:
+            family = family_for(**fields)
+        except ValueError as err:  # its message starts with the field: task, variant or k0
+            raise ValueError(f"{where}.family.{err}") from None
+        W = checked_array(data["W"], f"{where}.W", (None, None))
+        if W.shape[1] != family.size:
+            raise ValueError(f"{where}.family.variant: {fields['variant']!r} learns {family.size} parameters, but W "
+                             f"{W.shape} has {W.shape[1]} columns; expected a variant and a W of one size")
         centers = data.get("centers")
-        if (centers is None) != (data["algo"] == "ereps") or centers is not None and len(centers) + 1 != W.shape[0]:
-            raise ValueError(f"{where}.centers: expected {W.shape[0] - 1} RBF centres for algo {data['algo']!r}, got {centers!r:.60}")
-        return cls(task=data["task"], algo=data["algo"], W=tuple(map(tuple, W.tolist())), cov=tuple(map(tuple, cov.tolist())),
-                   centers=None if centers is None else tuple(float(c) for c in centers),
-                   width=None if centers is None else float(data["width"]), family=dict(data["family"]),
+        if (centers is None) != (algo == "ereps"):
+            raise ValueError(f"{where}.centers: expected {'none' if algo == 'ereps' else 'RBF centres'} for algo "
+                             f"{algo!r}, got {centers!r:.60}")
+        if centers is not None:
+            centers = checked_array(centers, f"{where}.centers", (W.shape[0] - 1,))
+            width = data.get("width")
+            if not (isinstance(width, (int, float)) and not isinstance(width, bool) and math.isfinite(width) and width > 0):
+                raise ValueError(f"{where}.width: expected a positive finite RBF width, got {width!r:.40}")
+        elif W.shape[0] != 1:
+            raise ValueError(f"{where}.W: expected one row (EREPS: the bias only), got shape {W.shape}")
+        cov = checked_covariance(data["cov"], f"{where}.cov", family.size)
+        return cls(task=data["task"], algo=algo, W=tuple(map(tuple, W.tolist())), cov=tuple(map(tuple, cov.tolist())),
+                   centers=None if centers is None else tuple(centers.tolist()),
+                   width=None if centers is None else float(width), family=dict(fields),
                    source=dict(data.get("source", {})))
 
     def impedance_family(self) -> ImpedanceFamily:
@@ -106,11 +132,7 @@ def load_policy(path: str | Path) -> Policy:
         if (path / "policy.json").is_file():
             path = path / "policy.json"
         elif (path / "checkpoint.json").is_file():
-            state = json.loads((path / "checkpoint.json").read_text())
-            config = TrainConfig(**state["config"])
-            learner = make_learner(config)
-            learner.load_state_dict(state["learner"])
-            return policy_of(config, learner, {"run": str(path), "iteration": state["iteration"]})
+            return _checkpoint_policy(path / "checkpoint.json")
         else:
             raise FileNotFoundError(f"init: {path} holds neither policy.json nor checkpoint.json "
                                     f"(expected a civic train run directory or a policy file)")
@@ -121,3 +143,19 @@ def load_policy(path: str | Path) -> Policy:
     except json.JSONDecodeError as err:
         raise ValueError(f"init: {path}: expected a JSON policy file, {err}") from None
     return Policy.from_dict(data, str(path))
+
+
+def _checkpoint_policy(path: Path) -> Policy:
+    """The policy in a seed's ``checkpoint.json``, its config read as ``Trainer`` reads it (fields
+    added since at their earlier values) and its learner state checked against that config."""
+    state = read_json_object(path, "init")
+    try:
+        config = TrainConfig(**with_earlier_fields(state.get("config")))
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"init: {path}: config: {err!s:.120}") from None
+    learner = make_learner(config)
+    try:
+        learner.load_state_dict(state.get("learner"))
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"init: {path}: learner.{err!s:.160}") from None
+    return policy_of(config, learner, {"run": str(path.parent), "iteration": state.get("iteration")})

@@ -287,9 +287,9 @@ class CREPS:
         missing = [key for key in ("W", "cov", "x0", "history") if key not in state]
         if missing:
             raise ValueError(f"{missing[0]}: missing (expected the keys W, cov, x0, history)")
-        W = _checked_array(state["W"], "W", (m, d))
-        cov = _checked_covariance(state["cov"], "cov", d)
-        x0 = None if state["x0"] is None else _checked_array(state["x0"], "x0", (m,))
+        W = checked_array(state["W"], "W", (m, d))
+        cov = checked_covariance(state["cov"], "cov", d)
+        x0 = None if state["x0"] is None else checked_array(state["x0"], "x0", (m,))
         history = state["history"]
         if not isinstance(history, list) or len(history) > self.reuse + 1:
             raise ValueError(f"history: expected a list of at most {self.reuse + 1} batches (reuse + 1), "
@@ -300,18 +300,18 @@ class CREPS:
                 raise ValueError(f"history[{i}]: expected batches of (features, params, returns, W, cov), got "
                                  f"{len(entry) if isinstance(entry, list) else entry!r:.40} entries per batch (a "
                                  "checkpoint of an earlier civic?); start it in another --out")
-            psi = _checked_array(entry[0], f"history[{i}].features", (None, m))
+            psi = checked_array(entry[0], f"history[{i}].features", (None, m))
             n = psi.shape[0]
-            batches.append((psi, _checked_array(entry[1], f"history[{i}].params", (n, d)),
-                            _checked_array(entry[2], f"history[{i}].returns", (n,)),
-                            _checked_array(entry[3], f"history[{i}].W", (m, d)),
-                            _checked_covariance(entry[4], f"history[{i}].cov", d)))
+            batches.append((psi, checked_array(entry[1], f"history[{i}].params", (n, d)),
+                            checked_array(entry[2], f"history[{i}].returns", (n,)),
+                            checked_array(entry[3], f"history[{i}].W", (m, d)),
+                            checked_covariance(entry[4], f"history[{i}].cov", d)))
         self.W, self.cov, self._x0 = W, cov, x0
         self._history.clear()
         self._history.extend(batches)
 
 
-def _checked_array(value: object, field: str, shape: tuple[int | None, ...]) -> NDArray[np.float64]:
+def checked_array(value: object, field: str, shape: tuple[int | None, ...]) -> NDArray[np.float64]:
     """``value`` as a finite float array of ``shape`` (None: any positive length); a ValueError
     naming ``field``, the value (cut short) and the expected shape otherwise."""
     try:
@@ -328,9 +328,9 @@ def _checked_array(value: object, field: str, shape: tuple[int | None, ...]) -> 
     return array
 
 
-def _checked_covariance(value: object, field: str, d: int) -> NDArray[np.float64]:
-    """``value`` as a finite symmetric positive-definite (d, d) matrix (``_checked_array``'s errors)."""
-    cov = _checked_array(value, field, (d, d))
+def checked_covariance(value: object, field: str, d: int) -> NDArray[np.float64]:
+    """``value`` as a finite symmetric positive-definite (d, d) matrix (``checked_array``'s errors)."""
+    cov = checked_array(value, field, (d, d))
     if not np.allclose(cov, cov.T) or np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() <= 0:
         raise ValueError(f"{field}: expected a symmetric positive-definite ({d}, {d}) matrix, got {value!r:.60}")
     return cov

@@ -10,7 +10,8 @@ import pytest
 
 from learner.clients import InProcessClient
 from learner.experiment import run_experiment
-from learner.policy import load_policy
+from learner.policy import load_policy, policy_of
+from learner.trainer import TrainConfig, make_learner
 
 
 def test_train_exports_the_policy_a_session_starts_from(tmp_path):
@@ -38,10 +39,55 @@ def test_a_malformed_policy_names_the_field(tmp_path):
     path = tmp_path / "policy.json"
     path.write_text(json.dumps({"schema": 1, "kind": "civic.policy", "task": "insertion2d", "algo": "creps",
                                 "W": [[0.0, 0.0, 0.0]], "cov": [[1.0]], "family": {}}))
-    with pytest.raises(ValueError, match=r"policy.json.W, cov: expected finite \(m, d\) and \(d, d\) arrays"):
+    with pytest.raises(ValueError, match=r"policy.json.family: expected an object with task, variant and k0, got {}"):
         load_policy(path)
     path.write_text('{"kind": "something else"}')
     with pytest.raises(ValueError, match="expected a civic policy"):
         load_policy(path)
     with pytest.raises(FileNotFoundError, match="neither policy.json nor checkpoint.json"):
         load_policy(tmp_path / "..")
+
+
+CONFIG = TrainConfig("insertion2d", "creps", 0)  # full family: 15 parameters, a bias and 2 RBFs
+
+
+def _write_policy(path, change):
+    """A real policy file (the initial policy of ``CONFIG``) with ``change`` applied to its JSON."""
+    data = json.loads(json.dumps(policy_of(CONFIG, make_learner(CONFIG)).to_dict()))
+    change(data)
+    path.write_text(json.dumps(data))
+    return path
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda d: d["family"].update(variant="reduced"),
+     r"family.variant: 'reduced' learns \d+ parameters, but W \(3, 15\) has 15 columns; expected a variant and a W"),
+    (lambda d: d["family"].update(variant="huge"), r"family.variant: expected one of \('reduced', 'full'"),
+    (lambda d: d["family"].update(task="insertion_panda"), r"family.task: expected the policy's task 'insertion2d', got"),
+    (lambda d: d["family"].update(k0=-5.0), r"family.k0: expected a stiffness in \(0, "),
+    (lambda d: d.update(W=[row[:-1] for row in d["W"]]), r"family.variant: 'full' learns 15 parameters, but W \(3, 14\)"),
+    (lambda d: d.update(W=d["W"][:2]), r"policy.json.centers: expected a finite \(1,\) array, got shape \(2,\)"),
+    (lambda d: d["W"][0].__setitem__(0, float("nan")), r"policy.json.W: expected a finite \(n, n\) array, got shape "
+                                                       r"\(3, 15\) with non-finite entries"),
+    (lambda d: d["cov"][0].__setitem__(0, -1.0), r"policy.json.cov: expected a symmetric positive-definite \(15, 15\)"),
+    (lambda d: d.update(width=None), r"policy.json.width: expected a positive finite RBF width, got None"),
+    (lambda d: d.update(algo="ppo"), r"policy.json.algo: expected one of \('creps', 'ereps'\), got 'ppo'"),
+])
+def test_a_policy_whose_family_does_not_fit_its_arrays_is_refused_at_load(tmp_path, change, message):
+    """A policy file whose ``family.variant`` (or task, k0) does not match its W's dimensions is
+    refused when it is loaded (``civic session --init``), naming the file, the field, the value and
+    what was expected, not later at ``to_theta``."""
+    path = _write_policy(tmp_path / "policy.json", change)
+    with pytest.raises(ValueError, match=message) as err:
+        load_policy(path)
+    assert str(path) in str(err.value)
+
+
+def test_a_seed_directory_with_an_edited_checkpoint_is_refused_naming_the_file(tmp_path):
+    learner = make_learner(CONFIG)
+    state = {"config": {**CONFIG.__dict__}, "iteration": 1, "learner": learner.state_dict()}
+    state["learner"]["W"] = [row[:-1] for row in state["learner"]["W"]]
+    (tmp_path / "checkpoint.json").write_text(json.dumps(state))
+    with pytest.raises(ValueError, match=r"init: .*checkpoint.json: learner.W: expected a finite \(3, 15\) array, "
+                                         r"got shape \(3, 14\)"):
+        load_policy(tmp_path)
