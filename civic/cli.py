@@ -17,9 +17,11 @@ import sys
 from rich.console import Console
 from rich.table import Table
 
-from civic.options import TASK_NAMES, from_checker, integer, integer_list, number, png_file, writable_dir
+from civic.options import (FAMILY_NAMES, TASK_NAMES, from_checker, integer, integer_list, number, png_file,
+                           with_option, writable_dir)
 
 SEED = integer(0, 2**63 - 1)
+TRAIN_OPTIONS = {"k0_ref": "--init-k0", "context_ridge": "--context-ridge"}  # TrainConfig fields set by an option
 
 
 class _Parser(argparse.ArgumentParser):
@@ -196,8 +198,7 @@ def _train(args: argparse.Namespace) -> int:
                                  prior_strength=args.prior_strength, bound_step=args.bound_step,
                                  family=args.family, k0_ref=args.init_k0, context_ridge=args.context_ridge)
     except ValueError as err:
-        message = str(err)
-        raise ValueError(f"argument --init-k0: {message}" if message.startswith("k0_ref:") else message) from None
+        raise with_option(err, TRAIN_OPTIONS) from None
     finally:
         if client is not None:
             client.close()
@@ -351,10 +352,11 @@ def build_parser() -> argparse.ArgumentParser:
                        help="fixed extra pull of each fit toward the previous policy (0: the KL bound alone)")
     train.add_argument("--bound-step", action=argparse.BooleanOptionalAction, default=True,
                        help="hold each update's policy KL to --epsilon (default on)")
-    train.add_argument("--family", choices=("full", "reduced", "reduced_free_damping"), default="full",
+    train.add_argument("--family", choices=FAMILY_NAMES, default="full",
                        help="learned subspace of eq. 3.1's phi")
-    train.add_argument("--context-ridge", type=number(0.0), default=0.1,
-                       help="CREPS: ridge on the context features' weights (0: none, as runs before it existed)")
+    train.add_argument("--context-ridge", type=number(0.0),
+                       help="CREPS: ridge on the context features' weights (default 0.1; 0: none, as runs before it "
+                            "existed); refused for EREPS, which has no context features")
     train.add_argument("--init-k0", type=number(0.0, open_low=True),
                        help="N/m: the initial mean's stiffness near the goal (default: the task's reference)")
     train.add_argument("--workers", type=integer(1, 1024), help="rollout processes (default: one per core)")

@@ -13,6 +13,8 @@ from pathlib import Path
 # The tasks the commands offer (sim_backend.tasks.TASKS; named here so building the parser imports no
 # simulator: MuJoCo fixes its GL platform at import, and `civic render` chooses it per try)
 TASK_NAMES = ("insertion2d", "insertion_panda")
+# The learned families of eq. 3.1's phi (learner.parameterization.VARIANTS, named here for the same reason)
+FAMILY_NAMES = ("full", "reduced", "reduced_free_damping")
 
 
 def _shown(text: str) -> str:
@@ -105,3 +107,11 @@ def png_file(text: str) -> Path:
         raise argparse.ArgumentTypeError(f"expected a file, got the directory {_shown(text)}")
     writable_dir(str(path.parent) if str(path.parent) else ".")
     return path
+
+
+def with_option(err: ValueError, options: dict[str, str]) -> ValueError:
+    """``err`` of a config field (its message starts ``field:``), prefixed with the option that set
+    the field (``options`` maps field to option), so the one-line error names the option."""
+    message = str(err)
+    field = message.split(":", 1)[0]
+    return ValueError(f"argument {options[field]}: {message}" if field in options else message)

@@ -40,6 +40,7 @@ from safety import ParamsRejected, validate_params
 from sim_backend.tasks import CONTEXT_RANGE, task_spec
 
 ALGOS = ("creps", "ereps")
+CREPS_CONTEXT_RIDGE = 0.1  # the default ridge on CREPS's context features (docs/RESULTS.md: the ablation)
 HISTORY_KEYS = ("eval_success", "eval_return", "train_return", "train_success", "kl", "kl_step", "kappa", "ess")
 _CHECKPOINT_KEYS = {"config": dict, "iteration": int, "learner": dict, "rng": dict, "history": dict,
                     "log_lines": int, "log_sha256": str}
@@ -54,10 +55,10 @@ class TrainConfig:
     eq. 3.1 (``reduced`` or ``full``); ``init_std`` the initial standard deviation of every entry
     of ``z``, ``min_std`` the least the search may shrink to along any direction (an exploration
     floor); ``kl_grid`` > 0 measures CREPS's step bound over that many contexts spread over the
-    context range (0: over the samples' contexts); ``context_ridge`` shrinks CREPS's weights of
-    the context features toward zero in every fit (a ridge; EREPS has none, so it records 0);
-    ``k0_ref`` (N/m), if given, is the initial mean's stiffness near the goal (a cold
-    start is a small one)."""
+    context range (0: over the samples' contexts); ``context_ridge`` shrinks CREPS's weights of the context features
+    toward zero in every fit (a ridge; None: ``CREPS_CONTEXT_RIDGE`` for CREPS, 0 for EREPS, which
+    has no context features: another value is refused for it); ``k0_ref`` (N/m), if given, is the
+    initial mean's stiffness near the goal (a cold start is a small one)."""
 
     task: str
     algo: str
@@ -75,15 +76,15 @@ class TrainConfig:
     init_std: float = 0.7
     min_std: float = 0.0007
     kl_grid: int = 25
-    context_ridge: float = 0.1
+    context_ridge: float | None = None
     k0_ref: float | None = None
 
     def __post_init__(self) -> None:
         task_spec(self.task)
         if self.algo not in ALGOS:
             raise ValueError(f"algo: expected one of {ALGOS}, got {self.algo!r}")
-        if self.algo == "ereps":
-            object.__setattr__(self, "context_ridge", 0.0)
+        if self.context_ridge is None:
+            object.__setattr__(self, "context_ridge", CREPS_CONTEXT_RIDGE if self.algo == "creps" else 0.0)
         if not (isinstance(self.seed, int) and 0 <= self.seed < 2**63):
             raise ValueError(f"seed: expected an integer in [0, 2**63), got {self.seed!r}")
         for name, least in (("iterations", 1), ("rollouts", 1), ("eval_contexts", 1), ("reuse", 0), ("kl_grid", 0),
@@ -97,6 +98,9 @@ class TrainConfig:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and (value > 0 if positive else value >= 0)):
                 raise ValueError(f"{name}: expected a {'positive' if positive else 'non-negative'} finite number, "
                                  f"got {value!r}")
+        if self.algo == "ereps" and self.context_ridge != 0:
+            raise ValueError(f"context_ridge: EREPS has no context features to ridge; expected 0 or none given, "
+                             f"got {self.context_ridge!r}")
         if self.k0_ref is not None:
             if not (isinstance(self.k0_ref, (int, float)) and math.isfinite(self.k0_ref) and self.k0_ref > 0):
                 raise ValueError(f"k0_ref: expected a positive stiffness (N/m), got {self.k0_ref!r}")

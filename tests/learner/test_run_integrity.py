@@ -20,7 +20,7 @@ from dataclasses import asdict
 
 from learner.experiment import claim_run_dir, parse_seeds, run_experiment
 from learner.files import atomic_path
-from learner.trainer import TrainConfig, Trainer
+from learner.trainer import TrainConfig, Trainer, with_earlier_fields
 
 CONFIG = TrainConfig(task="insertion2d", algo="creps", seed=2, iterations=3, rollouts=2, eval_contexts=1)
 
@@ -172,11 +172,23 @@ def test_seeds_are_distinct_non_negative_integers(text, message):
     (dict(epsilon=float("inf")), "epsilon: expected a positive finite number"),
     (dict(rollouts=0), "rollouts: expected an integer of at least 1"),
     (dict(reuse=-1), "reuse: expected an integer of at least 0"),
+    (dict(algo="ereps", context_ridge=0.5), "context_ridge: EREPS has no context features to ridge; expected 0 or "
+                                            "none given, got 0.5"),
 ])
 def test_training_options_are_checked_before_any_rollout(overrides, message):
     with pytest.raises(ValueError) as err:
-        TrainConfig(task="insertion2d", algo="creps", seed=0, **overrides)
+        TrainConfig(**{"task": "insertion2d", "algo": "creps", "seed": 0, **overrides})
     assert message in str(err.value)
+
+
+def test_the_context_ridge_defaults_per_algorithm_and_stored_ereps_configs_still_load():
+    """No ``context_ridge`` given: CREPS's 0.1, EREPS's 0 (recorded as such); EREPS configs stored by
+    earlier runs (0.0, or no field at all) load."""
+    assert TrainConfig("insertion2d", "creps", 0).context_ridge == 0.1
+    ereps = TrainConfig("insertion2d", "ereps", 0)
+    assert ereps.context_ridge == 0.0 and asdict(ereps)["context_ridge"] == 0.0
+    stored = {k: v for k, v in asdict(ereps).items() if k != "context_ridge"}
+    assert TrainConfig(**with_earlier_fields(stored)) == ereps == TrainConfig(**asdict(ereps))
 
 
 def test_pool_workers_end_when_the_main_process_is_killed(tmp_path):
@@ -253,7 +265,7 @@ def test_a_policy_export_and_a_first_journal_record_cut_short_leave_no_half_file
         import json, os, resource, signal, sys
         from learner.journal import Journal
         from learner.policy import export_trainer
-        from learner.trainer import TrainConfig, Trainer
+        from learner.trainer import TrainConfig, Trainer, with_earlier_fields
         out = sys.argv[1]
         trainer = Trainer(TrainConfig("insertion2d", "creps", 0), None, os.path.join(out, "seed_0"))
         export_trainer(trainer, os.path.join(out, "policy.json"), {"run": "first"})
