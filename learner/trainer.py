@@ -41,6 +41,7 @@ from sim_backend.tasks import CONTEXT_RANGE, task_spec
 
 ALGOS = ("creps", "ereps")
 CREPS_CONTEXT_RIDGE = 0.1  # the default ridge on CREPS's context features (docs/RESULTS.md: the ablation)
+KL_GRID_MAX = 10_000  # contexts the step bound may be measured over (TrainConfig.kl_grid)
 HISTORY_KEYS = ("eval_success", "eval_return", "train_return", "train_success", "kl", "kl_step", "kappa", "ess")
 _CHECKPOINT_KEYS = {"config": dict, "iteration": int, "learner": dict, "rng": dict, "history": dict,
                     "log_lines": int, "log_sha256": str}
@@ -54,8 +55,10 @@ class TrainConfig:
     ``n_rbf`` radial-basis features (plus a bias) for CREPS; ``family`` the learned subspace of
     eq. 3.1 (``reduced`` or ``full``); ``init_std`` the initial standard deviation of every entry
     of ``z``, ``min_std`` the least the search may shrink to along any direction (an exploration
-    floor); ``kl_grid`` > 0 measures CREPS's step bound over that many contexts spread over the
-    context range (0: over the samples' contexts); ``context_ridge`` shrinks CREPS's weights of the context features
+    floor, at most ``init_std``); ``kl_grid`` > 0 measures CREPS's step bound over that many
+    contexts spread over the context range (0: over the samples' contexts; at most
+    ``KL_GRID_MAX``, beyond which the mean over the grid no longer changes but every bisection step
+    of the bound evaluates it); ``context_ridge`` shrinks CREPS's weights of the context features
     toward zero in every fit (a ridge; None: ``CREPS_CONTEXT_RIDGE`` for CREPS, 0 for EREPS, which
     has no context features: another value is refused for it); ``k0_ref`` (N/m), if given, is the
     initial mean's stiffness near the goal (a cold start is a small one)."""
@@ -87,17 +90,21 @@ class TrainConfig:
             object.__setattr__(self, "context_ridge", CREPS_CONTEXT_RIDGE if self.algo == "creps" else 0.0)
         if not (isinstance(self.seed, int) and 0 <= self.seed < 2**63):
             raise ValueError(f"seed: expected an integer in [0, 2**63), got {self.seed!r}")
-        for name, least in (("iterations", 1), ("rollouts", 1), ("eval_contexts", 1), ("reuse", 0), ("kl_grid", 0),
-                            ("n_rbf", 1)):
+        for name, least, most in (("iterations", 1, None), ("rollouts", 1, None), ("eval_contexts", 1, None),
+                                  ("reuse", 0, None), ("kl_grid", 0, KL_GRID_MAX), ("n_rbf", 1, None)):
             value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < least:
-                raise ValueError(f"{name}: expected an integer of at least {least}, got {value!r}")
+            if not isinstance(value, int) or isinstance(value, bool) or value < least or (most is not None and value > most):
+                bound = f"of at least {least}" if most is None else f"from {least} to {most}"
+                raise ValueError(f"{name}: expected an integer {bound}, got {value!r}")
         for name, positive in (("epsilon", True), ("prior_strength", False), ("rbf_overlap", True),
                                ("init_std", True), ("min_std", True), ("context_ridge", False)):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and (value > 0 if positive else value >= 0)):
                 raise ValueError(f"{name}: expected a {'positive' if positive else 'non-negative'} finite number, "
                                  f"got {value!r}")
+        if self.min_std > self.init_std:
+            raise ValueError(f"min_std: expected min_std <= init_std ({self.init_std!r}: the floor of the search's "
+                             f"standard deviation cannot lie above its start), got {self.min_std!r}")
         if self.algo == "ereps" and self.context_ridge != 0:
             raise ValueError(f"context_ridge: EREPS has no context features to ridge; expected 0 or none given, "
                              f"got {self.context_ridge!r}")

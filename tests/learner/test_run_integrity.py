@@ -172,6 +172,10 @@ def test_seeds_are_distinct_non_negative_integers(text, message):
     (dict(epsilon=float("inf")), "epsilon: expected a positive finite number"),
     (dict(rollouts=0), "rollouts: expected an integer of at least 1"),
     (dict(reuse=-1), "reuse: expected an integer of at least 0"),
+    (dict(kl_grid=10_001), "kl_grid: expected an integer from 0 to 10000, got 10001"),
+    (dict(kl_grid=10**12), "kl_grid: expected an integer from 0 to 10000"),
+    (dict(min_std=0.8), "min_std: expected min_std <= init_std (0.7"),
+    (dict(init_std=0.01, min_std=0.02), "min_std: expected min_std <= init_std (0.01"),
     (dict(algo="ereps", context_ridge=0.5), "context_ridge: EREPS has no context features to ridge; expected 0 or "
                                             "none given, got 0.5"),
 ])
@@ -183,12 +187,13 @@ def test_training_options_are_checked_before_any_rollout(overrides, message):
 
 def test_the_context_ridge_defaults_per_algorithm_and_stored_ereps_configs_still_load():
     """No ``context_ridge`` given: CREPS's 0.1, EREPS's 0 (recorded as such); EREPS configs stored by
-    earlier runs (0.0, or no field at all) load."""
+    earlier runs (0.0, or no field at all) load; the edge values of ``kl_grid`` and ``min_std`` pass."""
     assert TrainConfig("insertion2d", "creps", 0).context_ridge == 0.1
     ereps = TrainConfig("insertion2d", "ereps", 0)
     assert ereps.context_ridge == 0.0 and asdict(ereps)["context_ridge"] == 0.0
     stored = {k: v for k, v in asdict(ereps).items() if k != "context_ridge"}
     assert TrainConfig(**with_earlier_fields(stored)) == ereps == TrainConfig(**asdict(ereps))
+    assert TrainConfig("insertion2d", "creps", 0, kl_grid=10_000, min_std=0.7).kl_grid == 10_000
 
 
 def test_pool_workers_end_when_the_main_process_is_killed(tmp_path):
