@@ -83,17 +83,25 @@ def _drop_last_column(rows):
 
 
 @pytest.mark.parametrize("change, message", [
-    (lambda s: s["learner"].update(W=_drop_last_column(s["learner"]["W"])), r"learner.W: expected a finite \(3, 15\) array, got shape \(3, 14\): \[\["),
-    (lambda s: s["learner"].update(W=s["learner"]["W"][:2]), r"learner.W: expected a finite \(3, 15\) array, got shape \(2, 15\)"),
-    (lambda s: s["learner"]["W"][1].__setitem__(4, float("nan")), r"learner.W: expected a finite \(3, 15\) array, got shape \(3, 15\) with non-finite entries"),
-    (lambda s: s["learner"].update(W="big"), r"learner.W: expected a finite \(3, 15\) array, got not an array of numbers: 'big'"),
+    (lambda s: s["learner"].update(W=_drop_last_column(s["learner"]["W"])),
+     r"learner.W: expected a finite \(3, 15\) array, got shape \(3, 14\): \[\["),
+    (lambda s: s["learner"].update(W=s["learner"]["W"][:2]),
+     r"learner.W: expected a finite \(3, 15\) array, got shape \(2, 15\)"),
+    (lambda s: s["learner"]["W"][1].__setitem__(4, float("nan")),
+     r"learner.W: expected a finite \(3, 15\) array, got shape \(3, 15\) with non-finite entries"),
+    (lambda s: s["learner"].update(W="big"),
+     r"learner.W: expected a finite \(3, 15\) array, got not an array of numbers: 'big'"),
     (lambda s: s["learner"]["cov"][0].__setitem__(0, float("inf")), r"learner.cov: expected a finite \(15, 15\) array"),
-    (lambda s: s["learner"]["cov"][0].__setitem__(0, -1.0), r"learner.cov: expected a symmetric positive-definite \(15, 15\)"),
-    (lambda s: s["learner"].update(x0=[1.0, "x"]), r"learner.x0: expected a finite \(3,\) array, got not an array of numbers"),
+    (lambda s: s["learner"]["cov"][0].__setitem__(0, -1.0),
+     r"learner.cov: expected a symmetric positive-definite \(15, 15\)"),
+    (lambda s: s["learner"].update(x0=[1.0, "x"]),
+     r"learner.x0: expected a finite \(3,\) array, got not an array of numbers"),
     (lambda s: s["learner"]["history"][0].__setitem__(1, _drop_last_column(s["learner"]["history"][0][1])),
      r"learner.history\[0\].params: expected a finite \(2, 15\) array, got shape \(2, 14\)"),
-    (lambda s: s["learner"]["history"][0][2].__setitem__(0, float("-inf")), r"learner.history\[0\].returns: expected a finite \(2,\)"),
-    (lambda s: s["learner"].update(history=s["learner"]["history"] * 5), r"learner.history: expected a list of at most 4 batches"),
+    (lambda s: s["learner"]["history"][0][2].__setitem__(0, float("-inf")),
+     r"learner.history\[0\].returns: expected a finite \(2,\)"),
+    (lambda s: s["learner"].update(history=s["learner"]["history"] * 5),
+     r"learner.history: expected a list of at most 4 batches"),
 ])
 def test_an_edited_learner_state_is_refused_naming_the_field_and_changes_no_file(trained, tmp_path, client, change,
                                                                                   message):
