@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import time
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -34,18 +35,22 @@ from sim_backend.tasks import task_spec
 _log = logging.getLogger("civic.learner")
 PROFILE_CONTEXTS = (0.3, 0.9, 1.5)
 MAX_SEEDS = 1000
+_SEED_PART = re.compile(r"([0-9]{1,19})(?:-([0-9]{1,19}))?")  # [0-9], not \d: \d matches every script's digits
 
 
 def parse_seeds(text: str) -> list[int]:
-    """``"0-9"``, ``"3"`` or ``"0,2,5"`` as a list of distinct seeds in ``[0, 2**63)``, at most
-    ``MAX_SEEDS``; a ValueError naming ``seeds`` otherwise (a seed given twice included)."""
+    """``"0-9"``, ``"3"`` or ``"0,2,5"`` (ASCII digits, ranges ``A-B``, comma lists, spaces around
+    a part allowed) as a list of distinct seeds in ``[0, 2**63)``, at most ``MAX_SEEDS``; a
+    ValueError naming ``seeds`` otherwise (a seed given twice, or digits of another script such as
+    '٣' or '３', included)."""
     shown = f"{text!r:.60}"
     seeds: list[int] = []
     for part in text.split(","):
-        lo, dash, hi = part.strip().partition("-")
-        if not lo.isdigit() or (dash and not hi.isdigit()) or len(lo) > 19 or len(hi) > 19:
-            raise ValueError(f"seeds: expected non-negative integers like '0-9' or '0,1,2', got {shown}")
-        first, last = int(lo), int(hi) if dash else int(lo)
+        match = _SEED_PART.fullmatch(part.strip(" "))
+        if match is None:
+            raise ValueError(f"seeds: expected non-negative integers of ASCII digits like '0-9' or '0,1,2', got {shown}")
+        lo, hi = match.group(1), match.group(2)
+        first, last = int(lo), int(hi) if hi is not None else int(lo)
         if last < first:
             raise ValueError(f"seeds: expected a range low-high with low <= high, got {part.strip()!r:.40}")
         if last >= 2**63 or len(seeds) + last - first + 1 > MAX_SEEDS:

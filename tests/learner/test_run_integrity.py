@@ -166,11 +166,21 @@ def test_a_run_directory_holds_one_experiment(tmp_path, client):
 
 @pytest.mark.parametrize("text, message", [("0,0", "each seed once, got [0]"), ("0-3,2", "each seed once, got [2]"),
                                            ("-1", "non-negative"), ("3-1", "low <= high"), ("0-99999", "at most 1000"),
-                                           ("", "non-negative"), ("1e3", "non-negative")])
+                                           ("", "non-negative"), ("1e3", "non-negative"),
+                                           ("\u0663", "ASCII digits"), ("\uff13", "ASCII digits"),
+                                           ("0-\u0663", "ASCII digits"), ("1,\uff12-5", "ASCII digits"),
+                                           ("\u00b2", "ASCII digits"), ("1_000", "ASCII digits"), ("+3", "ASCII digits")])
 def test_seeds_are_distinct_non_negative_integers(text, message):
+    """Only ASCII digits: Arabic-Indic '٣', fullwidth '３' and superscript '²' are digits to
+    ``str.isdigit`` (and the first two to ``int``), not seeds."""
     with pytest.raises(ValueError, match="seeds") as err:
         parse_seeds(text)
     assert message in str(err.value)
+
+
+def test_seeds_are_ascii_ranges_and_comma_lists():
+    assert parse_seeds("0-3,7") == [0, 1, 2, 3, 7] and parse_seeds(" 5 , 9-10") == [5, 9, 10]
+    assert parse_seeds(str(2**63 - 1)) == [2**63 - 1]
 
 
 @pytest.mark.parametrize("overrides, message", [
