@@ -155,13 +155,14 @@ def _profiles(trainer: Trainer, client: RolloutClient) -> tuple[list[dict], dict
 
 def run_experiment(task: str, algo: str, seeds: list[int], out: str | Path, workers: int | None = None,
                    client: RolloutClient | None = None, quiet: bool = False, **protocol) -> dict:
-    """Train ``algo`` on ``task`` for each seed into ``out/seed_<n>``; write the summary and plots."""
-    out = check_writable_dir(out)
+    """Train ``algo`` on ``task`` for each seed into ``out/seed_<n>``; write the summary and plots.
+    Every seed's config is checked before ``out`` is made: a refused experiment creates nothing."""
     if not seeds or len(set(seeds)) != len(seeds):
         raise ValueError(f"seeds: expected distinct seeds, got {seeds!r:.60}")
     base = TrainConfig(task=task, algo=algo, seed=seeds[0], **protocol)
     for seed in seeds:
         replace(base, seed=seed)  # every seed's config is valid before anything runs
+    out = check_writable_dir(out)
     claim_run_dir(out, {"task": task, "algo": algo, "seeds": list(seeds),
                         "protocol": {k: v for k, v in asdict(base).items() if k not in ("task", "algo", "seed")}})
     own_client = client is None

@@ -37,9 +37,9 @@ def test_compare_needs_summaries(tmp_path):
     assert main(["compare", str(tmp_path), "--out", str(tmp_path / "plots")]) == 2
 
 
-def test_train_rejects_bad_seeds(capsys):
-    assert main(["train", "--task", "insertion2d", "--algo", "creps", "--seeds", "x", "--out", "unused"]) == 2
-    assert "seeds: expected" in capsys.readouterr().err
+def test_train_rejects_bad_seeds(tmp_path, capsys):
+    assert main(["train", "--task", "insertion2d", "--algo", "creps", "--seeds", "x", "--out", str(tmp_path / "out")]) == 2
+    assert "seeds: expected" in capsys.readouterr().err and not (tmp_path / "out").exists()
 
 
 def test_bench_train_reports_rates_and_the_speedup():

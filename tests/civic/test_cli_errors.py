@@ -14,6 +14,7 @@ import pytest
 from civic.cli import main
 
 T2 = ["--task", "insertion2d"]
+OUT = object()  # stands for an --out in the test's empty tmp_path
 TRAIN = ["train", *T2, "--algo", "creps"]
 
 BAD = [  # (argv, what the one-line error must contain)
@@ -31,19 +32,23 @@ BAD = [  # (argv, what the one-line error must contain)
     (["preflight", "--task", "nope"], "--task"),
     (["render", *T2, "--out", "r.txt"], "--out"), (["render", *T2, "--out", "/tmp"], "--out"),
     (["render", *T2, "--out", "/etc/hostname/r.png"], "--out"), (["render", *T2], "--out"),
-    ([*TRAIN, "--seeds", "0,0", "--out", "x"], "--seeds"), ([*TRAIN, "--seeds", "0-3,2", "--out", "x"], "--seeds"),
-    ([*TRAIN, "--seeds", "x", "--out", "x"], "--seeds"), ([*TRAIN, "--seeds", "-1", "--out", "x"], "--seeds"),
-    ([*TRAIN, "--seeds", "5-1", "--out", "x"], "--seeds"), ([*TRAIN, "--seeds", "0-100000", "--out", "x"], "--seeds"),
-    ([*TRAIN, "--workers", "0", "--out", "x"], "--workers"), ([*TRAIN, "--workers", "-2", "--out", "x"], "--workers"),
-    ([*TRAIN, "--iterations", "0", "--out", "x"], "--iterations"), ([*TRAIN, "--rollouts", "0", "--out", "x"], "--rollouts"),
-    ([*TRAIN, "--eval-contexts", "0", "--out", "x"], "--eval-contexts"), ([*TRAIN, "--reuse", "-1", "--out", "x"], "--reuse"),
-    ([*TRAIN, "--epsilon", "0", "--out", "x"], "--epsilon"), ([*TRAIN, "--epsilon", "inf", "--out", "x"], "--epsilon"),
-    ([*TRAIN, "--prior-strength", "nan", "--out", "x"], "--prior-strength"),
-    ([*TRAIN, "--prior-strength", "-1", "--out", "x"], "--prior-strength"),
-    ([*TRAIN, "--init-k0", "0", "--out", "x"], "--init-k0"), ([*TRAIN, "--init-k0", "nan", "--out", "x"], "--init-k0"),
-    ([*TRAIN, "--init-k0", "1e308", "--out", "x"], "--init-k0"),
+    ([*TRAIN, "--seeds", "0,0", "--out", OUT], "--seeds"), ([*TRAIN, "--seeds", "0-3,2", "--out", OUT], "--seeds"),
+    ([*TRAIN, "--seeds", "x", "--out", OUT], "--seeds"), ([*TRAIN, "--seeds", "-1", "--out", OUT], "--seeds"),
+    ([*TRAIN, "--seeds", "5-1", "--out", OUT], "--seeds"), ([*TRAIN, "--seeds", "0-100000", "--out", OUT], "--seeds"),
+    ([*TRAIN, "--workers", "0", "--out", OUT], "--workers"), ([*TRAIN, "--workers", "-2", "--out", OUT], "--workers"),
+    ([*TRAIN, "--iterations", "0", "--out", OUT], "--iterations"), ([*TRAIN, "--rollouts", "0", "--out", OUT], "--rollouts"),
+    ([*TRAIN, "--eval-contexts", "0", "--out", OUT], "--eval-contexts"), ([*TRAIN, "--reuse", "-1", "--out", OUT], "--reuse"),
+    ([*TRAIN, "--epsilon", "0", "--out", OUT], "--epsilon"), ([*TRAIN, "--epsilon", "inf", "--out", OUT], "--epsilon"),
+    ([*TRAIN, "--prior-strength", "nan", "--out", OUT], "--prior-strength"),
+    ([*TRAIN, "--prior-strength", "-1", "--out", OUT], "--prior-strength"),
+    ([*TRAIN, "--init-k0", "0", "--out", OUT], "--init-k0"), ([*TRAIN, "--init-k0", "nan", "--out", OUT], "--init-k0"),
+    ([*TRAIN, "--init-k0", "1e308", "--out", OUT], "--init-k0"),
+    (["train", *T2, "--algo", "ereps", "--context-ridge", "0.5", "--out", OUT], "argument --context-ridge: context_ridge: "
+                                                                              "EREPS has no context features to ridge"),
+    ([*TRAIN, "--context-ridge", "-1", "--out", OUT], "--context-ridge"),
+    ([*TRAIN, "--seeds", "\uff13", "--out", OUT], "--seeds"), ([*TRAIN, "--seeds", "0-\u0663", "--out", OUT], "--seeds"),
     ([*TRAIN, "--out", "/etc/hostname"], "--out"), ([*TRAIN, "--out", "/etc/hostname/run"], "--out"),
-    ([*TRAIN], "--out"), (["train", *T2, "--algo", "ppo", "--out", "x"], "--algo"),
+    ([*TRAIN], "--out"), (["train", *T2, "--algo", "ppo", "--out", OUT], "--algo"),
     (["bench", "sim", "--repeats", "0"], "--repeats"), (["bench", "sim", "--steps", "10"], "--steps"),
     (["bench", "sim", "--task", "x"], "--task"), (["bench", "tick", "--ticks", "5"], "--ticks"),
     (["bench", "tick", "--components", "1,x"], "--components"), (["bench", "tick", "--components", "1,1"], "--components"),
@@ -57,18 +62,22 @@ BAD = [  # (argv, what the one-line error must contain)
     (["landscape", *T2, "--out", "/etc/hostname"], "--out"),
     (["demo", "--duration", "-1"], "--duration"), (["demo", "--duration", "inf"], "--duration"),
     (["demo", "--seed", "x"], "--seed"),
-    (["compare"], "runs"), (["compare", "/nonexistent", "--out", "/tmp/c"], "no summary.json"),
+    (["compare"], "runs"), (["compare", "/nonexistent", "--out", OUT], "no summary.json"),
     (["compare", "/tmp", "--out", "/etc/hostname"], "--out"),
     (["frobnicate"], "invalid choice"), ([], "required"),
 ]
 
 
-@pytest.mark.parametrize("argv, names", BAD, ids=[" ".join(a)[:60] for a, _ in BAD])
-def test_a_bad_invocation_is_one_line_naming_the_option(capsys, argv, names):
-    assert main(argv) == 2
+@pytest.mark.parametrize("argv, names", BAD, ids=[" ".join("OUT" if x is OUT else x for x in a)[:60] for a, _ in BAD])
+def test_a_bad_invocation_is_one_line_naming_the_option(tmp_path, monkeypatch, capsys, argv, names):
+    """Run from an empty directory with ``--out`` inside it: a refused invocation creates nothing,
+    neither its ``--out`` nor any file beside it."""
+    monkeypatch.chdir(tmp_path)
+    assert main([str(tmp_path / "out") if a is OUT else a for a in argv]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("civic: error: ") and names in err, err
     assert "Traceback" not in err
+    assert os.listdir(tmp_path) == []
 
 
 def write_summary(path, **fields):
