@@ -7,12 +7,17 @@ is the initial policy, a cold start that seats at most 20 % of contexts (``COLD_
 After training, every seed's final CREPS mean and the hand-tuned fixed gains
 (``TaskSpec.baseline_stiffness``) run at ``FIGURE_CONTEXTS``: their stiffness traces (Fig. 4.4)
 and times to seat (Fig. 4.5). ``quick`` is the same pipeline on 2 seeds and 4 iterations.
+
+The configuration is a choice (``family``, ``context_ridge``, any ``TrainConfig`` field; the
+ridge for CREPS only, EREPS having no context features) and ``results.json`` records it. A
+report is made of seeds trained under the configuration it is given: a seed whose checkpoint
+says otherwise is refused, naming the field, never mixed in.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +28,7 @@ from learner.clients import InProcessClient, RolloutClient
 from learner.experiment import run_experiment, summarize
 from learner.files import read_json_object, write_atomic
 from learner.plots import plot_insertion_times, plot_stiffness_over_seeds, plot_training_figure
-from learner.trainer import TrainConfig, Trainer
+from learner.trainer import TrainConfig, Trainer, with_earlier_fields
 from rt_controller.controllers import fixed_gain_params
 from sim_backend.tasks import task_spec
 
@@ -43,10 +48,18 @@ def protocol(quick: bool) -> dict:
     return {"seeds": list(range(10)), "iterations": 25, "rollouts": 10, "eval_contexts": 10, "epsilon": 1.0}
 
 
-def _final_trainers(task: str, algo: str, seeds: list[int], run_dir: Path, client: RolloutClient,
-                    options: dict) -> list[Trainer]:
+def run_options(task: str, algo: str, proto: dict) -> dict:
+    """The ``TrainConfig`` fields of ``task`` and ``algo`` under ``proto``: the cold start's
+    ``k0_ref`` unless ``proto`` sets it, and ``context_ridge`` for CREPS only (EREPS has no
+    context features to ridge)."""
+    options = {"k0_ref": COLD_START_K0[task], **proto}
+    if algo == "ereps":
+        options.pop("context_ridge", None)
+    return options
+
+
+def _final_trainers(base: TrainConfig, seeds: list[int], run_dir: Path, client: RolloutClient) -> list[Trainer]:
     """The finished trainers of a run directory (each resumes from its final checkpoint)."""
-    base = TrainConfig(task=task, algo=algo, seed=seeds[0], **options)
     return [Trainer(replace(base, seed=seed), client, run_dir / f"seed_{seed}") for seed in seeds]
 
 
@@ -121,14 +134,27 @@ def claims(runs: dict, profiles: dict) -> dict:
     return out
 
 
-def finished_seeds(run_dir: Path, seeds: list[int], iterations: int) -> list[int]:
-    """The seeds whose run in ``run_dir`` has completed ``iterations`` updates."""
+def finished_seeds(run_dir: Path, base: TrainConfig, seeds: list[int]) -> list[int]:
+    """The seeds whose run in ``run_dir`` has completed ``base``'s iterations. A seed trained
+    under another configuration (its checkpoint's config, read with the fields added since at
+    their earlier values) is a ValueError naming the fields that differ: a report never mixes
+    configurations."""
     done = []
     for seed in seeds:
         path = run_dir / f"seed_{seed}" / "checkpoint.json"
         if not path.is_file():
             continue
-        if read_json_object(path, "report").get("iteration") == iterations + 1:
+        state = read_json_object(path, "report")
+        stored, wanted = with_earlier_fields(state.get("config")), asdict(replace(base, seed=seed))
+        if not isinstance(stored, dict):
+            raise ValueError(f"report: {path}: config: expected a JSON object, got {stored!r:.40}")
+        differs = sorted(k for k in set(stored) | set(wanted) if stored.get(k, "missing") != wanted.get(k, "missing"))
+        if differs:
+            said = ", ".join(f"{k} {stored.get(k, 'missing')!r:.30} (the flags: {wanted.get(k, 'missing')!r:.30})"
+                             for k in differs[:3])
+            raise ValueError(f"report: {', '.join(differs)}: {path} was trained with {said}; expected the configuration "
+                             f"the seeds were trained with (give its flags), nothing written")
+        if state.get("iteration") == base.iterations + 1:
             done.append(seed)
     return done
 
@@ -136,14 +162,18 @@ def finished_seeds(run_dir: Path, seeds: list[int], iterations: int) -> list[int
 def reproduce(out: str | Path, quick: bool = False, workers: int | None = None, tasks=TASKS, algos=ALGOS,
               seeds: list[int] | None = None, quiet: bool = False, report: bool = False, **overrides) -> dict:
     """Run the experiments into ``out`` (resumable: finished seeds are reused) and write the figures
-    and ``results.json``; returns the results. With ``report`` nothing is trained: each
-    configuration's finished seeds (of ``seeds``) make the figures, and ``results.json`` lists them."""
+    and ``results.json``; returns the results. ``overrides`` are ``TrainConfig`` fields (``family``,
+    ``context_ridge``, ...), checked for every task and algorithm before anything is made. With
+    ``report`` nothing is trained: each configuration's finished seeds (of ``seeds``, trained
+    under this configuration) make the figures, and ``results.json`` lists them."""
     out = Path(out)
     proto = protocol(quick)
     seeds = seeds or proto.pop("seeds")
     proto.pop("seeds", None)
     proto.update(overrides)
-    used = {f"{task}_{algo}": finished_seeds(out / f"{task}_{algo}", seeds, proto["iterations"]) if report else seeds
+    configs = {(task, algo): TrainConfig(task=task, algo=algo, seed=seeds[0], **run_options(task, algo, proto))
+               for task in tasks for algo in algos}
+    used = {f"{task}_{algo}": finished_seeds(out / f"{task}_{algo}", configs[task, algo], seeds) if report else seeds
             for task in tasks for algo in algos}
     if not any(used.values()):
         raise ValueError(f"report: no seed of {seeds} has finished {proto['iterations']} iterations in any "
@@ -154,20 +184,23 @@ def reproduce(out: str | Path, quick: bool = False, workers: int | None = None, 
     profiles: dict = {}
     try:
         for task in tasks:
-            options = {"k0_ref": COLD_START_K0[task], **proto}
             for algo in algos:
                 run_dir = out / f"{task}_{algo}"
                 these = used[f"{task}_{algo}"]
                 if these and report:
-                    runs[task][algo] = summarize(_final_trainers(task, algo, these, run_dir, client, options))
+                    runs[task][algo] = summarize(_final_trainers(configs[task, algo], these, run_dir, client))
                 elif these:
-                    runs[task][algo] = run_experiment(task, algo, these, run_dir, client=client, quiet=quiet, **options)
+                    runs[task][algo] = run_experiment(task, algo, these, run_dir, client=client, quiet=quiet,
+                                                      **run_options(task, algo, proto))
             if "creps" in runs[task]:
-                trainers = _final_trainers(task, "creps", used[f"{task}_creps"], out / f"{task}_creps", client, options)
+                trainers = _final_trainers(configs[task, "creps"], used[f"{task}_creps"], out / f"{task}_creps", client)
                 profiles[task] = _profile_runs(task, trainers, client)
     finally:
         client.close()
-    results = {"protocol": {**proto, "seeds": used, "cold_start_k0": COLD_START_K0, "quick": quick, "report": report},
+    chosen = next(iter(configs.values()))
+    ridge = {algo: config.context_ridge for (_, algo), config in configs.items()}  # EREPS: 0, it has no ridge
+    results = {"protocol": {**proto, "family": chosen.family, "context_ridge": ridge, "seeds": used,
+                            "cold_start_k0": COLD_START_K0, "quick": quick, "report": report},
                "runs": runs, "profiles": profiles, "claims": claims(runs, profiles)}
     for task in tasks:
         if runs[task]:

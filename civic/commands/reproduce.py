@@ -1,9 +1,14 @@
-"""``civic reproduce [--quick] --out DIR``: the thesis's chapter-4 experiments and Figs. 4.2-4.5."""
+"""``civic reproduce [--quick] --out DIR [--family F] [--context-ridge R]``: the thesis's chapter-4
+experiments and Figs. 4.2-4.5 under a configuration recorded in ``results.json``."""
 
 from __future__ import annotations
 
 import argparse
 import json
+
+from civic.options import FAMILY_NAMES, number, with_option
+
+OPTIONS = {"family": "--family", "context_ridge": "--context-ridge"}  # TrainConfig fields set by an option
 
 
 def _reproduce(args: argparse.Namespace) -> int:
@@ -14,8 +19,12 @@ def _reproduce(args: argparse.Namespace) -> int:
     unknown = sorted(set(tasks) - set(TASKS))
     if unknown:
         raise ValueError(f"tasks: expected names from {list(TASKS)}, got {unknown}")
-    results = reproduce(args.out, quick=args.quick, workers=args.workers, tasks=tasks, algos=ALGOS,
-                        seeds=parse_seeds(args.seeds) if args.seeds else None, report=args.report)
+    chosen = {field: getattr(args, field) for field in OPTIONS if getattr(args, field) is not None}
+    try:
+        results = reproduce(args.out, quick=args.quick, workers=args.workers, tasks=tasks, algos=ALGOS,
+                            seeds=parse_seeds(args.seeds) if args.seeds else None, report=args.report, **chosen)
+    except ValueError as err:
+        raise with_option(err, OPTIONS) from None
     print(json.dumps(results["claims"], indent=1))
     print(f"figures and results.json: {args.out}")
     return 0
@@ -31,5 +40,9 @@ def register(sub, bench_sub) -> None:
     parser.add_argument("--seeds", help="override the protocol's seeds, e.g. 0-4")
     parser.add_argument("--workers", type=int, help="rollout processes (default: one per core)")
     parser.add_argument("--report", action="store_true",
-                        help="train nothing: figures and results.json from the seeds already finished in --out")
+                        help="train nothing: figures and results.json from the seeds already finished in --out "
+                             "(trained with this configuration: --family, --context-ridge, --quick as they were)")
+    parser.add_argument("--family", choices=FAMILY_NAMES, help="learned subspace of eq. 3.1's phi (default full)")
+    parser.add_argument("--context-ridge", type=number(0.0),
+                        help="CREPS's ridge on the context features' weights (default 0.1; EREPS has none)")
     parser.set_defaults(func=_reproduce)

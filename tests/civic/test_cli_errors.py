@@ -62,6 +62,9 @@ BAD = [  # (argv, what the one-line error must contain)
     (["landscape", *T2, "--out", "/etc/hostname"], "--out"),
     (["demo", "--duration", "-1"], "--duration"), (["demo", "--duration", "inf"], "--duration"),
     (["demo", "--seed", "x"], "--seed"),
+    (["reproduce", "--out", OUT, "--family", "nope"], "--family"),
+    (["reproduce", "--out", OUT, "--context-ridge", "nan"], "--context-ridge"),
+    (["reproduce", "--report", "--quick", "--family", "reduced", "--out", OUT], "report: no seed"),
     (["compare"], "runs"), (["compare", "/nonexistent", "--out", OUT], "no summary.json"),
     (["compare", "/tmp", "--out", "/etc/hostname"], "--out"),
     (["frobnicate"], "invalid choice"), ([], "required"),
@@ -127,3 +130,10 @@ def test_render_works_whatever_mujoco_gl_holds(tmp_path, gl):
                          capture_output=True, text=True, env={**env, "PYTHONPATH": os.getcwd()})
     assert run.returncode == 0, run.stderr
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 1000
+
+
+def test_the_family_choices_are_the_learners_variants():
+    from civic.options import FAMILY_NAMES
+    from learner.parameterization import VARIANTS
+
+    assert sorted(FAMILY_NAMES) == sorted(VARIANTS)

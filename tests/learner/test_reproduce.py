@@ -9,9 +9,19 @@ import pytest
 from learner.reproduce import FIGURE_CONTEXTS, reproduce
 
 
-def test_reproduce_writes_figures_and_results(tmp_path):
-    results = reproduce(tmp_path, quick=True, workers=1, tasks=("insertion2d",), seeds=[0], quiet=True,
-                        iterations=1, rollouts=3, eval_contexts=2, k0_ref=3000.0)  # a warm start: short episodes
+# a warm start (short episodes) in a configuration other than the default
+SMALL = dict(quick=True, workers=1, tasks=("insertion2d",), seeds=[0], quiet=True, iterations=1, rollouts=3,
+             eval_contexts=2, k0_ref=3000.0, family="reduced", context_ridge=0.5)
+
+
+@pytest.fixture(scope="module")
+def reproduced(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    return out, reproduce(out, **SMALL)
+
+
+def test_reproduce_writes_figures_and_results(reproduced):
+    tmp_path, results = reproduced
     saved = json.loads((tmp_path / "results.json").read_text())
     assert saved["claims"] == json.loads(json.dumps(results["claims"]))
     for name in ("fig4_2_insertion2d.png", "fig4_4_insertion2d.png", "fig4_5.png"):
@@ -25,6 +35,35 @@ def test_reproduce_writes_figures_and_results(tmp_path):
     assert set(saved["profiles"]["insertion2d"]["learned"][0]["contexts"]) == {str(mu) for mu in FIGURE_CONTEXTS}
 
 
+def test_the_configuration_is_recorded_and_a_report_of_another_is_refused_naming_the_field(reproduced, capsys):
+    """``family`` and ``context_ridge`` are chosen (the ridge for CREPS; EREPS has none: 0) and
+    recorded in results.json and every run's protocol; a report under other flags is refused
+    naming the field and writes nothing; under the same flags it reports those seeds."""
+    from civic.cli import main
+
+    out, _ = reproduced
+    saved = json.loads((out / "results.json").read_text())
+    assert saved["protocol"]["family"] == "reduced" and saved["protocol"]["context_ridge"] == {"creps": 0.5, "ereps": 0.0}
+    runs = saved["runs"]["insertion2d"]
+    assert runs["creps"]["protocol"]["context_ridge"] == 0.5 and runs["ereps"]["protocol"]["context_ridge"] == 0.0
+    assert runs["creps"]["protocol"]["family"] == runs["ereps"]["protocol"]["family"] == "reduced"
+    written = (out / "results.json").read_bytes()
+    for change, message in ((dict(family="full"), r"report: family: .*insertion2d_creps/seed_0/checkpoint.json was "
+                                                  r"trained with family 'reduced' \(the flags: 'full'\)"),
+                            (dict(context_ridge=0.1), r"report: context_ridge: .*insertion2d_creps/seed_0/checkpoint.json "
+                                                      r"was trained with context_ridge 0.5 \(the flags: 0.1\)")):
+        with pytest.raises(ValueError, match=message):
+            reproduce(out, **{**SMALL, **change}, report=True)
+    assert main(["reproduce", "--report", "--quick", "--tasks", "insertion2d", "--seeds", "0", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("civic: error: report: context_ridge, eval_contexts, family, iterations, k0_ref, rollouts: ")
+    assert "family 'reduced' (the flags: 'full')" in err and err.count("\n") == 1
+    assert (out / "results.json").read_bytes() == written
+    report = reproduce(out, **SMALL, report=True)
+    assert report["protocol"]["report"] and report["protocol"]["seeds"] == {"insertion2d_creps": [0], "insertion2d_ereps": [0]}
+    assert report["runs"]["insertion2d"]["creps"]["protocol"]["context_ridge"] == 0.5
+
+
 def test_a_report_with_no_finished_seed_is_refused_and_writes_nothing(tmp_path):
     """``--report`` where nothing finished (a typo in --out, another protocol's run) is an error,
     creates no directory and leaves an existing results.json as it was."""
@@ -36,3 +75,9 @@ def test_a_report_with_no_finished_seed_is_refused_and_writes_nothing(tmp_path):
     with pytest.raises(ValueError, match="report: no seed"):
         reproduce(tmp_path / "full", quick=True, workers=1, quiet=True, report=True)
     assert (tmp_path / "full" / "results.json").read_text() == '{"kept": true}'
+
+
+def test_a_refused_configuration_trains_nothing_and_creates_nothing(tmp_path):
+    with pytest.raises(ValueError, match="min_std: expected min_std <= init_std"):
+        reproduce(tmp_path / "new", quick=True, workers=1, quiet=True, min_std=5.0)
+    assert not (tmp_path / "new").exists()
