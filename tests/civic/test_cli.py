@@ -42,6 +42,17 @@ def test_train_rejects_bad_seeds(tmp_path, capsys):
     assert "seeds: expected" in capsys.readouterr().err and not (tmp_path / "out").exists()
 
 
+def test_train_ereps_without_a_context_ridge_trains_and_records_0(tmp_path, capsys):
+    """EREPS has no context features: not given, ``--context-ridge`` is 0 in the run's manifest
+    and summary (given, it is refused: tests/civic/test_cli_errors.py)."""
+    out = tmp_path / "run"
+    assert main(["train", "--task", "insertion2d", "--algo", "ereps", "--seeds", "0", "--iterations", "1", "--rollouts",
+                 "2", "--eval-contexts", "1", "--workers", "1", "--init-k0", "3000", "--out", str(out), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.splitlines()[-1])["algo"] == "ereps"
+    for name in ("experiment.json", "summary.json"):
+        assert json.loads((out / name).read_text())["protocol"]["context_ridge"] == 0.0
+
+
 def test_bench_train_reports_rates_and_the_speedup():
     out = civic("bench", "train", "--task", "insertion2d", "--workers", "1", "--batches", "1", "--rollouts", "2", "--json")
     assert out.returncode == 0, out.stderr
