@@ -105,6 +105,8 @@ def claim_run_dir(out: Path, manifest: dict) -> None:
     if existing != manifest:
         differs = sorted(k for k in set(existing) | set(manifest) if existing.get(k) != manifest.get(k))
         old = {k: existing.get(k) for k in differs}
+        if isinstance(old.get("protocol"), dict) and isinstance(manifest.get("protocol"), dict):  # only its fields that differ
+            old["protocol"] = {f: v for f, v in old["protocol"].items() if manifest["protocol"].get(f, "missing") != v}
         raise ValueError(f"out: {out} holds another experiment ({str(old)[:160]}); refused, nothing was run: "
                          f"use another --out, or the same arguments to resume it")
 

@@ -160,8 +160,10 @@ def test_a_run_directory_holds_one_experiment(tmp_path, client):
     with pytest.raises(ValueError, match=r"holds another experiment \({'seeds': \[0\]}\); refused, nothing was run"):
         run_experiment("insertion2d", "ereps", [1], tmp_path, client=client, quiet=True, **small)
     assert not (tmp_path / "seed_1").exists()
-    with pytest.raises(ValueError, match=r"holds another experiment \({'protocol'"):
+    with pytest.raises(ValueError, match=r"holds another experiment \({'protocol': {'rollouts': 2}}\)"):
         run_experiment("insertion2d", "ereps", [0], tmp_path, client=client, quiet=True, **{**small, "rollouts": 3})
+    with pytest.raises(ValueError, match=r"holds another experiment \({'protocol': {'family': 'full'}}\)"):
+        run_experiment("insertion2d", "ereps", [0], tmp_path, client=client, quiet=True, **small, family="reduced")
 
 
 @pytest.mark.parametrize("text, message", [("0,0", "each seed once, got [0]"), ("0-3,2", "each seed once, got [2]"),
