@@ -24,8 +24,8 @@ def _shown(text: str) -> str:
 def integer(least: int, most: int | None = None) -> Callable[[str], int]:
     """An integer in ``[least, most]``."""
     def parse(text: str) -> int:
-        try:
-            value = int(text.strip(), 10)
+        try:  # ASCII only: int() takes every script's digits ('３')
+            value = int(text.strip(), 10) if text.isascii() else None
         except ValueError:
             value = None
         if value is None or value < least or (most is not None and value > most):
@@ -39,8 +39,8 @@ def integer(least: int, most: int | None = None) -> Callable[[str], int]:
 def number(least: float, most: float = math.inf, open_low: bool = False) -> Callable[[str], float]:
     """A finite number in ``[least, most]`` (``(least, most]`` if ``open_low``)."""
     def parse(text: str) -> float:
-        try:
-            value = float(text)
+        try:  # ASCII only: float() takes every script's digits ('٠.٥')
+            value = float(text) if text.isascii() else math.nan
         except ValueError:
             value = math.nan
         low_ok = value > least if open_low else value >= least

@@ -46,6 +46,8 @@ BAD = [  # (argv, what the one-line error must contain)
     (["train", *T2, "--algo", "ereps", "--context-ridge", "0.5", "--out", OUT], "argument --context-ridge: context_ridge: "
                                                                               "EREPS has no context features to ridge"),
     ([*TRAIN, "--context-ridge", "-1", "--out", OUT], "--context-ridge"),
+    ([*TRAIN, "--iterations", "\uff13", "--out", OUT], "--iterations"),
+    ([*TRAIN, "--epsilon", "\u0660.\u0665", "--out", OUT], "--epsilon"),
     ([*TRAIN, "--seeds", "\uff13", "--out", OUT], "--seeds"), ([*TRAIN, "--seeds", "0-\u0663", "--out", OUT], "--seeds"),
     ([*TRAIN, "--out", "/etc/hostname"], "--out"), ([*TRAIN, "--out", "/etc/hostname/run"], "--out"),
     ([*TRAIN], "--out"), (["train", *T2, "--algo", "ppo", "--out", OUT], "--algo"),
