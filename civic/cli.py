@@ -17,6 +17,7 @@ import sys
 from rich.console import Console
 from rich.table import Table
 
+from civic.commands.update_args import add_update_arguments, update_arguments
 from civic.options import TASK_NAMES, from_checker, integer, integer_list, number, png_file, writable_dir
 
 SEED = integer(0, 2**63 - 1)
@@ -191,10 +192,8 @@ def _train(args: argparse.Namespace) -> int:
     client = _gateway_client(args) if args.gateway else None
     try:
         summary = run_experiment(args.task, args.algo, args.seeds, args.out, workers=args.workers, client=client,
-                                 iterations=args.iterations, rollouts=args.rollouts, epsilon=args.epsilon,
-                                 eval_contexts=args.eval_contexts, reuse=args.reuse,
-                                 prior_strength=args.prior_strength, bound_step=args.bound_step,
-                                 family=args.family, k0_ref=args.init_k0, context_ridge=args.context_ridge)
+                                 iterations=args.iterations, rollouts=args.rollouts,
+                                 eval_contexts=args.eval_contexts, k0_ref=args.init_k0, **update_arguments(args))
     except ValueError as err:
         message = str(err)
         raise ValueError(f"argument --init-k0: {message}" if message.startswith("k0_ref:") else message) from None
@@ -345,16 +344,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--iterations", type=integer(1, 100_000), default=25)
     train.add_argument("--rollouts", type=integer(1, 100_000), default=10, help="per iteration")
     train.add_argument("--eval-contexts", type=integer(1, 100_000), default=10)
-    train.add_argument("--epsilon", type=number(0.0, open_low=True), default=1.0, help="KL bound")
-    train.add_argument("--reuse", type=integer(0, 1000), default=3, help="earlier batches reused with importance weights")
-    train.add_argument("--prior-strength", type=number(0.0), default=0.0,
-                       help="fixed extra pull of each fit toward the previous policy (0: the KL bound alone)")
-    train.add_argument("--bound-step", action=argparse.BooleanOptionalAction, default=True,
-                       help="hold each update's policy KL to --epsilon (default on)")
-    train.add_argument("--family", choices=("full", "reduced", "reduced_free_damping"), default="full",
-                       help="learned subspace of eq. 3.1's phi")
-    train.add_argument("--context-ridge", type=number(0.0), default=0.1,
-                       help="CREPS: ridge on the context features' weights (0: none, as runs before it existed)")
+    add_update_arguments(train)
     train.add_argument("--init-k0", type=number(0.0, open_low=True),
                        help="N/m: the initial mean's stiffness near the goal (default: the task's reference)")
     train.add_argument("--workers", type=integer(1, 1024), help="rollout processes (default: one per core)")

@@ -10,7 +10,8 @@ import json
 from rich.console import Console
 from rich.table import Table
 
-from civic.options import TASK_NAMES
+from civic.commands.update_args import add_update_arguments, update_arguments
+from civic.options import TASK_NAMES, integer, number
 
 
 def _friction_pairs(items: list[str]) -> dict[str, float]:
@@ -79,8 +80,7 @@ def _session(args: argparse.Namespace) -> int:
         out = args.out
         init = load_policy(args.init) if args.init else None
         train = TrainConfig(task=args.task, algo="creps", seed=args.seed, iterations=args.iterations,
-                            rollouts=args.rollouts, eval_contexts=1, epsilon=args.epsilon, reuse=args.reuse,
-                            prior_strength=args.prior_strength, k0_ref=args.init_k0)
+                            rollouts=args.rollouts, eval_contexts=1, k0_ref=args.init_k0, **update_arguments(args))
         config = SessionConfig(train=train, catalogue=load_catalogue(args.catalogue), init=init)
     robot = _robot(args, config.train.task)
     try:
@@ -135,17 +135,15 @@ def register(sub, bench_sub) -> None:
                    help="with --gateway: Zenoh endpoint of the gateway, e.g. tcp/127.0.0.1:7447")
     p.add_argument("--operator", choices=("terminal", "sim"), default="terminal")
     p.add_argument("--init", metavar="RUN_OR_POLICY", help="start from a civic train run directory or policy file")
-    p.add_argument("--iterations", type=int, default=25)
-    p.add_argument("--rollouts", type=int, default=10, help="training rollouts per iteration")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--epsilon", type=float, default=1.0, help="KL bound")
-    p.add_argument("--reuse", type=int, default=3, help="earlier batches reused with importance weights")
-    p.add_argument("--prior-strength", type=float, default=3.0, help="pull of each fit toward the previous policy")
-    p.add_argument("--init-k0", type=float, help="N/m: stiffness of the initial mean without --init")
-    p.add_argument("--stop-at-success", type=float, help="end once an evaluation over the parts reaches this success")
-    p.add_argument("--sim-delay", type=float, default=0.0, help="simulated operator: seconds before each answer")
+    p.add_argument("--iterations", type=integer(1, 100_000), default=25)
+    p.add_argument("--rollouts", type=integer(1, 100_000), default=10, help="training rollouts per iteration")
+    p.add_argument("--seed", type=integer(0, 2**63 - 1), default=0)
+    add_update_arguments(p)
+    p.add_argument("--init-k0", type=number(0.0, open_low=True), help="N/m: stiffness of the initial mean without --init")
+    p.add_argument("--stop-at-success", type=number(0.0, 1.0), help="end once an evaluation over the parts reaches this success")
+    p.add_argument("--sim-delay", type=number(0.0), default=0.0, help="simulated operator: seconds before each answer")
     p.add_argument("--sim-skip", action="append", default=[], metavar="PART", help="simulated operator: part unavailable")
-    p.add_argument("--sim-skip-probability", type=float, default=0.0, help="simulated operator: skip any mount at random")
+    p.add_argument("--sim-skip-probability", type=number(0.0, 1.0), default=0.0, help="simulated operator: skip any mount at random")
     p.add_argument("--sim-friction", action="append", default=[], metavar="PART=MU",
                    help="simulated operator: the part's true friction (a ranking with errors)")
     p.add_argument("--out", help="directory for journal.jsonl and summary.json")

@@ -1,0 +1,36 @@
+"""The flags that set the learner's update, shared by ``civic train`` and ``civic session``:
+``--epsilon``, ``--reuse``, ``--prior-strength``, ``--[no-]bound-step``, ``--family``,
+``--context-ridge``. A flag not given is left to ``learner.trainer.TrainConfig``'s default (the
+parser is built without importing the learner, which imports the simulator)."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from civic.options import integer, number
+
+UPDATE_FIELDS = ("epsilon", "reuse", "prior_strength", "bound_step", "family", "context_ridge")
+FAMILIES = ("full", "reduced", "reduced_free_damping")
+
+
+def add_update_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the update flags to ``parser``; none has a parser default (see the module's docstring)."""
+    unset = argparse.SUPPRESS
+    parser.add_argument("--epsilon", type=number(0.0, open_low=True), default=unset, help="KL bound (default 1.0)")
+    parser.add_argument("--reuse", type=integer(0, 1000), default=unset,
+                        help="earlier batches reused with importance weights (default 3)")
+    parser.add_argument("--prior-strength", type=number(0.0), default=unset,
+                        help="fixed extra pull of each fit toward the previous policy (default 0: the KL bound alone)")
+    parser.add_argument("--bound-step", action=argparse.BooleanOptionalAction, default=unset,
+                        help="hold each update's policy KL to --epsilon (default on)")
+    parser.add_argument("--family", choices=FAMILIES, default=unset,
+                        help="learned subspace of eq. 3.1's phi (default full)")
+    parser.add_argument("--context-ridge", type=number(0.0), default=unset,
+                        help="CREPS: ridge on the context features' weights (default 0.1; 0: none, as runs before "
+                             "it existed)")
+
+
+def update_arguments(args: argparse.Namespace) -> dict[str, Any]:
+    """The ``TrainConfig`` fields the update flags gave (the ones not given are absent)."""
+    return {name: getattr(args, name) for name in UPDATE_FIELDS if hasattr(args, name)}

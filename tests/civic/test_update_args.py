@@ -1,0 +1,59 @@
+"""``civic train`` and ``civic session`` take the same update flags, checked alike, and a flag not
+given means ``TrainConfig``'s default (a session once pulled every fit toward the previous policy
+with a prior strength of 3 while training had dropped it)."""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+
+import pytest
+
+from civic.cli import build_parser, main
+from civic.commands.update_args import UPDATE_FIELDS, update_arguments
+from learner.trainer import TrainConfig
+
+COMMANDS = {"train": ["train", "--task", "insertion2d", "--algo", "creps", "--out", "unused"],
+            "session": ["session", "--task", "insertion2d", "--catalogue", "unused.toml", "--out", "unused"]}
+DEFAULTS = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_no_update_flag_means_the_trainers_defaults(command):
+    args = build_parser().parse_args(COMMANDS[command])
+    assert update_arguments(args) == {}
+    config = TrainConfig(task="insertion2d", algo="creps", seed=0, **update_arguments(args))
+    assert {name: getattr(config, name) for name in UPDATE_FIELDS} == {name: DEFAULTS[name] for name in UPDATE_FIELDS}
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_given_update_flags_reach_the_config(command):
+    args = build_parser().parse_args([*COMMANDS[command], "--epsilon", "0.5", "--reuse", "0", "--prior-strength", "2",
+                                      "--no-bound-step", "--family", "reduced", "--context-ridge", "0.3"])
+    assert update_arguments(args) == {"epsilon": 0.5, "reuse": 0, "prior_strength": 2.0, "bound_step": False,
+                                      "family": "reduced", "context_ridge": 0.3}
+
+
+def test_the_help_states_the_trainers_defaults():
+    helps = {action.dest: action.help for action in build_parser()._subparsers._group_actions[0].choices["session"]
+             ._actions if action.dest in UPDATE_FIELDS}
+    shown = {dest: re.search(r"default ([^:;)]+)", text).group(1) for dest, text in helps.items()}
+    assert set(shown) == set(UPDATE_FIELDS)
+    for name, text in shown.items():
+        default = DEFAULTS[name]
+        assert text == ("on" if default else "off") if isinstance(default, bool) else (
+            float(text) == default if isinstance(default, (int, float)) else text == default), (name, text)
+
+
+@pytest.mark.parametrize("flag, value", [("--reuse", "-1"), ("--epsilon", "0"), ("--epsilon", "nan"),
+                                         ("--prior-strength", "-1"), ("--context-ridge", "inf"),
+                                         ("--family", "diagonal"), ("--iterations", "0"), ("--rollouts", "x"),
+                                         ("--seed", "-1"), ("--init-k0", "0"), ("--stop-at-success", "1.5"),
+                                         ("--sim-skip-probability", "2"), ("--sim-delay", "-1")])
+def test_a_bad_session_flag_is_one_line_naming_it(flag, value, capsys, tmp_path):
+    out = tmp_path / "session"
+    assert main(["session", "--task", "insertion2d", "--catalogue", "examples/parts_ranked.toml", "--operator", "sim",
+                 flag, value, "--out", str(out)]) == 2
+    error = capsys.readouterr().err.strip().splitlines()[-1]
+    assert error.startswith("civic: error:") and flag in error and value in error
+    assert not out.exists()
