@@ -87,6 +87,22 @@ def _bench_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _policy_mean(path: str, task: str, context: float):
+    """The controller (eq. 3.1's theta) of ``path``'s policy mean at ``context``, and how to name it."""
+    import numpy as np
+
+    from learner.policy import load_policy
+
+    try:
+        policy = load_policy(path)
+    except (OSError, ValueError) as err:
+        raise ValueError(f"argument --policy: {str(err).removeprefix('init: ')}") from None
+    if policy.task != task:
+        raise ValueError(f"argument --policy: {path} was trained on {policy.task!r}, expected --task {task!r}")
+    z = np.atleast_2d(policy.learner().mean(np.array([context])))[0]
+    return policy.impedance_family().to_theta(z), {"policy": path, "policy_source": policy.source}
+
+
 def _rollout(args: argparse.Namespace) -> int:
     from civic.commands.backend_args import opened_backend
     from gateway.rollout import EpisodeRunner
@@ -102,13 +118,17 @@ def _rollout(args: argparse.Namespace) -> int:
             raise ValueError(f"backend: {backend.info.name} is not a simulated scene; a robot is homed before an "
                              f"episode: run it through `civic gateway --backend {args.backend}`")
         runner = EpisodeRunner(args.task, robot, backend=backend)
-        stiffness = spec.baseline_stiffness(context) if args.fixed_stiffness is None else args.fixed_stiffness
-        theta = fixed_gain_params(stiffness, spec.effective_mass, runner.dim)
+        if args.policy:
+            theta, controller = _policy_mean(args.policy, args.task, context)
+        else:
+            stiffness = spec.baseline_stiffness(context) if args.fixed_stiffness is None else args.fixed_stiffness
+            theta, controller = fixed_gain_params(stiffness, spec.effective_mass, runner.dim), {"fixed_stiffness": stiffness}
         try:
             result = runner.run(theta, context).to_dict()
         except ParamsRejected as err:
-            raise ValueError(f"argument --fixed-stiffness: {stiffness:g} N/m is refused by the safety layer ({err})") from None
-    result = {"task": args.task, "backend": args.backend, "fixed_stiffness": stiffness, "seed": args.seed, **result}
+            flag = "--policy" if args.policy else "--fixed-stiffness"
+            raise ValueError(f"argument {flag}: {next(iter(controller.values()))} is refused by the safety layer ({err})") from None
+    result = {"task": args.task, "backend": args.backend, **controller, "seed": args.seed, **result}
     if not args.json:
         result.pop("stiffness_trace")
         result["loop"] = {k: result["loop"][k] for k in ("ticks", "compute_us", "safety_counts")}
@@ -315,10 +335,14 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--json", action="store_true")
     sim.set_defaults(func=_bench_sim)
 
-    rollout = sub.add_parser("rollout", help="one episode with a fixed-gain controller through the loop")
+    rollout = sub.add_parser("rollout", help="one episode with a fixed-gain or a learned controller through the loop")
     rollout.add_argument("--task", choices=TASK_NAMES, required=True)
     rollout.add_argument("--context", type=from_checker(_context), required=True, help="friction coefficient in [0.3, 1.5]")
-    rollout.add_argument("--fixed-stiffness", type=number(0.0, open_low=True), help="N/m; default: the task's hand-tuned baseline")
+    controller = rollout.add_mutually_exclusive_group()
+    controller.add_argument("--fixed-stiffness", type=number(0.0, open_low=True),
+                            help="N/m; default: the task's hand-tuned baseline")
+    controller.add_argument("--policy", metavar="RUN_OR_POLICY",
+                            help="a learned policy's mean at --context (civic train run directory or policy file)")
     rollout.add_argument("--seed", type=SEED, default=0, help="recorded; the episode is deterministic")
     rollout.add_argument("--json", action="store_true")
     add_backend_arguments(rollout)
