@@ -89,8 +89,6 @@ def _bench_sim(args: argparse.Namespace) -> int:
 
 def _policy_mean(path: str, task: str, context: float):
     """The controller (eq. 3.1's theta) of ``path``'s policy mean at ``context``, and how to name it."""
-    import numpy as np
-
     from learner.policy import load_policy
 
     try:
@@ -99,8 +97,7 @@ def _policy_mean(path: str, task: str, context: float):
         raise ValueError(f"argument --policy: {str(err).removeprefix('init: ')}") from None
     if policy.task != task:
         raise ValueError(f"argument --policy: {path} was trained on {policy.task!r}, expected --task {task!r}")
-    z = np.atleast_2d(policy.learner().mean(np.array([context])))[0]
-    return policy.impedance_family().to_theta(z), {"policy": path, "policy_source": policy.source}
+    return policy.controller_at(context), {"policy": path, "policy_source": policy.source}
 
 
 def _rollout(args: argparse.Namespace) -> int:

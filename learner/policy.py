@@ -66,6 +66,11 @@ class Policy:
         """The family the policy lives in, from its ``task``, ``variant`` and initial ``k0``."""
         return family_for(**self.family)
 
+    def controller_at(self, context: float):
+        """The controller (eq. 3.1's ``theta``) of the policy's mean at friction ``context``."""
+        z = np.atleast_2d(self.learner().mean(np.array([float(context)])))[0]
+        return self.impedance_family().to_theta(z)
+
     def learner(self, **options) -> CREPS:
         """A fresh learner whose search distribution is this policy's (no reused batches), with
         the update's ``options`` (``learner.trainer.update_options``; EREPS takes no context grid

@@ -1,0 +1,44 @@
+"""Each seed's final policy mean of ``civic train`` runs, rolled out on a grid of contexts over
+[0.3, 1.5]: ``python scripts/policy_grid.py [--contexts 25] [--workers 2] RUN...`` prints, per run,
+the contexts seated by each seed and the mean return over the grid (the measurement behind
+docs/RESULTS.md's "one context-free controller seats every part")."""
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from gateway.protocol import RolloutRequest
+from learner.clients import InProcessClient
+from learner.policy import load_policy
+from sim_backend.tasks import CONTEXT_RANGE
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("runs", nargs="+")
+    parser.add_argument("--contexts", type=int, default=25)
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    grid = np.linspace(*CONTEXT_RANGE, args.contexts)
+    client = InProcessClient(args.workers)
+    try:
+        for run in args.runs:
+            rows = []
+            for seed_dir in sorted(Path(run).glob("seed_*"), key=lambda p: int(p.name[5:])):
+                policy = load_policy(seed_dir)
+                requests = [RolloutRequest(task=policy.task, context=float(c), params=policy.controller_at(c).to_dict())
+                            for c in grid]
+                replies = client.run(requests)
+                seated = [float(c) for c, r in zip(grid, replies) if r.success]
+                rows.append({"seed": policy.source.get("seed"), "seated": len(seated), "of": len(grid),
+                             "failed_at": [round(float(c), 3) for c, r in zip(grid, replies) if not r.success],
+                             "mean_return": float(np.mean([r.return_ for r in replies]))})
+            print(json.dumps({"run": run, "seeds": rows,
+                              "seeds_seating_all": sum(row["seated"] == row["of"] for row in rows)}))
+    finally:
+        client.close()
+
+
+if __name__ == "__main__":
+    main()
