@@ -257,9 +257,10 @@ def _basis(space: ParamSpace, ref: SearchScales, variant: str) -> tuple[NDArray,
     return B, tuple(name for name, _ in columns)
 
 
-def family_for(task: str, variant: str = "reduced", k0: float | None = None) -> ImpedanceFamily:
-    """The learned family of ``task`` on its robot; ``k0`` (N/m) replaces the reference stiffness
-    near the goal of the initial controller (a cold start is a small ``k0``)."""
+def family_for(task: str, variant: str = "full", k0: float | None = None) -> ImpedanceFamily:
+    """The learned family of ``task`` on its robot (``variant``, one of ``VARIANTS``; training's
+    default, ``full``, is every entry of eq. 3.1's phi); ``k0`` (N/m) replaces the reference
+    stiffness near the goal of the initial controller (a cold start is a small ``k0``)."""
     try:
         scales = SCALES[task]
     except KeyError:

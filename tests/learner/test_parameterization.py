@@ -54,8 +54,8 @@ def test_initial_controller_is_k0_at_the_goal_critically_damped_and_stiffer_away
 
 
 def test_reduced_family_learns_tilt_damping_attractor_and_length_scale():
-    family = family_for("insertion_panda")
-    assert family.size == 9 and family_for("insertion_panda", "full").size == 28
+    family = family_for("insertion_panda", "reduced")
+    assert family.size == 9 and family_for("insertion_panda").size == 28
     base = family.to_theta(np.zeros(9))
 
     def moved(name: str, by: float = 0.5):
