@@ -1,0 +1,50 @@
+"""What a learned policy's context dependence is worth: each seed's final policy mean for the
+context ``fed`` rolled out where the friction truly is ``true``, over a grid of both
+(``python scripts/context_swap.py [--contexts 0.3,0.6,0.9,1.2,1.5] [--workers 2] RUN...``).
+Prints, per run, the mean and median return and the seated fraction over seeds for every (true, fed) pair,
+and how much the right context gains over the best and the worst wrong one (docs/RESULTS.md)."""
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from gateway.protocol import RolloutRequest
+from learner.clients import InProcessClient
+from learner.policy import load_policy
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("runs", nargs="+")
+    parser.add_argument("--contexts", default="0.3,0.6,0.9,1.2,1.5")
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    grid = [float(c) for c in args.contexts.split(",")]
+    client = InProcessClient(args.workers)
+    try:
+        for run in args.runs:
+            returns, seated = [], []
+            for seed_dir in sorted(Path(run).glob("seed_*"), key=lambda p: int(p.name[5:])):
+                policy = load_policy(seed_dir)
+                requests = [RolloutRequest(task=policy.task, context=true, params=policy.controller_at(fed).to_dict())
+                            for true in grid for fed in grid]
+                replies = client.run(requests)
+                returns.append(np.reshape([r.return_ for r in replies], (len(grid), len(grid))))
+                seated.append(np.reshape([r.success for r in replies], (len(grid), len(grid))))
+            mean_return, mean_seated = np.mean(returns, axis=0), np.mean(seated, axis=0)
+            right = np.diag(mean_return)
+            wrong = np.where(np.eye(len(grid), dtype=bool), np.nan, mean_return)
+            print(json.dumps({"run": run, "seeds": len(returns), "contexts": grid,
+                              "mean_return[true][fed]": np.round(mean_return, 2).tolist(),
+                              "median_return[true][fed]": np.round(np.median(returns, axis=0), 2).tolist(),
+                              "seated[true][fed]": np.round(mean_seated, 2).tolist(),
+                              "right_minus_best_wrong": np.round(right - np.nanmax(wrong, axis=1), 2).tolist(),
+                              "right_minus_worst_wrong": np.round(right - np.nanmin(wrong, axis=1), 2).tolist()}))
+    finally:
+        client.close()
+
+
+if __name__ == "__main__":
+    main()
