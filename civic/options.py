@@ -13,8 +13,6 @@ from pathlib import Path
 # The tasks the commands offer (sim_backend.tasks.TASKS; named here so building the parser imports no
 # simulator: MuJoCo fixes its GL platform at import, and `civic render` chooses it per try)
 TASK_NAMES = ("insertion2d", "insertion_panda")
-# The learned families of eq. 3.1's phi (learner.parameterization.VARIANTS, named here for the same reason)
-FAMILY_NAMES = ("full", "reduced", "reduced_free_damping")
 
 
 def _shown(text: str) -> str:

@@ -6,7 +6,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from civic.options import FAMILY_NAMES, number, with_option
+from civic.commands.update_args import FAMILIES
+from civic.options import number, with_option
 
 OPTIONS = {"family": "--family", "context_ridge": "--context-ridge"}  # TrainConfig fields set by an option
 
@@ -42,7 +43,7 @@ def register(sub, bench_sub) -> None:
     parser.add_argument("--report", action="store_true",
                         help="train nothing: figures and results.json from the seeds already finished in --out "
                              "(trained with this configuration: --family, --context-ridge, --quick as they were)")
-    parser.add_argument("--family", choices=FAMILY_NAMES, help="learned subspace of eq. 3.1's phi (default full)")
+    parser.add_argument("--family", choices=FAMILIES, help="learned subspace of eq. 3.1's phi (default full)")
     parser.add_argument("--context-ridge", type=number(0.0),
                         help="CREPS's ridge on the context features' weights (default 0.1; EREPS has none)")
     parser.set_defaults(func=_reproduce)

@@ -135,7 +135,7 @@ def test_render_works_whatever_mujoco_gl_holds(tmp_path, gl):
 
 
 def test_the_family_choices_are_the_learners_variants():
-    from civic.options import FAMILY_NAMES
+    from civic.commands.update_args import FAMILIES
     from learner.parameterization import VARIANTS
 
-    assert sorted(FAMILY_NAMES) == sorted(VARIANTS)
+    assert sorted(FAMILIES) == sorted(VARIANTS)
