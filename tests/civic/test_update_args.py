@@ -15,7 +15,8 @@ from learner.trainer import TrainConfig
 
 COMMANDS = {"train": ["train", "--task", "insertion2d", "--algo", "creps", "--out", "unused"],
             "session": ["session", "--task", "insertion2d", "--catalogue", "unused.toml", "--out", "unused"]}
-DEFAULTS = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
+# CREPS's defaults (both commands' help describes them; a context_ridge not given is None, CREPS's 0.1)
+DEFAULTS = dataclasses.asdict(TrainConfig(task="insertion2d", algo="creps", seed=0))
 
 
 @pytest.mark.parametrize("command", COMMANDS)
