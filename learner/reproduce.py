@@ -48,7 +48,7 @@ def protocol(quick: bool) -> dict:
     return {"seeds": list(range(10)), "iterations": 25, "rollouts": 10, "eval_contexts": 10, "epsilon": 1.0}
 
 
-def run_options(task: str, algo: str, proto: dict) -> dict:
+def _run_options(task: str, algo: str, proto: dict) -> dict:
     """The ``TrainConfig`` fields of ``task`` and ``algo`` under ``proto``: the cold start's
     ``k0_ref`` unless ``proto`` sets it, and ``context_ridge`` for CREPS only (EREPS has no
     context features to ridge)."""
@@ -171,8 +171,8 @@ def reproduce(out: str | Path, quick: bool = False, workers: int | None = None, 
     seeds = seeds or proto.pop("seeds")
     proto.pop("seeds", None)
     proto.update(overrides)
-    configs = {(task, algo): TrainConfig(task=task, algo=algo, seed=seeds[0], **run_options(task, algo, proto))
-               for task in tasks for algo in algos}
+    configs = {(task, algo): TrainConfig(task=task, algo=algo, seed=seeds[0],
+                                         **_run_options(task, algo, proto)) for task in tasks for algo in algos}
     used = {f"{task}_{algo}": finished_seeds(out / f"{task}_{algo}", configs[task, algo], seeds) if report else seeds
             for task in tasks for algo in algos}
     if not any(used.values()):
@@ -191,7 +191,7 @@ def reproduce(out: str | Path, quick: bool = False, workers: int | None = None, 
                     runs[task][algo] = summarize(_final_trainers(configs[task, algo], these, run_dir, client))
                 elif these:
                     runs[task][algo] = run_experiment(task, algo, these, run_dir, client=client, quiet=quiet,
-                                                      **run_options(task, algo, proto))
+                                                      **_run_options(task, algo, proto))
             if "creps" in runs[task]:
                 trainers = _final_trainers(configs[task, "creps"], used[f"{task}_creps"], out / f"{task}_creps", client)
                 profiles[task] = _profile_runs(task, trainers, client)
