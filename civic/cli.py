@@ -21,7 +21,8 @@ from civic.commands.update_args import add_update_arguments, update_arguments
 from civic.options import TASK_NAMES, from_checker, integer, integer_list, number, png_file, with_option, writable_dir
 
 SEED = integer(0, 2**63 - 1)
-TRAIN_OPTIONS = {"k0_ref": "--init-k0", "context_ridge": "--context-ridge"}  # TrainConfig fields set by an option
+TRAIN_OPTIONS = {"k0_ref": "--init-k0", "context_ridge": "--context-ridge", "context_min": "--context-range",
+                 "context_max": "--context-range"}  # TrainConfig fields set by an option
 
 
 class _Parser(argparse.ArgumentParser):
@@ -42,6 +43,16 @@ def _context(text: str) -> float:
 
 def _contexts(text: str) -> list[float]:
     return [_context(part) for part in text.split(",")]
+
+
+def _context_range(text: str) -> tuple[float, float]:
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise ValueError(f"expected LOW,HIGH (two friction coefficients, e.g. 0.3,0.6 or 0.9,0.9), got {text!r:.60}")
+    low, high = (_context(part) for part in parts)
+    if low > high:
+        raise ValueError(f"expected LOW <= HIGH, got {text!r:.60}")
+    return low, high
 
 
 def _seeds(text: str) -> list[int]:
@@ -201,6 +212,10 @@ def _gateway_client(args: argparse.Namespace):
     return ZenohClient.open([g for g in args.gateway.split(",") if g], args.zenoh_config, connect=connect)
 
 
+def _context_bounds(context_range: tuple[float, float] | None) -> dict[str, float]:
+    return {} if context_range is None else {"context_min": context_range[0], "context_max": context_range[1]}
+
+
 def _train(args: argparse.Namespace) -> int:
     from learner.experiment import run_experiment
 
@@ -211,7 +226,8 @@ def _train(args: argparse.Namespace) -> int:
     try:
         summary = run_experiment(args.task, args.algo, args.seeds, args.out, workers=args.workers, client=client,
                                  iterations=args.iterations, rollouts=args.rollouts,
-                                 eval_contexts=args.eval_contexts, k0_ref=args.init_k0, **update_arguments(args))
+                                 eval_contexts=args.eval_contexts, k0_ref=args.init_k0,
+                                 **_context_bounds(args.context_range), **update_arguments(args))
     except ValueError as err:
         raise with_option(err, TRAIN_OPTIONS) from None
     finally:
@@ -365,6 +381,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--iterations", type=integer(1, 100_000), default=25)
     train.add_argument("--rollouts", type=integer(1, 100_000), default=10, help="per iteration")
     train.add_argument("--eval-contexts", type=integer(1, 100_000), default=10)
+    train.add_argument("--context-range", type=from_checker(_context_range), metavar="LOW,HIGH",
+                       help="frictions training and evaluation draw from (default 0.3,1.5; LOW = HIGH: one part)")
     add_update_arguments(train)
     train.add_argument("--init-k0", type=number(0.0, open_low=True),
                        help="N/m: the initial mean's stiffness near the goal (default: the task's reference)")

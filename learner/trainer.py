@@ -61,7 +61,10 @@ class TrainConfig:
     of the bound evaluates it); ``context_ridge`` shrinks CREPS's weights of the context features
     toward zero in every fit (a ridge; None: ``CREPS_CONTEXT_RIDGE`` for CREPS, 0 for EREPS, which
     has no context features: another value is refused for it); ``k0_ref`` (N/m), if given, is the
-    initial mean's stiffness near the goal (a cold start is a small one)."""
+    initial mean's stiffness near the goal (a cold start is a small one); ``context_min`` and
+    ``context_max`` bound the frictions that training and evaluation draw from (and CREPS's step
+    grid spans), within ``CONTEXT_RANGE``: equal, a policy for one part. CREPS's features always
+    span ``CONTEXT_RANGE``, so a policy from a narrower range is a policy of the same shape."""
 
     task: str
     algo: str
@@ -81,6 +84,8 @@ class TrainConfig:
     kl_grid: int = 25
     context_ridge: float | None = None
     k0_ref: float | None = None
+    context_min: float = CONTEXT_RANGE[0]
+    context_max: float = CONTEXT_RANGE[1]
 
     def __post_init__(self) -> None:
         task_spec(self.task)
@@ -112,6 +117,12 @@ class TrainConfig:
             if not (isinstance(self.k0_ref, (int, float)) and math.isfinite(self.k0_ref) and self.k0_ref > 0):
                 raise ValueError(f"k0_ref: expected a positive stiffness (N/m), got {self.k0_ref!r}")
             _check_initial_controller(self)
+        for name in ("context_min", "context_max"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and not isinstance(value, bool) and CONTEXT_RANGE[0] <= value <= CONTEXT_RANGE[1]):
+                raise ValueError(f"{name}: expected a friction coefficient in {list(CONTEXT_RANGE)}, got {value!r}")
+        if self.context_min > self.context_max:
+            raise ValueError(f"context_min: expected at most context_max ({self.context_max!r}), got {self.context_min!r}")
         if self.family not in VARIANTS:
             raise ValueError(f"family: expected one of {VARIANTS}, got {self.family!r}")
 
@@ -119,7 +130,8 @@ class TrainConfig:
 # Fields added to TrainConfig after runs were made, with the value that reproduces what those runs
 # did: a checkpoint or manifest without the field is read with it (min_std 0.0007 is 1e-3 of the
 # initial 0.7, the floor before the field; kl_grid 0 the step bound over the samples' contexts).
-EARLIER_FIELDS = {"min_std": 0.0007, "kl_grid": 0, "context_ridge": 0.0}
+EARLIER_FIELDS = {"min_std": 0.0007, "kl_grid": 0, "context_ridge": 0.0, "context_min": CONTEXT_RANGE[0],
+                  "context_max": CONTEXT_RANGE[1]}
 
 
 def with_earlier_fields(config: dict) -> dict:
@@ -150,7 +162,7 @@ def update_options(config: TrainConfig, size: int) -> dict:
     options = dict(epsilon=config.epsilon, reuse=config.reuse, prior_strength=config.prior_strength,
                    bound_step=config.bound_step, min_std=np.full(size, config.min_std))
     if config.algo == "creps":
-        grid = np.linspace(*CONTEXT_RANGE, config.kl_grid) if config.kl_grid else None
+        grid = np.linspace(config.context_min, config.context_max, config.kl_grid) if config.kl_grid else None
         options.update(kl_contexts=grid, context_ridge=config.context_ridge)
     return options
 
@@ -317,7 +329,7 @@ class Trainer:
 
     def _evaluate(self, record: dict) -> dict:
         """Roll out the policy's mean on fresh contexts; complete and store ``record``, checkpoint."""
-        eval_contexts = self.rng.uniform(*CONTEXT_RANGE, self.config.eval_contexts)
+        eval_contexts = self.rng.uniform(self.config.context_min, self.config.context_max, self.config.eval_contexts)
         eval_z = np.atleast_2d(self.learner.mean(eval_contexts))
         eval_replies = self._rollouts("eval", eval_contexts, eval_z)
         record = {"eval_success": float(np.mean([r.success for r in eval_replies])),
@@ -332,7 +344,7 @@ class Trainer:
         """One iteration: sample, roll out, update, evaluate, checkpoint (iteration 0: evaluate only)."""
         if self.iteration == 0:
             return self._evaluate(dict.fromkeys(HISTORY_KEYS[2:]))
-        contexts = self.rng.uniform(*CONTEXT_RANGE, self.config.rollouts)
+        contexts = self.rng.uniform(self.config.context_min, self.config.context_max, self.config.rollouts)
         z = self.learner.sample(contexts, self.rng)
         replies = self._rollouts("train", contexts, z)
         returns = np.array([r.return_ for r in replies])

@@ -72,3 +72,21 @@ def test_config_and_seed_parsing_errors():
         TrainConfig(task="insertion2d", algo="ppo", seed=0)
     with pytest.raises(ValueError, match="task"):
         TrainConfig(task="insertion9d", algo="creps", seed=0)
+
+
+@pytest.mark.parametrize("low, high", [(0.9, 0.9), (0.5, 0.7)])
+def test_training_and_evaluation_draw_from_the_configured_context_range(tmp_path, client, low, high):
+    config = TrainConfig(task="insertion2d", algo="creps", seed=3, iterations=2, rollouts=3, eval_contexts=2,
+                         context_min=low, context_max=high)
+    Trainer(config, client, tmp_path).run()
+    contexts = [json.loads(line)["context"] for line in (tmp_path / "rollouts.jsonl").read_text().splitlines()]
+    assert len(contexts) == 2 * (3 + 2) + 2 and all(low <= c <= high for c in contexts)
+
+
+@pytest.mark.parametrize("fields, message", [({"context_min": 0.2}, "context_min: expected a friction"),
+                                             ({"context_max": 1.6}, "context_max: expected a friction"),
+                                             ({"context_min": "0.5"}, "context_min: expected a friction"),
+                                             ({"context_min": 1.0, "context_max": 0.9}, "context_min: expected at most")])
+def test_a_context_range_outside_the_tasks_is_refused(fields, message):
+    with pytest.raises(ValueError, match=message):
+        TrainConfig(task="insertion2d", algo="ereps", seed=0, **fields)
