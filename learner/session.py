@@ -53,7 +53,7 @@ from learner.parameterization import ImpedanceFamily
 from learner.policy import Policy
 from learner.reps import CREPS
 from learner.robot_link import SessionRobot
-from learner.trainer import TrainConfig, family_of, make_learner, update_options
+from learner.trainer import TrainConfig, family_of, make_learner, update_options, with_earlier_fields
 
 LABELS = ("ok", "jammed", "dropped", "safety_stop", "discard")
 FAILURES = ("jammed", "dropped", "safety_stop")
@@ -93,7 +93,7 @@ class SessionConfig:
     @classmethod
     def from_dict(cls, data: dict) -> "SessionConfig":
         init = data.get("init")
-        return cls(train=TrainConfig(**data["train"]), catalogue=Catalogue.from_dict(data["catalogue"]),
+        return cls(train=TrainConfig(**with_earlier_fields(data["train"])), catalogue=Catalogue.from_dict(data["catalogue"]),
                    init=None if init is None else Policy.from_dict(init, "journal start.config.init"))
 
     def family(self) -> ImpedanceFamily:

@@ -103,3 +103,16 @@ def test_the_simulated_operator_mounts_the_true_friction_not_the_rank_context(ro
     at = {mu: gateway.handle(RolloutRequest("insertion2d", mu, start["params"])) for mu in (0.3, 0.9)}
     assert result["return"] == at[0.3].return_ != at[0.9].return_  # what the physics had
     assert result["success"] == at[0.3].success
+
+
+def test_a_journal_from_before_a_training_field_existed_keeps_that_fields_earlier_value():
+    """A session journaled before ``kl_grid``, ``context_ridge``, ``min_std`` and the context range
+    existed resumes with the values it ran with (``EARLIER_FIELDS``), not today's defaults, or its
+    replay would diverge from the journal."""
+    today = SessionConfig(train=TrainConfig(task="insertion2d", algo="creps", seed=1),
+                          catalogue=load_catalogue("examples/parts_ranked.toml")).to_dict()
+    for field in ("kl_grid", "context_ridge", "min_std", "context_min", "context_max"):
+        del today["train"][field]
+    train = SessionConfig.from_dict(today).train
+    assert (train.kl_grid, train.context_ridge, train.min_std, train.context_min, train.context_max) == \
+        (0, 0.0, 0.0007, 0.3, 1.5)
