@@ -35,6 +35,8 @@ class _Parser(argparse.ArgumentParser):
 def _context(text: str) -> float:
     from sim_backend.tasks import check_context
 
+    if not text.isascii():  # float() takes every script's digits ('٠.٥')
+        raise ValueError(f"expected a friction coefficient in ASCII digits, got {text!r:.60}")
     try:
         return check_context(float(text))
     except ValueError:

@@ -18,7 +18,11 @@ OUT = object()  # stands for an --out in the test's empty tmp_path
 TRAIN = ["train", *T2, "--algo", "creps"]
 
 BAD = [  # (argv, what the one-line error must contain)
-    (["rollout", *T2, "--context", "nan"], "--context"), (["rollout", *T2, "--context", "9"], "--context"),
+    (["rollout", *T2, "--context", "nan"], "--context"), (["rollout", *T2, "--context", "٠.٥"], "--context"),
+    ([*TRAIN, "--context-range", "0.3,١.٠", "--out", OUT], "--context-range"),
+    ([*TRAIN, "--context-range", "0.9", "--out", OUT], "--context-range"),
+    ([*TRAIN, "--context-range", "1.2,0.9", "--out", OUT], "--context-range"),
+    ([*TRAIN, "--context-range", "0.2,0.9", "--out", OUT], "--context-range"), (["rollout", *T2, "--context", "9"], "--context"),
     (["rollout", *T2, "--context", "x"], "--context"), (["rollout", *T2, "--context", "inf"], "--context"),
     (["rollout", *T2, "--context", "0.5", "--fixed-stiffness", "inf"], "--fixed-stiffness"),
     (["rollout", *T2, "--context", "0.5", "--fixed-stiffness", "-5"], "--fixed-stiffness"),
