@@ -14,10 +14,13 @@ every rollout in the seeds' ``rollouts.jsonl`` (a resumed run's earlier ones inc
 
 from __future__ import annotations
 
+import fcntl
 import json
 import logging
 import re
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -165,8 +168,29 @@ def run_experiment(task: str, algo: str, seeds: list[int], out: str | Path, work
     for seed in seeds:
         replace(base, seed=seed)  # every seed's config is valid before anything runs
     out = check_writable_dir(out)
-    claim_run_dir(out, {"task": task, "algo": algo, "seeds": list(seeds),
-                        "protocol": {k: v for k, v in asdict(base).items() if k not in ("task", "algo", "seed")}})
+    with held_run_dir(out):
+        claim_run_dir(out, {"task": task, "algo": algo, "seeds": list(seeds),
+                            "protocol": {k: v for k, v in asdict(base).items() if k not in ("task", "algo", "seed")}})
+        return _train_seeds(base, seeds, out, workers, client, quiet)
+
+
+@contextmanager
+def held_run_dir(out: Path) -> Iterator[None]:
+    """Hold ``out/.lock`` (an exclusive advisory lock) while a run writes ``out``: a second run
+    into the same directory is a ValueError at once, not a log with every rollout twice."""
+    with open(out / ".lock", "a") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ValueError(f"out: {out} is being written by another run (its {out / '.lock'} is held); refused, "
+                             f"nothing was run: wait for it, or use another --out") from None
+        yield
+
+
+def _train_seeds(base: TrainConfig, seeds: list[int], out: Path, workers: int | None, client: RolloutClient | None,
+                 quiet: bool) -> dict:
+    """``run_experiment``'s work, in a run directory it holds."""
+    task, algo = base.task, base.algo
     own_client = client is None
     client = client or InProcessClient(workers)
     trainers: list[Trainer] = []

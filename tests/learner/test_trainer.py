@@ -90,3 +90,17 @@ def test_training_and_evaluation_draw_from_the_configured_context_range(tmp_path
 def test_a_context_range_outside_the_tasks_is_refused(fields, message):
     with pytest.raises(ValueError, match=message):
         TrainConfig(task="insertion2d", algo="ereps", seed=0, **fields)
+
+
+def test_a_second_run_into_a_directory_being_written_is_refused_at_once(tmp_path, client):
+    """Two runs into one --out had both written every rollout into one log; the second is refused."""
+    from learner.experiment import held_run_dir
+
+    with held_run_dir(tmp_path):
+        with pytest.raises(ValueError, match="being written by another run"):
+            run_experiment("insertion2d", "ereps", [0], tmp_path, client=client, quiet=True, iterations=1, rollouts=2,
+                           eval_contexts=1)
+    assert not (tmp_path / "seed_0").exists() and not (tmp_path / "experiment.json").exists()
+    run_experiment("insertion2d", "ereps", [0], tmp_path, client=client, quiet=True, iterations=1, rollouts=2,
+                   eval_contexts=1)  # released: the run goes on
+    assert (tmp_path / "summary.json").exists()
