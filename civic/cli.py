@@ -105,6 +105,8 @@ def _policy_mean(path: str, task: str, context: float):
     """The controller (eq. 3.1's theta) of ``path``'s policy mean at ``context``, and how to name it."""
     from learner.policy import load_policy
 
+    if not path.strip():
+        raise ValueError(f"argument --policy: expected a run directory or policy file, got {path!r}")
     try:
         policy = load_policy(path)
     except (OSError, ValueError) as err:
@@ -129,7 +131,7 @@ def _rollout(args: argparse.Namespace) -> int:
             raise ValueError(f"backend: {backend.info.name} is not a simulated scene; a robot is homed before an "
                              f"episode: run it through `civic gateway --backend {args.backend}`")
         runner = EpisodeRunner(args.task, robot, backend=backend)
-        if args.policy:
+        if args.policy is not None:
             theta, controller = _policy_mean(args.policy, args.task, context)
         else:
             stiffness = spec.baseline_stiffness(context) if args.fixed_stiffness is None else args.fixed_stiffness
@@ -137,7 +139,7 @@ def _rollout(args: argparse.Namespace) -> int:
         try:
             result = runner.run(theta, context).to_dict()
         except ParamsRejected as err:
-            flag = "--policy" if args.policy else "--fixed-stiffness"
+            flag = "--policy" if args.policy is not None else "--fixed-stiffness"
             raise ValueError(f"argument {flag}: {next(iter(controller.values()))} is refused by the safety layer ({err})") from None
     result = {"task": args.task, "backend": args.backend, **controller, "seed": args.seed, **result}
     if not args.json:

@@ -63,6 +63,11 @@ def _print_summary(summary: dict, out: str) -> None:
                   f"{out}/summary.json, {out}/journal.jsonl")
 
 
+def _given(value, default):
+    """An option's value, or its default when not given (None: so that --resume can tell)."""
+    return default if value is None else value
+
+
 def _session(args: argparse.Namespace) -> int:
     from learner.catalogue import load_catalogue
     from learner.policy import load_policy
@@ -70,6 +75,13 @@ def _session(args: argparse.Namespace) -> int:
     from learner.trainer import TrainConfig
 
     if args.resume:
+        given = [flag for flag, value in (("--task", args.task), ("--catalogue", args.catalogue), ("--init", args.init),
+                                          ("--iterations", args.iterations), ("--rollouts", args.rollouts),
+                                          ("--seed", args.seed), ("--init-k0", args.init_k0), ("--out", args.out))
+                 if value is not None] + [f"--{name.replace('_', '-')}" for name in update_arguments(args)]
+        if given:
+            raise ValueError(f"argument {given[0]}: a resumed session's configuration is its journal's; expected no "
+                             f"{', '.join(given)} with --resume")
         out = args.resume
         config, _ = journaled_config(out)
     else:
@@ -78,9 +90,17 @@ def _session(args: argparse.Namespace) -> int:
         if missing:
             raise ValueError(f"{missing[0]}: required for a new session (or --resume DIR)")
         out = args.out
-        init = load_policy(args.init) if args.init else None
-        train = TrainConfig(task=args.task, algo="creps", seed=args.seed, iterations=args.iterations,
-                            rollouts=args.rollouts, eval_contexts=1, k0_ref=args.init_k0, **update_arguments(args))
+        update = update_arguments(args)
+        init, k0 = None, args.init_k0
+        if args.init is not None:
+            init = load_policy(args.init)
+            for flag, value in (("--family", update.get("family")), ("--init-k0", args.init_k0)):
+                if value is not None:
+                    raise ValueError(f"argument {flag}: the controller family is --init's policy's ({init.family}); "
+                                     f"expected no {flag} with --init")
+            update["family"], k0 = init.family["variant"], init.family["k0"]
+        train = TrainConfig(task=args.task, algo="creps", seed=_given(args.seed, 0), eval_contexts=1, k0_ref=k0,
+                            iterations=_given(args.iterations, 25), rollouts=_given(args.rollouts, 10), **update)
         config = SessionConfig(train=train, catalogue=load_catalogue(args.catalogue), init=init)
     robot = _robot(args, config.train.task)
     try:
@@ -135,13 +155,13 @@ def register(sub, bench_sub) -> None:
                    help="with --gateway: Zenoh endpoint of the gateway, e.g. tcp/127.0.0.1:7447")
     p.add_argument("--operator", choices=("terminal", "sim"), default="terminal")
     p.add_argument("--init", metavar="RUN_OR_POLICY", help="start from a civic train run directory or policy file")
-    p.add_argument("--iterations", type=integer(1, 100_000), default=25)
-    p.add_argument("--rollouts", type=integer(1, 100_000), default=10, help="training rollouts per iteration")
-    p.add_argument("--seed", type=integer(0, 2**63 - 1), default=0)
+    p.add_argument("--iterations", type=integer(1, 100_000), help="default 25")
+    p.add_argument("--rollouts", type=integer(1, 100_000), help="training rollouts per iteration (default 10)")
+    p.add_argument("--seed", type=integer(0, 2**63 - 1), help="default 0")
     add_update_arguments(p)
     p.add_argument("--init-k0", type=number(0.0, open_low=True), help="N/m: stiffness of the initial mean without --init")
     p.add_argument("--stop-at-success", type=number(0.0, 1.0), help="end once an evaluation over the parts reaches this success")
-    p.add_argument("--sim-delay", type=number(0.0), default=0.0, help="simulated operator: seconds before each answer")
+    p.add_argument("--sim-delay", type=number(0.0, 3600.0), default=0.0, help="simulated operator: seconds before each answer")
     p.add_argument("--sim-skip", action="append", default=[], metavar="PART", help="simulated operator: part unavailable")
     p.add_argument("--sim-skip-probability", type=number(0.0, 1.0), default=0.0, help="simulated operator: skip any mount at random")
     p.add_argument("--sim-friction", action="append", default=[], metavar="PART=MU",

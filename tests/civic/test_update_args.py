@@ -58,3 +58,32 @@ def test_a_bad_session_flag_is_one_line_naming_it(flag, value, capsys, tmp_path)
     error = capsys.readouterr().err.strip().splitlines()[-1]
     assert error.startswith("civic: error:") and flag in error and value in error
     assert not out.exists()
+
+
+@pytest.mark.parametrize("flags", [["--iterations", "10"], ["--family", "reduced"], ["--epsilon", "0.5"], ["--seed", "3"],
+                                   ["--task", "insertion2d"]])
+def test_a_resumed_session_refuses_flags_its_journal_sets(flags, capsys, tmp_path):
+    """The journal holds the session's configuration: a flag that would change it is refused, not ignored."""
+    assert main(["session", "--resume", str(tmp_path), "--operator", "sim", *flags]) == 2
+    error = capsys.readouterr().err
+    assert error.startswith(f"civic: error: argument {flags[0]}:") and "--resume" in error
+
+
+@pytest.mark.parametrize("flag, value", [("--family", "reduced"), ("--init-k0", "500")])
+def test_a_session_from_a_policy_refuses_another_family(flag, value, capsys, tmp_path):
+    """With --init the controller family is the policy's; another --family or --init-k0 was
+    recorded while the policy's was trained."""
+    from learner.policy import export_trainer
+    from learner.trainer import TrainConfig, Trainer
+
+    class NoRollouts:
+        def run(self, requests):
+            raise AssertionError("no rollout is needed to export the initial policy")
+
+    trainer = Trainer(TrainConfig(task="insertion2d", algo="creps", seed=0), NoRollouts(), tmp_path / "run")
+    export_trainer(trainer, tmp_path / "policy.json")
+    assert main(["session", "--task", "insertion2d", "--catalogue", "examples/parts_ranked.toml", "--operator", "sim",
+                 "--init", str(tmp_path / "policy.json"), flag, value, "--out", str(tmp_path / "s")]) == 2
+    error = capsys.readouterr().err
+    assert error.startswith(f"civic: error: argument {flag}:") and "'variant': 'full'" in error
+    assert not (tmp_path / "s").exists()
