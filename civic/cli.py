@@ -122,7 +122,8 @@ def _landscape(args: argparse.Namespace) -> int:
 
     from gateway.landscape import check_grid, measure_landscape
     from gateway.protocol import to_standard
-    from learner.files import check_writable_dir, write_atomic
+    from gateway.files import write_atomic
+    from learner.files import check_writable_dir
 
     from robots import load_robot
     from sim_backend.tasks import task_spec

@@ -20,7 +20,6 @@ confirms once the peg has rested for ``settle_s``.
 
 from __future__ import annotations
 
-import os
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -32,6 +31,7 @@ import pinocchio as pin
 import tomlkit
 from numpy.typing import NDArray
 
+from gateway.files import write_atomic
 from hal.backend import Backend, JointState, Lifecycle
 from rt_controller.loop import ControlLoop, RealtimeClock, SimulatedClock, TickRecord
 from safety import SafetyFilter, SafetyMode
@@ -273,7 +273,7 @@ def teach_robot(robot, task: str, backend: Backend, confirmed: Callable[[], bool
 
 def write_goal(path: str | Path, task: str, pose: TaughtPose, note: str) -> None:
     """Set ``[tasks.<task>].goal_position`` of the robot file at ``path`` to ``pose``'s position
-    (``note`` as its comment), keeping the rest of the file; atomic (write, then rename)."""
+    (``note`` as its comment), keeping the rest of the file; atomic and durable (``gateway.files.write_atomic``)."""
     path = Path(path)
     doc = tomlkit.parse(path.read_text())
     tasks = doc.get("tasks")
@@ -283,6 +283,4 @@ def write_goal(path: str | Path, task: str, pose: TaughtPose, note: str) -> None
     position = tomlkit.array([round(x, 6) for x in pose.position])
     position.comment(note)
     table["goal_position"] = position
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(tomlkit.dumps(doc))
-    os.replace(tmp, path)
+    write_atomic(path, tomlkit.dumps(doc))

@@ -24,7 +24,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from gateway.protocol import RolloutRequest
 from learner.clients import InProcessClient, RolloutClient
-from learner.files import check_writable_dir, read_json_object, write_atomic
+from gateway.files import write_atomic
+from learner.files import check_writable_dir, read_json_object
 from learner.plots import plot_learning_curves, plot_stiffness_profiles
 from learner.policy import export_trainer
 from learner.trainer import HISTORY_KEYS, TrainConfig, Trainer, with_earlier_fields

@@ -1,36 +1,12 @@
-"""Files of a run directory, written so that a kill at any instant leaves either the old file
-or the new one, never half of one: write to a temporary file beside it, flush it to disk,
-rename it over the target (``os.replace`` is atomic on POSIX)."""
+"""Files of a run directory: checking that one can be written before any work, reading its JSON
+objects with errors that name the file. Its files are written atomically and durably by
+``gateway.files.write_atomic``."""
 
 from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
-
-
-@contextmanager
-def atomic_path(path: str | Path) -> Iterator[Path]:
-    """A temporary path beside ``path`` (same suffix, so writers that go by it still do) that
-    replaces ``path`` when the block ends without an exception, and is removed otherwise."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
-    try:
-        yield tmp
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def write_atomic(path: str | Path, text: str) -> Path:
-    """Write ``text`` to ``path`` atomically."""
-    with atomic_path(path) as tmp:
-        tmp.write_text(text)
-    return Path(path)
 
 
 def check_writable_dir(path: str | Path, option: str = "--out") -> Path:

@@ -6,7 +6,7 @@ A record is ``{"seq": n, "type": ..., "wall_time": ..., **fields}``; ``seq`` cou
 A line cut short by a kill (no final newline, or not JSON) is the one torn record: reading
 drops it, and opening the journal to append moves it into a ``torn`` record, so the file stays
 one JSON object per line. A new journal's file comes into being with its first record, written
-atomically (``learner.files.write_atomic``): a kill before or during it leaves no journal, never
+atomically (``gateway.files.write_atomic``): a kill before or during it leaves no journal, never
 an empty or half one that a new session would refuse and a resume could not read.
 """
 
@@ -17,7 +17,7 @@ import os
 import time
 from pathlib import Path
 
-from learner.files import write_atomic
+from gateway.files import write_atomic
 
 
 class JournalError(ValueError):
@@ -69,12 +69,7 @@ class Journal:
         record = {"seq": len(self.records), "type": type_, "wall_time": round(time.time(), 3), **fields}
         line = json.dumps(record) + "\n"
         if self._file is None:  # the first record creates the file, atomically
-            write_atomic(self.path, line)
-            directory = os.open(self.path.parent, os.O_RDONLY)
-            try:
-                os.fsync(directory)
-            finally:
-                os.close(directory)
+            write_atomic(self.path, line)  # durable: the file and its directory entry
             self._file = self.path.open("a", encoding="utf-8")
         else:
             self._file.write(line)

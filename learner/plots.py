@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from learner.files import atomic_path  # noqa: E402
+from gateway.files import atomic_path  # noqa: E402
 
 COLORS = {"creps": "tab:blue", "ereps": "tab:orange"}
 

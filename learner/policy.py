@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from learner.features import RBF
-from learner.files import write_atomic
+from gateway.files import write_atomic
 from learner.parameterization import ImpedanceFamily, family_for
 from learner.reps import CREPS, EREPS
 from learner.trainer import TrainConfig, Trainer, make_learner

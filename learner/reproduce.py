@@ -21,7 +21,8 @@ from scipy.stats import spearmanr
 from gateway.protocol import RolloutRequest
 from learner.clients import InProcessClient, RolloutClient
 from learner.experiment import run_experiment, summarize
-from learner.files import read_json_object, write_atomic
+from gateway.files import write_atomic
+from learner.files import read_json_object
 from learner.plots import plot_insertion_times, plot_stiffness_over_seeds, plot_training_figure
 from learner.trainer import TrainConfig, Trainer
 from rt_controller.controllers import fixed_gain_params

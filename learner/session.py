@@ -45,9 +45,9 @@ from typing import Protocol
 
 import numpy as np
 
+from gateway.files import write_atomic
 from gateway.protocol import RolloutRequest
 from learner.catalogue import Catalogue
-from learner.files import write_atomic
 from learner.journal import Journal, JournalError, read_journal
 from learner.parameterization import ImpedanceFamily
 from learner.policy import Policy

@@ -27,10 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
+from gateway.files import write_atomic
 from gateway.protocol import RolloutReply, RolloutRequest
 from learner.clients import RolloutClient
 from learner.features import RBF
-from learner.files import write_atomic
 from learner.parameterization import VARIANTS, ImpedanceFamily, family_for
 from learner.reps import CREPS, EREPS
 from robots import load_robot

@@ -4,13 +4,14 @@ operator, the pose averaged over a window with its spread, written into the robo
 from __future__ import annotations
 
 import json
+import os
 import shutil
 
 import numpy as np
 import pytest
 
 from civic.cli import main
-from gateway.teach import ScriptedGuide, ToolFrame, teach_goal
+from gateway.teach import ScriptedGuide, TaughtPose, ToolFrame, teach_goal, write_goal
 from hal.registry import create_backend
 from robots import ROBOTS_DIR, load_robot
 from rt_controller.panda_model import PandaModel
@@ -73,3 +74,35 @@ def test_a_person_confirms_where_the_arm_is_held():
                       on_tick=ticks.append, window_s=0.1)
     np.testing.assert_allclose(pose.position, robot.task("insertion2d").start_q, atol=1e-6)  # zero stiffness: it stays
     assert pose.samples == 100 and pose.max_deviation < 1e-6 and pose.rotation is None
+
+
+def test_the_robot_file_is_written_atomically_and_durably(tmp_path, monkeypatch):
+    """The new file's bytes are fsynced before the rename and the directory after it, so a power
+    cut leaves the old robot file or the new one, never half of one nor a rename that is lost."""
+    path = tmp_path / "insertion2d.toml"
+    shutil.copy(ROBOTS_DIR / "insertion2d.toml", path)
+    events: list[tuple] = []
+    fsync, replace = os.fsync, os.replace
+
+    def recording_fsync(fd: int) -> None:
+        target = os.readlink(f"/proc/self/fd/{fd}")
+        events.append(("fsync", target, open(target, "rb").read() if os.path.isfile(target) else None))
+        fsync(fd)
+
+    def recording_replace(src, dst) -> None:
+        events.append(("replace", str(src), str(dst)))
+        replace(src, dst)
+
+    monkeypatch.setattr(os, "fsync", recording_fsync)
+    monkeypatch.setattr(os, "replace", recording_replace)
+    pose = TaughtPose(position=(0.0123, 0.0), rotation=None, spread=(0.0, 0.0), max_deviation=0.0,
+                      rotation_spread_rad=None, samples=1, ticks=1, safety_events=0)
+    write_goal(path, "insertion2d", pose, "taught in a test")
+    monkeypatch.undo()
+    written = path.read_bytes()
+    assert load_robot(path).task("insertion2d").goal_position[0] == 0.0123
+    (kind, tmp, content), (kind2, src, dst), (kind3, directory, _) = events
+    assert (kind, kind2, kind3) == ("fsync", "replace", "fsync")
+    assert tmp == src and content == written and dst == str(path)  # the whole new file on disk before the rename
+    assert directory == str(tmp_path)  # then the rename itself
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["insertion2d.toml"]  # no temporary file left

@@ -19,7 +19,7 @@ from learner.clients import InProcessClient
 from dataclasses import asdict
 
 from learner.experiment import claim_run_dir, parse_seeds, run_experiment
-from learner.files import atomic_path
+from gateway.files import atomic_path
 from learner.trainer import TrainConfig, Trainer
 
 CONFIG = TrainConfig(task="insertion2d", algo="creps", seed=2, iterations=3, rollouts=2, eval_contexts=1)
