@@ -262,7 +262,10 @@ _REPLY_TYPES: dict[str, tuple[type, ...]] = {
 @dataclass(frozen=True)
 class RolloutReply:
     """The outcome of a ``RolloutRequest``; ``error`` is set (and the rest empty) when the
-    request was refused (bad parameters, unknown task, context out of range). ``return_`` is
+    request was refused (unknown task, context out of range, a gateway busy, e-stopped or in
+    fault), with the score of an episode aborted before it moved for parameters the safety layer
+    rejected, and with the episode's figures for an episode that put the robot gateway in fault
+    (``rollout: in fault (...)``: they measured the robot, not the parameters). ``return_`` is
     None when no episode was scored. ``steps`` is the number of control steps that ran (0 when
     nothing moved; fewer than the task's limit when a stop or a safety trip cut the episode short,
     whose return still charges the rest, thesis 4.1)."""

@@ -10,7 +10,10 @@ and kept in ``status()``:
 One loop thread owns the backend: it runs homing, episodes (``EpisodeRunner``), the stop
 sequence and, on a backend that is not lockstep (a real robot), holds the pose between jobs
 with the homing impedance. ``rollout`` (blocking, from any thread) is answered with an error
-reply when the gateway is busy, homing, in fault or estopped. ``estop(source)`` is thread-safe
+reply when the gateway is busy, homing, in fault or estopped (every such error starts with
+``rollout:``); an episode that puts the gateway in fault (a safety fault, a backend error) is
+answered with its measurements and the same in-fault error, ``rollout: in fault (<reason>);
+recover first``: it measured the robot, not the parameters. ``estop(source)`` is thread-safe
 and takes effect at the loop's next tick: the safety filter trips (``SafetyFilter.trip``), damps,
 then commands zero torque after ``damping_ticks`` (then ramps to zero within its rate limit),
 and the backend is deactivated. ``reset="scene"`` (the default on a simulated scene) puts a
@@ -249,8 +252,10 @@ class RobotGateway:
                               lambda: self._refusal("rollout"))
         try:
             reply = future.result()
-        except GatewayRefusal as err:
-            return RolloutReply(request_id=request.request_id, error=str(err))
+        except GatewayRefusal as err:  # every refusal of a rollout starts "rollout:"
+            refusal = str(err)
+            return RolloutReply(request_id=request.request_id,
+                                error=refusal if refusal.startswith("rollout:") else f"rollout: {refusal}")
         self._await_telemetry()
         return reply
 
@@ -398,7 +403,9 @@ class RobotGateway:
         if self._finish(f"rollout {request.request_id!r}"):
             self._transition(GatewayState.READY, f"rollout {request.request_id!r} done: success {result.info['success']}, "
                                                  f"return {result.info['return']:.4g}")
-        return result.reply(request.request_id)
+        with self._lock:  # an episode that faulted the gateway measured the robot, not theta: its reply says so
+            fault = self._refusal("rollout") if self._state is GatewayState.FAULT else None
+        return result.reply(request.request_id, error=fault)
 
     def _home(self, why: str) -> bool:
         """Homing along a ruckig plan through the safety filter; True when the start is reached."""

@@ -35,6 +35,10 @@ _TRANSIENT = ("busy:", "rollout: busy", "rollout: homing")
 # An episode ended by an e-stop or a shutdown measured the operator, not the parameters.
 _INTERRUPTIONS = ("estop", "shutdown", "safety: estop", "safety: shutdown")
 _ESTOPS = ("estop", "safety: estop", "rollout: estopped")  # left by an operator's recover only
+# A gateway in fault (gateway.robot_gateway: an episode that faulted it, a failed homing, a job's
+# internal error, a request that found it so) is left by an operator's recover only, as an e-stop.
+_FAULTS = ("rollout: in fault", "rollout: homing failed", "rollout: internal error")
+_STOPPED = ("estopped", "fault")  # the gateway states a recover leaves
 RECOVER_POLL_S = 0.5
 
 
@@ -107,15 +111,17 @@ class ZenohClient:
     free gateway. A rollout is run again on another gateway, and the ``civic.learner`` log says
     so (``reruns`` counts them), when its gateway's liveliness token (``civic/<name>/alive``)
     goes away or its session closes, when it does not answer within ``timeout`` seconds, when it
-    refuses (busy, homing, e-stopped, in fault, shutting down), or when an e-stop or shutdown
-    ended the episode (that return measured the operator, not the parameters). A silent,
-    stopping or faulted gateway sits out the rest of the batch; a busy or homing one is asked
-    again after a pause; an e-stopped one waits for an operator's recover (the log says
-    "gateway X e-stopped; waiting for recover"; its status is asked every ``RECOVER_POLL_S``),
-    then takes rollouts again: with one gateway the batch waits, with several the others run
-    the rollouts meanwhile. With ``estopped="reply"`` (a session, whose own protocol asks the
-    operator to recover) an e-stopped episode's reply, or an e-stopped gateway's refusal, is
-    the answer instead. Replies come back in request order, each request answered exactly once.
+    refuses (busy, homing, e-stopped, in fault, shutting down), or when an e-stop, a shutdown or
+    a fault ended the episode (that return measured the operator or the robot, not the
+    parameters; such a reply is never an answer). A silent or stopping gateway sits out the rest
+    of the batch; a busy or homing one is asked again after a pause; an e-stopped or faulted one
+    waits for an operator's recover (the log says "gateway X e-stopped; waiting for recover", or
+    "gateway X in fault (<the gateway's reason>); waiting for recover"; its status is asked
+    every ``RECOVER_POLL_S``), then takes rollouts again: with one gateway the batch waits, with
+    several the others run the rollouts meanwhile. With ``estopped="reply"`` (a session, whose
+    own protocol asks the operator to recover) an e-stopped or faulted episode's reply, or such
+    a gateway's refusal, is the answer instead. Replies come back in request order, each request
+    answered exactly once.
     ``timings`` holds, per answer, its round trip and the wall time the gateway spent serving it
     (the reply's attachment).
     """
@@ -176,8 +182,8 @@ class ZenohClient:
     def _ask(self, gateway: str, request: RolloutRequest) -> tuple[RolloutReply | None, str, str]:
         """One attempt on ``gateway``: its reply, or None, why the request is to be run again,
         and what the gateway does next: ``pause`` (busy, homing: asked again after a pause),
-        ``recover`` (e-stopped: wait for the operator's recover) or ``sit_out`` (silent, stopping,
-        in fault: the rest of the batch runs elsewhere)."""
+        ``recover`` (e-stopped, in fault: wait for the operator's recover) or ``sit_out`` (silent,
+        stopping: the rest of the batch runs elsewhere)."""
         inbox: queue.SimpleQueue = queue.SimpleQueue()  # put on Zenoh's own thread (O(us), no Zenoh call); None: finalised
         t0 = time.perf_counter()
         self.session.get(f"civic/{gateway}/rollout", zenoh.handlers.Callback(inbox.put, lambda: inbox.put(None), indirect=False),
@@ -198,33 +204,40 @@ class ZenohClient:
             served = json.loads(attachment.to_bytes()).get("served_s") if attachment is not None else None
             self.timings.append({"gateway": gateway, "request_id": request.request_id,
                                  "round_trip_s": time.perf_counter() - t0, "served_s": served})
-            estop = (answer.error or answer.aborted or "").startswith(_ESTOPS)
-            if estop and self.estopped == "reply":
+            stopped = (answer.error or answer.aborted or "").startswith(_ESTOPS) or \
+                (answer.error or "").startswith(_FAULTS)
+            if stopped and self.estopped == "reply":
                 return answer, "", "pause"
             if answer.error and answer.error.startswith(_REFUSALS):
-                after = "pause" if answer.error.startswith(_TRANSIENT) else ("recover" if estop else "sit_out")
-                return None, f"it refused: {answer.error[:120]}", after
+                after = "pause" if answer.error.startswith(_TRANSIENT) else ("recover" if stopped else "sit_out")
+                return None, f"it refused: {answer.error[:200]}", after
             if answer.aborted and answer.aborted.startswith(_INTERRUPTIONS):
                 return None, f"its episode was stopped from outside: {answer.aborted[:120]}", \
-                    "recover" if estop else "sit_out"
+                    "recover" if stopped else "sit_out"
             return answer, "", "pause"
 
-    def _state(self, gateway: str) -> str | None:
-        """The state ``gateway``'s status reports (None: no answer)."""
+    def _status(self, gateway: str) -> dict | None:
+        """The status ``gateway`` reports (None: no answer, or not a JSON object)."""
         for reply in self.session.get(f"civic/{gateway}/status", timeout=min(self.timeout, 5.0)):
             if reply.ok is not None:
                 try:
-                    return str(json.loads(reply.ok.payload.to_bytes()).get("state"))
-                except (ValueError, AttributeError):
+                    status = json.loads(reply.ok.payload.to_bytes())
+                except ValueError:
                     return None
+                return status if isinstance(status, dict) else None
         return None
 
     def _wait_recovered(self, gateway: str, over) -> bool:
-        """Wait until ``gateway`` is no longer e-stopped (an operator recovered it): True, or
-        False once ``over()`` (the batch is done or failed without it)."""
-        _log.warning("gateway %s e-stopped; waiting for recover", gateway)
+        """Wait until ``gateway`` is neither e-stopped nor in fault (an operator recovered it):
+        True, or False once ``over()`` (the batch is done or failed without it). The log says
+        which, with the fault's reason."""
+        status = self._status(gateway) or {}
+        if status.get("state") == "fault":
+            _log.warning("gateway %s in fault (%s); waiting for recover", gateway, str(status.get("fault"))[:300])
+        else:
+            _log.warning("gateway %s e-stopped; waiting for recover", gateway)
         while not over():
-            if self._alive[gateway].is_set() and self._state(gateway) not in ("estopped", None):
+            if self._alive[gateway].is_set() and (self._status(gateway) or {}).get("state", "estopped") not in _STOPPED:
                 _log.warning("gateway %s recovered; rollouts continue", gateway)
                 return True
             time.sleep(RECOVER_POLL_S)

@@ -20,7 +20,8 @@ def test_a_motor_silenced_mid_episode_faults_the_gateway_which_recovers_when_it_
     try:
         backend.board.silence(SILENT_JOINT, after_steps=SILENT_AFTER)
         reply = gateway.rollout(RolloutRequest("insertion_panda", mu, params, request_id="silenced"))
-        assert reply.error is None and not reply.success and reply.aborted == "safety: stale_state"
+        assert not reply.success and reply.aborted == "safety: stale_state"  # the episode's figures, and it faulted:
+        assert reply.error == "rollout: in fault (rollout 'silenced': safety fault stale_state); recover first"
         trip = next(e for e in reply.safety_events if e["kind"] == "stale_state")
         limits = panda.limits
         assert SILENT_AFTER <= trip["tick"] <= SILENT_AFTER + limits.watchdog_ticks

@@ -7,16 +7,20 @@ import json
 import logging
 import os
 import signal
+import re
 import subprocess
 import sys
 import threading
+from contextlib import ExitStack
 
 import pytest
+import zenoh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from gateway.protocol import RolloutReply, RolloutRequest
 from gateway.service import Gateway
+from hal.ros2_sim_driver import spawn_driver
 from learner.clients import ZenohClient
 from rt_controller.controllers import fixed_gain_params
 from tests.gateway.zenoh_helpers import (ROOT, GatewayProcess, client_session, free_endpoint, get_one, start_gateways,
@@ -228,40 +232,104 @@ def test_a_second_gateway_with_a_taken_name_refuses_to_start(tmp_path):
         assert stop_gateways([first]) == [0]
 
 
-def test_training_through_one_gateway_waits_for_the_recover_after_an_estop(tmp_path):
-    """``civic train --gateway NAME`` with one gateway: an e-stop during a rollout does not end the
-    training; the trainer says it waits (terminal and train.log), the operator recovers, the
-    e-stopped rollout runs again and the log holds each rollout once, as an in-process run's."""
-    (gateway,) = start_gateways(["gwr"])
-    common = ["--task", "insertion2d", "--algo", "creps", "--seeds", "0", "--iterations", "1", "--rollouts", "4",
-              "--eval-contexts", "2", "--init-k0", "300", "--json"]  # soft: every episode runs its 3 s
+COMMON = ["--task", "insertion2d", "--algo", "creps", "--seeds", "0", "--iterations", "1", "--json"]
+
+
+def _in_process_rollouts(out, args: list[str]) -> list[dict]:
+    """rollouts.jsonl of ``civic train`` with ``args`` run in process, nothing stopped: the reference."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    local = subprocess.run([sys.executable, "-m", "civic", "train", *args, "--out", str(out), "--workers", "1"],
+                           cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert local.returncode == 0, local.stderr[-3000:]
+    return [json.loads(line) for line in (out / "seed_0" / "rollouts.jsonl").read_text().splitlines()]
+
+
+def _train_stopped_then_recovered(tmp_path, gateway, args: list[str], stop, waiting: str, before_recover=None):
+    """``civic train --gateway NAME`` with ``args`` and ``gateway`` alone: ``stop(operator)`` while a
+    rollout runs; the trainer must say ``waiting`` (a regular expression; train.log and the
+    terminal) and wait, ``before_recover()`` (if given) runs, the operator recovers, and the run
+    ends, the gateway having run exactly one episode more than the run needed (the stopped one,
+    run again). The gateway's status when it was stopped, the trainer's stderr and its
+    rollouts.jsonl."""
+    name = gateway.name
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     env.pop("ZENOH_CONFIG", None)
     out, err = tmp_path / "zenoh", (tmp_path / "stderr.txt").open("w+")
-    train = subprocess.Popen([sys.executable, "-m", "civic", "train", *common, "--out", str(out), "--gateway", "gwr",
+    train = subprocess.Popen([sys.executable, "-m", "civic", "train", *args, "--out", str(out), "--gateway", name,
                               "--zenoh-config", "examples/zenoh/learner.json5", "--connect", gateway.endpoint],
                              cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=err)
-    waiting = "gateway gwr e-stopped; waiting for recover"
+    log = out / "train.log"
     try:
         with client_session("operator.json5", [gateway.endpoint]) as operator:
-            assert wait_until(lambda: (_status(operator, "gwr").get("server") or {}).get("running"), 120, 0.002)
-            operator.put("civic/gwr/estop", "operator-7")
-            log = out / "train.log"
-            assert wait_until(lambda: log.exists() and waiting in log.read_text(), timeout=60), \
+            assert wait_until(lambda: (_status(operator, name).get("server") or {}).get("running"), 120, 0.002)
+            stop(operator)
+            assert wait_until(lambda: log.exists() and re.search(waiting, log.read_text()), timeout=120), \
                 (log.read_text() if log.exists() else "no train.log", err.seek(0) or err.read()[-2000:])
-            assert _status(operator, "gwr")["state"] == "estopped" and train.poll() is None  # it waits
-            (answer,) = get_one(operator, "civic/gwr/recover", "operator-7", timeout=30.0)
-            assert json.loads(answer)["ok"]
+            stopped = _status(operator, name)
+            assert stopped["state"] in ("estopped", "fault") and train.poll() is None  # it waits
+            if before_recover is not None:
+                before_recover()
+            (answer,) = get_one(operator, f"civic/{name}/recover", "operator-7", timeout=30.0)
+            assert json.loads(answer)["ok"], answer
         assert train.wait(300) == 0, (err.seek(0) or err.read()[-3000:])
+        served = _status_of(gateway)["server"]
     finally:
         if train.poll() is None:
             train.kill()
             train.wait()
         assert stop_gateways([gateway]) == [0]
     err.seek(0)
-    assert waiting in err.read()  # on the terminal too
-    local = subprocess.run([sys.executable, "-m", "civic", "train", *common, "--out", str(tmp_path / "local"),
-                            "--workers", "1"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
-    assert local.returncode == 0, local.stderr[-3000:]
-    ours, theirs = ((d / "seed_0" / "rollouts.jsonl").read_text().splitlines() for d in (out, tmp_path / "local"))
-    assert len(ours) == 2 + 4 + 2 and ours == theirs  # each rollout once, the e-stopped one re-run in full
+    stderr = err.read()
+    assert re.search(waiting, stderr)  # on the terminal too
+    ours = [json.loads(line) for line in (out / "seed_0" / "rollouts.jsonl").read_text().splitlines()]
+    assert served["episodes"] == len(ours) + 6 + 1  # + the profile rollouts + the stopped one, run once more
+    return stopped, stderr, ours
+
+
+def test_training_through_one_gateway_waits_for_the_recover_after_an_estop(tmp_path):
+    """An e-stop during a rollout does not end the training: the trainer says it waits, the operator
+    recovers, the e-stopped rollout runs again and the log holds each rollout once, as an
+    in-process run's."""
+    args = [*COMMON, "--rollouts", "4", "--eval-contexts", "2", "--init-k0", "300"]  # soft: every episode runs its 3 s
+    (gateway,) = start_gateways(["gwr"])
+    stopped, _, ours = _train_stopped_then_recovered(tmp_path, gateway, args,
+                                                     lambda operator: operator.put("civic/gwr/estop", "operator-7"),
+                                                     re.escape("gateway gwr e-stopped; waiting for recover"))
+    assert stopped["state"] == "estopped"
+    assert len(ours) == 2 + 4 + 2 and ours == _in_process_rollouts(tmp_path / "local", args)  # the e-stopped one in full
+
+
+def test_training_through_one_gateway_waits_for_the_recover_after_a_fault(tmp_path):
+    """A fault during a rollout (the gateway's robot, ``civic driver --sim``, killed mid-episode: the
+    watchdog's stale-state fault, as in tests/gateway/test_gateway_on_ros2_driver.py) does not end
+    the training either: the trainer prints the gateway's fault reason and waits; with the driver
+    back and the operator's recover, the faulted rollout runs again, and the log holds each rollout
+    once, the faulted episode not among them."""
+    args = [*COMMON, "--rollouts", "2", "--eval-contexts", "1"]  # the first rollout moves for 1.3 s: killed in it
+    driver = free_endpoint()
+    robot = tmp_path / "insertion2d.toml"  # the planar robot on the Zenoh backend, its driver on a free port
+    robot.write_text((ROOT / "robots" / "insertion2d.toml").read_text() + f'\n[backends.zenoh]\nconnect = ["{driver}"]\n')
+    with spawn_driver(str(robot), "insertion2d", endpoint=driver) as (_, first):
+        (gateway,) = start_gateways(["gwf"], robot=str(robot), extra=("--backend", "zenoh"))
+
+        def kill_mid_episode(operator) -> None:  # once the arm moves: its telemetry says running
+            telemetry = operator.declare_subscriber("civic/gwf/telemetry", zenoh.handlers.FifoChannel(100_000))
+            assert wait_until(lambda: any(json.loads(s.payload.to_bytes())["state"] == "running"
+                                          for s in iter(telemetry.try_recv, None)), 60, 0.001)
+            first.kill()
+            telemetry.undeclare()
+
+        with ExitStack() as back:
+            stopped, stderr, ours = _train_stopped_then_recovered(
+                tmp_path, gateway, args, kill_mid_episode,
+                re.escape("gateway gwf in fault (rollout '0-0-eval-0': safety fault stale_state); waiting for recover"),
+                before_recover=lambda: back.enter_context(spawn_driver(str(robot), "insertion2d", endpoint=driver)))
+    assert stopped["state"] == "fault" and stopped["last_episode"]["aborted"] == "safety: stale_state"
+    assert "rollout: in fault (rollout '0-0-eval-0': safety fault stale_state)" in stderr  # the reply said so
+
+    def stamped(records: list[dict]) -> list[dict]:  # the driver stamps its states in whole nanoseconds (ROS time)
+        return [{**r, "insertion_time_s": None if r["insertion_time_s"] is None else round(r["insertion_time_s"], 9)}
+                for r in records]
+
+    assert len(ours) == 1 + 2 + 1 and stamped(ours) == stamped(_in_process_rollouts(tmp_path / "local", args))
+    assert all(r["aborted"] != "safety: stale_state" for r in ours)
