@@ -13,6 +13,8 @@ import time
 from collections import Counter
 from pathlib import Path
 
+from civic.cli import main
+
 ROOT = Path(__file__).resolve().parents[2]
 CATALOGUE = '[[part]]\nname = "felt"\nfriction = 0.4\n\n[[part]]\nname = "steel"\nfriction = 0.9\n\n' \
             '[[part]]\nname = "rubber"\nfriction = 1.4\n'
@@ -30,36 +32,52 @@ def records(out: Path) -> list[dict]:
     return [json.loads(line) for line in (out / "journal.jsonl").read_text().splitlines()]
 
 
-def test_a_session_killed_mid_rollout_resumes_where_an_unkilled_one_ends(tmp_path):
+def _kill_at_motion(victim: subprocess.Popen, journal: Path, rollout: str) -> None:
+    """SIGKILL ``victim`` once ``journal``'s last record says ``rollout`` began to move. The
+    journal is read again only when it has grown, so the watcher costs the victim no CPU between
+    records; no deadline: the victim's own end (it finished without the motion being seen) ends
+    the watch, however slow the machine."""
+    motion = '"type": "motion", "wall_time"'
+    size = -1
+    while victim.poll() is None:
+        now = journal.stat().st_size if journal.exists() else -1
+        if now != size:
+            size, text = now, journal.read_text()
+            last = text[text.rfind("\n", 0, len(text) - 1) + 1:]
+            if motion in last and f'"rollout": "{rollout}"}}' in last:
+                victim.send_signal(signal.SIGKILL)
+                return
+        time.sleep(0.01)
+
+
+def test_a_session_killed_mid_rollout_resumes_where_an_unkilled_one_ends(tmp_path, capsys):
+    """Only the killed session is a process of its own (it must die by SIGKILL); the resume and the
+    unkilled reference are ``civic session`` run in this process (``civic.cli.main``), which knows
+    nothing of the killed one but its files: two interpreter starts fewer."""
     catalogue = tmp_path / "parts.toml"
     catalogue.write_text(CATALOGUE)
     common = ["session", "--task", "insertion2d", "--catalogue", str(catalogue), "--operator", "sim",
               "--iterations", "2", "--rollouts", "3", "--seed", "4", "--json"]
     killed, whole = tmp_path / "killed", tmp_path / "whole"
-    victim = subprocess.Popen(civic(*common, "--out", str(killed)), cwd=ROOT, env=env(),
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    target = "4-1-train-1"  # the second training rollout of the second iteration
-    deadline = time.monotonic() + 600
-    try:
-        while time.monotonic() < deadline and victim.poll() is None:
-            path = killed / "journal.jsonl"
-            text = path.read_text() if path.exists() else ""
-            if f'"type": "motion", "wall_time"' in text and f'"rollout": "{target}"}}' in text.splitlines()[-1]:
-                victim.send_signal(signal.SIGKILL)
-                break
-            time.sleep(0.01)
-    finally:
-        victim.wait(timeout=60)
-    assert victim.returncode == -signal.SIGKILL, victim.stderr.read().decode()
+    with (tmp_path / "victim.err").open("w+") as err:  # a file, not a pipe: nothing it writes can block it
+        victim = subprocess.Popen(civic(*common, "--out", str(killed)), cwd=ROOT, env=env(),
+                                  stdout=subprocess.DEVNULL, stderr=err)
+        target = "4-1-train-1"  # the second training rollout of the second iteration
+        try:
+            _kill_at_motion(victim, killed / "journal.jsonl", target)
+        finally:
+            if victim.poll() is None:
+                victim.kill()
+            victim.wait()
+        err.seek(0)
+        assert victim.returncode == -signal.SIGKILL, err.read()[-3000:]
     before = records(killed)
     assert before[-1]["type"] == "motion" and before[-1]["rollout"] == target  # killed while it moved
 
-    resumed = subprocess.run(civic("session", "--resume", str(killed), "--operator", "sim", "--json"), cwd=ROOT,
-                             env=env(), capture_output=True, text=True, timeout=600)
-    assert resumed.returncode == 0, resumed.stderr
-    unkilled = subprocess.run(civic(*common, "--out", str(whole)), cwd=ROOT, env=env(), capture_output=True,
-                              text=True, timeout=600)
-    assert unkilled.returncode == 0, unkilled.stderr
+    assert main(["session", "--resume", str(killed), "--operator", "sim", "--json"]) == 0
+    resumed = json.loads(capsys.readouterr().out.splitlines()[-1])
+    assert main([*common, "--out", str(whole)]) == 0
+    unkilled = json.loads(capsys.readouterr().out.splitlines()[-1])
 
     after, reference = records(killed), records(whole)
     assert after[: len(before)] == before  # append-only: nothing written before the kill changed
@@ -76,7 +94,7 @@ def test_a_session_killed_mid_rollout_resumes_where_an_unkilled_one_ends(tmp_pat
         return update["W"], update["cov"], evaluated["parts"]
 
     assert final(after) == final(reference)
-    assert json.loads(resumed.stdout)["parts"] == json.loads(unkilled.stdout)["parts"]
+    assert resumed["parts"] == unkilled["parts"]
     summary = json.loads((killed / "summary.json").read_text())
     assert summary["complete"] and summary["iterations_done"] == 2
 
