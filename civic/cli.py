@@ -17,9 +17,11 @@ import sys
 from rich.console import Console
 from rich.table import Table
 
-from civic.options import TASK_NAMES, from_checker, integer, integer_list, number, png_file, writable_dir
+from civic.commands.update_args import add_update_arguments, update_arguments
+from civic.options import TASK_NAMES, from_checker, integer, integer_list, number, png_file, with_option, writable_dir
 
 SEED = integer(0, 2**63 - 1)
+TRAIN_OPTIONS = {"k0_ref": "--init-k0", "context_ridge": "--context-ridge"}  # TrainConfig fields set by an option
 
 
 class _Parser(argparse.ArgumentParser):
@@ -86,6 +88,19 @@ def _bench_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _policy_mean(path: str, task: str, context: float):
+    """The controller (eq. 3.1's theta) of ``path``'s policy mean at ``context``, and how to name it."""
+    from learner.policy import load_policy
+
+    try:
+        policy = load_policy(path)
+    except (OSError, ValueError) as err:
+        raise ValueError(f"argument --policy: {str(err).removeprefix('init: ')}") from None
+    if policy.task != task:
+        raise ValueError(f"argument --policy: {path} was trained on {policy.task!r}, expected --task {task!r}")
+    return policy.controller_at(context), {"policy": path, "policy_source": policy.source}
+
+
 def _rollout(args: argparse.Namespace) -> int:
     from civic.commands.backend_args import opened_backend
     from gateway.rollout import EpisodeRunner
@@ -101,13 +116,17 @@ def _rollout(args: argparse.Namespace) -> int:
             raise ValueError(f"backend: {backend.info.name} is not a simulated scene; a robot is homed before an "
                              f"episode: run it through `civic gateway --backend {args.backend}`")
         runner = EpisodeRunner(args.task, robot, backend=backend)
-        stiffness = spec.baseline_stiffness(context) if args.fixed_stiffness is None else args.fixed_stiffness
-        theta = fixed_gain_params(stiffness, spec.effective_mass, runner.dim)
+        if args.policy:
+            theta, controller = _policy_mean(args.policy, args.task, context)
+        else:
+            stiffness = spec.baseline_stiffness(context) if args.fixed_stiffness is None else args.fixed_stiffness
+            theta, controller = fixed_gain_params(stiffness, spec.effective_mass, runner.dim), {"fixed_stiffness": stiffness}
         try:
             result = runner.run(theta, context).to_dict()
         except ParamsRejected as err:
-            raise ValueError(f"argument --fixed-stiffness: {stiffness:g} N/m is refused by the safety layer ({err})") from None
-    result = {"task": args.task, "backend": args.backend, "fixed_stiffness": stiffness, "seed": args.seed, **result}
+            flag = "--policy" if args.policy else "--fixed-stiffness"
+            raise ValueError(f"argument {flag}: {next(iter(controller.values()))} is refused by the safety layer ({err})") from None
+    result = {"task": args.task, "backend": args.backend, **controller, "seed": args.seed, **result}
     if not args.json:
         result.pop("stiffness_trace")
         result["loop"] = {k: result["loop"][k] for k in ("ticks", "compute_us", "safety_counts")}
@@ -192,13 +211,10 @@ def _train(args: argparse.Namespace) -> int:
     client = _gateway_client(args) if args.gateway else None
     try:
         summary = run_experiment(args.task, args.algo, args.seeds, args.out, workers=args.workers, client=client,
-                                 iterations=args.iterations, rollouts=args.rollouts, epsilon=args.epsilon,
-                                 eval_contexts=args.eval_contexts, reuse=args.reuse,
-                                 prior_strength=args.prior_strength, bound_step=args.bound_step,
-                                 family=args.family, k0_ref=args.init_k0, context_ridge=args.context_ridge)
+                                 iterations=args.iterations, rollouts=args.rollouts,
+                                 eval_contexts=args.eval_contexts, k0_ref=args.init_k0, **update_arguments(args))
     except ValueError as err:
-        message = str(err)
-        raise ValueError(f"argument --init-k0: {message}" if message.startswith("k0_ref:") else message) from None
+        raise with_option(err, TRAIN_OPTIONS) from None
     finally:
         if client is not None:
             client.close()
@@ -317,10 +333,14 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--json", action="store_true")
     sim.set_defaults(func=_bench_sim)
 
-    rollout = sub.add_parser("rollout", help="one episode with a fixed-gain controller through the loop")
+    rollout = sub.add_parser("rollout", help="one episode with a fixed-gain or a learned controller through the loop")
     rollout.add_argument("--task", choices=TASK_NAMES, required=True)
     rollout.add_argument("--context", type=from_checker(_context), required=True, help="friction coefficient in [0.3, 1.5]")
-    rollout.add_argument("--fixed-stiffness", type=number(0.0, open_low=True), help="N/m; default: the task's hand-tuned baseline")
+    controller = rollout.add_mutually_exclusive_group()
+    controller.add_argument("--fixed-stiffness", type=number(0.0, open_low=True),
+                            help="N/m; default: the task's hand-tuned baseline")
+    controller.add_argument("--policy", metavar="RUN_OR_POLICY",
+                            help="a learned policy's mean at --context (civic train run directory or policy file)")
     rollout.add_argument("--seed", type=SEED, default=0, help="recorded; the episode is deterministic")
     rollout.add_argument("--json", action="store_true")
     add_backend_arguments(rollout)
@@ -346,16 +366,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--iterations", type=integer(1, 100_000), default=25)
     train.add_argument("--rollouts", type=integer(1, 100_000), default=10, help="per iteration")
     train.add_argument("--eval-contexts", type=integer(1, 100_000), default=10)
-    train.add_argument("--epsilon", type=number(0.0, open_low=True), default=1.0, help="KL bound")
-    train.add_argument("--reuse", type=integer(0, 1000), default=3, help="earlier batches reused with importance weights")
-    train.add_argument("--prior-strength", type=number(0.0), default=0.0,
-                       help="fixed extra pull of each fit toward the previous policy (0: the KL bound alone)")
-    train.add_argument("--bound-step", action=argparse.BooleanOptionalAction, default=True,
-                       help="hold each update's policy KL to --epsilon (default on)")
-    train.add_argument("--family", choices=("full", "reduced", "reduced_free_damping"), default="full",
-                       help="learned subspace of eq. 3.1's phi")
-    train.add_argument("--context-ridge", type=number(0.0), default=0.1,
-                       help="CREPS: ridge on the context features' weights (0: none, as runs before it existed)")
+    add_update_arguments(train)
     train.add_argument("--init-k0", type=number(0.0, open_low=True),
                        help="N/m: the initial mean's stiffness near the goal (default: the task's reference)")
     train.add_argument("--workers", type=integer(1, 1024), help="rollout processes (default: one per core)")

@@ -22,8 +22,8 @@ def _shown(text: str) -> str:
 def integer(least: int, most: int | None = None) -> Callable[[str], int]:
     """An integer in ``[least, most]``."""
     def parse(text: str) -> int:
-        try:
-            value = int(text.strip(), 10)
+        try:  # ASCII only: int() takes every script's digits ('３')
+            value = int(text.strip(), 10) if text.isascii() else None
         except ValueError:
             value = None
         if value is None or value < least or (most is not None and value > most):
@@ -37,8 +37,8 @@ def integer(least: int, most: int | None = None) -> Callable[[str], int]:
 def number(least: float, most: float = math.inf, open_low: bool = False) -> Callable[[str], float]:
     """A finite number in ``[least, most]`` (``(least, most]`` if ``open_low``)."""
     def parse(text: str) -> float:
-        try:
-            value = float(text)
+        try:  # ASCII only: float() takes every script's digits ('٠.٥')
+            value = float(text) if text.isascii() else math.nan
         except ValueError:
             value = math.nan
         low_ok = value > least if open_low else value >= least
@@ -105,3 +105,11 @@ def png_file(text: str) -> Path:
         raise argparse.ArgumentTypeError(f"expected a file, got the directory {_shown(text)}")
     writable_dir(str(path.parent) if str(path.parent) else ".")
     return path
+
+
+def with_option(err: ValueError, options: dict[str, str]) -> ValueError:
+    """``err`` of a config field (its message starts ``field:``), prefixed with the option that set
+    the field (``options`` maps field to option), so the one-line error names the option."""
+    message = str(err)
+    field = message.split(":", 1)[0]
+    return ValueError(f"argument {options[field]}: {message}" if field in options else message)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import time
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -35,18 +36,22 @@ from sim_backend.tasks import task_spec
 _log = logging.getLogger("civic.learner")
 PROFILE_CONTEXTS = (0.3, 0.9, 1.5)
 MAX_SEEDS = 1000
+_SEED_PART = re.compile(r"([0-9]{1,19})(?:-([0-9]{1,19}))?")  # [0-9], not \d: \d matches every script's digits
 
 
 def parse_seeds(text: str) -> list[int]:
-    """``"0-9"``, ``"3"`` or ``"0,2,5"`` as a list of distinct seeds in ``[0, 2**63)``, at most
-    ``MAX_SEEDS``; a ValueError naming ``seeds`` otherwise (a seed given twice included)."""
+    """``"0-9"``, ``"3"`` or ``"0,2,5"`` (ASCII digits, ranges ``A-B``, comma lists, spaces around
+    a part allowed) as a list of distinct seeds in ``[0, 2**63)``, at most ``MAX_SEEDS``; a
+    ValueError naming ``seeds`` otherwise (a seed given twice, or digits of another script such as
+    '٣' or '３', included)."""
     shown = f"{text!r:.60}"
     seeds: list[int] = []
     for part in text.split(","):
-        lo, dash, hi = part.strip().partition("-")
-        if not lo.isdigit() or (dash and not hi.isdigit()) or len(lo) > 19 or len(hi) > 19:
-            raise ValueError(f"seeds: expected non-negative integers like '0-9' or '0,1,2', got {shown}")
-        first, last = int(lo), int(hi) if dash else int(lo)
+        match = _SEED_PART.fullmatch(part.strip(" "))
+        if match is None:
+            raise ValueError(f"seeds: expected non-negative integers of ASCII digits like '0-9' or '0,1,2', got {shown}")
+        lo, hi = match.group(1), match.group(2)
+        first, last = int(lo), int(hi) if hi is not None else int(lo)
         if last < first:
             raise ValueError(f"seeds: expected a range low-high with low <= high, got {part.strip()!r:.40}")
         if last >= 2**63 or len(seeds) + last - first + 1 > MAX_SEEDS:
@@ -101,6 +106,8 @@ def claim_run_dir(out: Path, manifest: dict) -> None:
     if existing != manifest:
         differs = sorted(k for k in set(existing) | set(manifest) if existing.get(k) != manifest.get(k))
         old = {k: existing.get(k) for k in differs}
+        if isinstance(old.get("protocol"), dict) and isinstance(manifest.get("protocol"), dict):  # only its fields that differ
+            old["protocol"] = {f: v for f, v in old["protocol"].items() if manifest["protocol"].get(f, "missing") != v}
         raise ValueError(f"out: {out} holds another experiment ({str(old)[:160]}); refused, nothing was run: "
                          f"use another --out, or the same arguments to resume it")
 
@@ -151,13 +158,14 @@ def _profiles(trainer: Trainer, client: RolloutClient) -> tuple[list[dict], dict
 
 def run_experiment(task: str, algo: str, seeds: list[int], out: str | Path, workers: int | None = None,
                    client: RolloutClient | None = None, quiet: bool = False, **protocol) -> dict:
-    """Train ``algo`` on ``task`` for each seed into ``out/seed_<n>``; write the summary and plots."""
-    out = check_writable_dir(out)
+    """Train ``algo`` on ``task`` for each seed into ``out/seed_<n>``; write the summary and plots.
+    Every seed's config is checked before ``out`` is made: a refused experiment creates nothing."""
     if not seeds or len(set(seeds)) != len(seeds):
         raise ValueError(f"seeds: expected distinct seeds, got {seeds!r:.60}")
     base = TrainConfig(task=task, algo=algo, seed=seeds[0], **protocol)
     for seed in seeds:
         replace(base, seed=seed)  # every seed's config is valid before anything runs
+    out = check_writable_dir(out)
     claim_run_dir(out, {"task": task, "algo": algo, "seeds": list(seeds),
                         "protocol": {k: v for k, v in asdict(base).items() if k not in ("task", "algo", "seed")}})
     own_client = client is None

@@ -8,10 +8,12 @@ Every rollout is a line of ``rollouts.jsonl``; after every iteration a checkpoin
 learner's state, the generator's state, the history, the number of log lines and the SHA-256 of
 those lines, written atomically (write then rename). A killed run resumes exactly: the log is
 cut back to the checkpoint's length first. The checkpoint is checked, not trusted: its fields
-and their types, its config against this run's, the history's length against its iteration,
-the log's line count and digest against it, and every iteration's train and eval means in the
-log against the history. A mismatch (a deleted or truncated log, an edited history) is a
-ValueError naming the file, never a silent resume.
+and their types, its config against this run's, the learner's arrays against the config's
+feature and parameter counts (shapes, finite, covariances positive definite), the history's
+length against its iteration, the log's line count and digest against it, and every
+iteration's train and eval means in the log against the history. A mismatch (a deleted or
+truncated log, an edited history or ``W``) is a ValueError naming the file and the field, never
+a silent resume, and changes no file.
 """
 
 from __future__ import annotations
@@ -38,6 +40,8 @@ from safety import ParamsRejected, validate_params
 from sim_backend.tasks import CONTEXT_RANGE, task_spec
 
 ALGOS = ("creps", "ereps")
+CREPS_CONTEXT_RIDGE = 0.1  # the default ridge on CREPS's context features (docs/RESULTS.md: the ablation)
+KL_GRID_MAX = 10_000  # contexts the step bound may be measured over (TrainConfig.kl_grid)
 HISTORY_KEYS = ("eval_success", "eval_return", "train_return", "train_success", "kl", "kl_step", "kappa", "ess")
 _CHECKPOINT_KEYS = {"config": dict, "iteration": int, "learner": dict, "rng": dict, "history": dict,
                     "log_lines": int, "log_sha256": str}
@@ -51,11 +55,13 @@ class TrainConfig:
     ``n_rbf`` radial-basis features (plus a bias) for CREPS; ``family`` the learned subspace of
     eq. 3.1 (``reduced`` or ``full``); ``init_std`` the initial standard deviation of every entry
     of ``z``, ``min_std`` the least the search may shrink to along any direction (an exploration
-    floor); ``kl_grid`` > 0 measures CREPS's step bound over that many contexts spread over the
-    context range (0: over the samples' contexts); ``context_ridge`` shrinks CREPS's weights of
-    the context features toward zero in every fit (a ridge; EREPS has none, so it records 0);
-    ``k0_ref`` (N/m), if given, is the initial mean's stiffness near the goal (a cold
-    start is a small one)."""
+    floor, at most ``init_std``); ``kl_grid`` > 0 measures CREPS's step bound over that many
+    contexts spread over the context range (0: over the samples' contexts; at most
+    ``KL_GRID_MAX``, beyond which the mean over the grid no longer changes but every bisection step
+    of the bound evaluates it); ``context_ridge`` shrinks CREPS's weights of the context features
+    toward zero in every fit (a ridge; None: ``CREPS_CONTEXT_RIDGE`` for CREPS, 0 for EREPS, which
+    has no context features: another value is refused for it); ``k0_ref`` (N/m), if given, is the
+    initial mean's stiffness near the goal (a cold start is a small one)."""
 
     task: str
     algo: str
@@ -73,28 +79,35 @@ class TrainConfig:
     init_std: float = 0.7
     min_std: float = 0.0007
     kl_grid: int = 25
-    context_ridge: float = 0.1
+    context_ridge: float | None = None
     k0_ref: float | None = None
 
     def __post_init__(self) -> None:
         task_spec(self.task)
         if self.algo not in ALGOS:
             raise ValueError(f"algo: expected one of {ALGOS}, got {self.algo!r}")
-        if self.algo == "ereps":
-            object.__setattr__(self, "context_ridge", 0.0)
+        if self.context_ridge is None:
+            object.__setattr__(self, "context_ridge", CREPS_CONTEXT_RIDGE if self.algo == "creps" else 0.0)
         if not (isinstance(self.seed, int) and 0 <= self.seed < 2**63):
             raise ValueError(f"seed: expected an integer in [0, 2**63), got {self.seed!r}")
-        for name, least in (("iterations", 1), ("rollouts", 1), ("eval_contexts", 1), ("reuse", 0), ("kl_grid", 0),
-                            ("n_rbf", 1)):
+        for name, least, most in (("iterations", 1, None), ("rollouts", 1, None), ("eval_contexts", 1, None),
+                                  ("reuse", 0, None), ("kl_grid", 0, KL_GRID_MAX), ("n_rbf", 1, None)):
             value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < least:
-                raise ValueError(f"{name}: expected an integer of at least {least}, got {value!r}")
+            if not isinstance(value, int) or isinstance(value, bool) or value < least or (most is not None and value > most):
+                bound = f"of at least {least}" if most is None else f"from {least} to {most}"
+                raise ValueError(f"{name}: expected an integer {bound}, got {value!r}")
         for name, positive in (("epsilon", True), ("prior_strength", False), ("rbf_overlap", True),
                                ("init_std", True), ("min_std", True), ("context_ridge", False)):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and (value > 0 if positive else value >= 0)):
                 raise ValueError(f"{name}: expected a {'positive' if positive else 'non-negative'} finite number, "
                                  f"got {value!r}")
+        if self.min_std > self.init_std:
+            raise ValueError(f"min_std: expected min_std <= init_std ({self.init_std!r}: the floor of the search's "
+                             f"standard deviation cannot lie above its start), got {self.min_std!r}")
+        if self.algo == "ereps" and self.context_ridge != 0:
+            raise ValueError(f"context_ridge: EREPS has no context features to ridge; expected 0 or none given, "
+                             f"got {self.context_ridge!r}")
         if self.k0_ref is not None:
             if not (isinstance(self.k0_ref, (int, float)) and math.isfinite(self.k0_ref) and self.k0_ref > 0):
                 raise ValueError(f"k0_ref: expected a positive stiffness (N/m), got {self.k0_ref!r}")
@@ -192,11 +205,14 @@ class Trainer:
             raise ValueError(f"checkpoint {self.checkpoint_path}: written by config {state['config']}, "
                              f"expected {asdict(self.config)}; use another --out")
         prefix = self._verify_log(state)
-        try:
+        try:  # checked against this config's features and parameters before anything is changed
             self.learner.load_state_dict(state["learner"])
+        except ValueError as err:
+            raise self._corrupt(f"learner.{err}") from None
+        try:
             self.rng.bit_generator.state = state["rng"]
         except (KeyError, TypeError, ValueError) as err:
-            raise self._corrupt(f"learner or generator state unreadable ({type(err).__name__}: {err!s:.80})") from None
+            raise self._corrupt(f"generator state unreadable ({type(err).__name__}: {err!s:.80})") from None
         self.iteration = state["iteration"]
         self.history = state["history"]
         self.log_lines = state["log_lines"]

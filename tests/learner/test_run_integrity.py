@@ -20,7 +20,7 @@ from dataclasses import asdict
 
 from learner.experiment import claim_run_dir, parse_seeds, run_experiment
 from gateway.files import atomic_path
-from learner.trainer import TrainConfig, Trainer
+from learner.trainer import TrainConfig, Trainer, with_earlier_fields
 
 CONFIG = TrainConfig(task="insertion2d", algo="creps", seed=2, iterations=3, rollouts=2, eval_contexts=1)
 
@@ -61,7 +61,8 @@ def test_an_untouched_run_resumes(trained, tmp_path, client):
 @pytest.mark.parametrize("change, message", [
     (lambda s: s.pop("history"), "missing 'history'"),
     (lambda s: s.pop("rng"), "missing 'rng'"),
-    (lambda s: s["learner"].clear(), "learner or generator state unreadable"),
+    (lambda s: s["learner"].clear(), "learner.W: missing"),
+    (lambda s: s["rng"].clear(), "generator state unreadable"),
     (lambda s: s.update(iteration=1), "history.eval_success: expected 1 values"),
     (lambda s: s.update(iteration="2"), "iteration: expected int"),
     (lambda s: s["history"]["eval_return"].__setitem__(1, -1.0), "history of iteration 1"),
@@ -75,6 +76,45 @@ def test_an_edited_checkpoint_is_an_error_naming_the_file(trained, tmp_path, cli
     with pytest.raises(ValueError, match="checkpoint .*checkpoint.json") as err:
         Trainer(CONFIG, client, run)
     assert message in str(err.value)
+
+
+def _drop_last_column(rows):
+    return [row[:-1] for row in rows]
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda s: s["learner"].update(W=_drop_last_column(s["learner"]["W"])),
+     r"learner.W: expected a finite \(3, 15\) array, got shape \(3, 14\): \[\["),
+    (lambda s: s["learner"].update(W=s["learner"]["W"][:2]),
+     r"learner.W: expected a finite \(3, 15\) array, got shape \(2, 15\)"),
+    (lambda s: s["learner"]["W"][1].__setitem__(4, float("nan")),
+     r"learner.W: expected a finite \(3, 15\) array, got shape \(3, 15\) with non-finite entries"),
+    (lambda s: s["learner"].update(W="big"),
+     r"learner.W: expected a finite \(3, 15\) array, got not an array of numbers: 'big'"),
+    (lambda s: s["learner"]["cov"][0].__setitem__(0, float("inf")), r"learner.cov: expected a finite \(15, 15\) array"),
+    (lambda s: s["learner"]["cov"][0].__setitem__(0, -1.0),
+     r"learner.cov: expected a symmetric positive-definite \(15, 15\)"),
+    (lambda s: s["learner"].update(x0=[1.0, "x"]),
+     r"learner.x0: expected a finite \(3,\) array, got not an array of numbers"),
+    (lambda s: s["learner"]["history"][0].__setitem__(1, _drop_last_column(s["learner"]["history"][0][1])),
+     r"learner.history\[0\].params: expected a finite \(2, 15\) array, got shape \(2, 14\)"),
+    (lambda s: s["learner"]["history"][0][2].__setitem__(0, float("-inf")),
+     r"learner.history\[0\].returns: expected a finite \(2,\)"),
+    (lambda s: s["learner"].update(history=s["learner"]["history"] * 5),
+     r"learner.history: expected a list of at most 4 batches"),
+])
+def test_an_edited_learner_state_is_refused_naming_the_field_and_changes_no_file(trained, tmp_path, client, change,
+                                                                                  message):
+    """A hand-edited ``W`` (a dropped column, a NaN), covariance or kept batch in checkpoint.json is
+    refused when the run resumes, not at the next matmul: one line naming the file, the field, the
+    value and the expected shape; every file of the run directory is left as it was."""
+    run = copy(trained, tmp_path)
+    edit_checkpoint(run, change)
+    before = {path.name: path.read_bytes() for path in run.iterdir()}
+    with pytest.raises(ValueError, match=message) as err:
+        Trainer(CONFIG, client, run)
+    assert f"checkpoint {run / 'checkpoint.json'}: " in str(err.value) and "\n" not in str(err.value)
+    assert {path.name: path.read_bytes() for path in run.iterdir()} == before
 
 
 def test_an_unreadable_checkpoint_is_an_error(trained, tmp_path, client):
@@ -120,17 +160,29 @@ def test_a_run_directory_holds_one_experiment(tmp_path, client):
     with pytest.raises(ValueError, match=r"holds another experiment \({'seeds': \[0\]}\); refused, nothing was run"):
         run_experiment("insertion2d", "ereps", [1], tmp_path, client=client, quiet=True, **small)
     assert not (tmp_path / "seed_1").exists()
-    with pytest.raises(ValueError, match=r"holds another experiment \({'protocol'"):
+    with pytest.raises(ValueError, match=r"holds another experiment \({'protocol': {'rollouts': 2}}\)"):
         run_experiment("insertion2d", "ereps", [0], tmp_path, client=client, quiet=True, **{**small, "rollouts": 3})
+    with pytest.raises(ValueError, match=r"holds another experiment \({'protocol': {'family': 'full'}}\)"):
+        run_experiment("insertion2d", "ereps", [0], tmp_path, client=client, quiet=True, **small, family="reduced")
 
 
 @pytest.mark.parametrize("text, message", [("0,0", "each seed once, got [0]"), ("0-3,2", "each seed once, got [2]"),
                                            ("-1", "non-negative"), ("3-1", "low <= high"), ("0-99999", "at most 1000"),
-                                           ("", "non-negative"), ("1e3", "non-negative")])
+                                           ("", "non-negative"), ("1e3", "non-negative"),
+                                           ("\u0663", "ASCII digits"), ("\uff13", "ASCII digits"),
+                                           ("0-\u0663", "ASCII digits"), ("1,\uff12-5", "ASCII digits"),
+                                           ("\u00b2", "ASCII digits"), ("1_000", "ASCII digits"), ("+3", "ASCII digits")])
 def test_seeds_are_distinct_non_negative_integers(text, message):
+    """Only ASCII digits: Arabic-Indic '٣', fullwidth '３' and superscript '²' are digits to
+    ``str.isdigit`` (and the first two to ``int``), not seeds."""
     with pytest.raises(ValueError, match="seeds") as err:
         parse_seeds(text)
     assert message in str(err.value)
+
+
+def test_seeds_are_ascii_ranges_and_comma_lists():
+    assert parse_seeds("0-3,7") == [0, 1, 2, 3, 7] and parse_seeds(" 5 , 9-10") == [5, 9, 10]
+    assert parse_seeds(str(2**63 - 1)) == [2**63 - 1]
 
 
 @pytest.mark.parametrize("overrides, message", [
@@ -140,11 +192,28 @@ def test_seeds_are_distinct_non_negative_integers(text, message):
     (dict(epsilon=float("inf")), "epsilon: expected a positive finite number"),
     (dict(rollouts=0), "rollouts: expected an integer of at least 1"),
     (dict(reuse=-1), "reuse: expected an integer of at least 0"),
+    (dict(kl_grid=10_001), "kl_grid: expected an integer from 0 to 10000, got 10001"),
+    (dict(kl_grid=10**12), "kl_grid: expected an integer from 0 to 10000"),
+    (dict(min_std=0.8), "min_std: expected min_std <= init_std (0.7"),
+    (dict(init_std=0.01, min_std=0.02), "min_std: expected min_std <= init_std (0.01"),
+    (dict(algo="ereps", context_ridge=0.5), "context_ridge: EREPS has no context features to ridge; expected 0 or "
+                                            "none given, got 0.5"),
 ])
 def test_training_options_are_checked_before_any_rollout(overrides, message):
     with pytest.raises(ValueError) as err:
-        TrainConfig(task="insertion2d", algo="creps", seed=0, **overrides)
+        TrainConfig(**{"task": "insertion2d", "algo": "creps", "seed": 0, **overrides})
     assert message in str(err.value)
+
+
+def test_the_context_ridge_defaults_per_algorithm_and_stored_ereps_configs_still_load():
+    """No ``context_ridge`` given: CREPS's 0.1, EREPS's 0 (recorded as such); EREPS configs stored by
+    earlier runs (0.0, or no field at all) load; the edge values of ``kl_grid`` and ``min_std`` pass."""
+    assert TrainConfig("insertion2d", "creps", 0).context_ridge == 0.1
+    ereps = TrainConfig("insertion2d", "ereps", 0)
+    assert ereps.context_ridge == 0.0 and asdict(ereps)["context_ridge"] == 0.0
+    stored = {k: v for k, v in asdict(ereps).items() if k != "context_ridge"}
+    assert TrainConfig(**with_earlier_fields(stored)) == ereps == TrainConfig(**asdict(ereps))
+    assert TrainConfig("insertion2d", "creps", 0, kl_grid=10_000, min_std=0.7).kl_grid == 10_000
 
 
 def test_pool_workers_end_when_the_main_process_is_killed(tmp_path):
@@ -221,7 +290,7 @@ def test_a_policy_export_and_a_first_journal_record_cut_short_leave_no_half_file
         import json, os, resource, signal, sys
         from learner.journal import Journal
         from learner.policy import export_trainer
-        from learner.trainer import TrainConfig, Trainer
+        from learner.trainer import TrainConfig, Trainer, with_earlier_fields
         out = sys.argv[1]
         trainer = Trainer(TrainConfig("insertion2d", "creps", 0), None, os.path.join(out, "seed_0"))
         export_trainer(trainer, os.path.join(out, "policy.json"), {"run": "first"})
