@@ -183,6 +183,29 @@ def test_a_fault_refuses_until_recovered(tmp_path):
         gateway.close()
 
 
+
+def test_a_rollout_whose_job_fails_is_answered_as_a_fault_until_recovered(monkeypatch):
+    """A failure outside the loop (the scene's reset raises, as a backend whose link drops before
+    the episode moves) faults the gateway; the reply's error starts "rollout:" as every refusal's
+    does (a learner waits for the recover on it), and after the recover the same request runs."""
+    gateway = make_gateway("insertion2d")
+    try:
+        def lost(context: float) -> None:
+            monkeypatch.undo()  # one failure
+            raise OSError("scene lost")
+
+        monkeypatch.setattr(gateway.backend, "reset", lost)
+        reply = gateway.rollout(request())
+        assert reply.error == "rollout: internal error: scene lost" and reply.steps == 0
+        assert gateway.state is GatewayState.FAULT
+        refused = gateway.rollout(request(request_id="r2"))
+        assert refused.error == "rollout: in fault (internal error: OSError: scene lost); recover first"
+        assert gateway.recover("operator")["ok"]
+        again = gateway.rollout(request())
+        assert again.error is None and again.success
+    finally:
+        gateway.close()
+
 def test_bad_requests_are_refused_and_telemetry_runs_at_100_hz():
     samples = []
     gateway = make_gateway("insertion2d", on_telemetry=samples.append)
