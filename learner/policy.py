@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from gateway.files import write_atomic
 from learner.features import RBF
-from learner.files import read_json_object, write_atomic
+from learner.files import read_json_object
 from learner.parameterization import ImpedanceFamily, family_for
 from learner.reps import CREPS, EREPS, checked_array, checked_covariance
 from learner.trainer import ALGOS, TrainConfig, Trainer, make_learner, with_earlier_fields
