@@ -165,3 +165,16 @@ def _checkpoint_policy(path: Path) -> Policy:
     except (TypeError, ValueError) as err:
         raise ValueError(f"init: {path}: learner.{err!s:.160}") from None
     return policy_of(config, learner, {"run": str(path.parent), "iteration": state.get("iteration")})
+
+
+def seed_policies(run: str | Path) -> list[Policy]:
+    """The final policy of every ``seed_<n>`` of a ``civic train`` run directory, by seed; a run
+    without one, or a seed directory that holds no policy, is a ValueError naming it."""
+    seeds = sorted((p for p in Path(run).glob("seed_*") if p.is_dir() and p.name[5:].isdigit() and p.name[5:].isascii()),
+                   key=lambda p: int(p.name[5:]))
+    if not seeds:
+        raise ValueError(f"run: {run} holds no seed_<n> directory (expected a civic train run directory)")
+    try:
+        return [load_policy(seed) for seed in seeds]
+    except OSError as err:
+        raise ValueError(str(err)) from None

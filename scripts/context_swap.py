@@ -6,28 +6,30 @@ and how much the right context gains over the best and the worst wrong one (docs
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from gateway.protocol import RolloutRequest
 from learner.clients import InProcessClient
-from learner.policy import load_policy
+from civic.cli import _contexts
+from civic.options import from_checker, integer
+from learner.policy import seed_policies
 
 
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("runs", nargs="+")
-    parser.add_argument("--contexts", default="0.3,0.6,0.9,1.2,1.5")
-    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--contexts", type=from_checker(_contexts), default="0.3,0.6,0.9,1.2,1.5")
+    parser.add_argument("--workers", type=integer(1, 64), default=2)
     args = parser.parse_args()
-    grid = [float(c) for c in args.contexts.split(",")]
+    grid = args.contexts
     client = InProcessClient(args.workers)
     try:
         for run in args.runs:
             returns, seated = [], []
-            for seed_dir in sorted(Path(run).glob("seed_*"), key=lambda p: int(p.name[5:])):
-                policy = load_policy(seed_dir)
+            for policy in seed_policies(run):
                 requests = [RolloutRequest(task=policy.task, context=true, params=policy.controller_at(fed).to_dict())
                             for true in grid for fed in grid]
                 replies = client.run(requests)
@@ -40,11 +42,15 @@ def main() -> None:
                               "mean_return[true][fed]": np.round(mean_return, 2).tolist(),
                               "median_return[true][fed]": np.round(np.median(returns, axis=0), 2).tolist(),
                               "seated[true][fed]": np.round(mean_seated, 2).tolist(),
-                              "right_minus_best_wrong": np.round(right - np.nanmax(wrong, axis=1), 2).tolist(),
-                              "right_minus_worst_wrong": np.round(right - np.nanmin(wrong, axis=1), 2).tolist()}))
+                              **({} if len(grid) < 2 else {  # with one context there is no wrong one
+                                  "right_minus_best_wrong": np.round(right - np.nanmax(wrong, axis=1), 2).tolist(),
+                                  "right_minus_worst_wrong": np.round(right - np.nanmin(wrong, axis=1), 2).tolist()})}))
     finally:
         client.close()
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except ValueError as err:
+        sys.exit(f"{Path(__file__).name}: error: {err}")

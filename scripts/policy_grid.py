@@ -5,28 +5,29 @@ docs/RESULTS.md's "one context-free controller seats every part")."""
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from gateway.protocol import RolloutRequest
 from learner.clients import InProcessClient
-from learner.policy import load_policy
+from civic.options import integer
+from learner.policy import seed_policies
 from sim_backend.tasks import CONTEXT_RANGE
 
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("runs", nargs="+")
-    parser.add_argument("--contexts", type=int, default=25)
-    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--contexts", type=integer(1, 10_000), default=25)
+    parser.add_argument("--workers", type=integer(1, 64), default=2)
     args = parser.parse_args()
     grid = np.linspace(*CONTEXT_RANGE, args.contexts)
     client = InProcessClient(args.workers)
     try:
         for run in args.runs:
             rows = []
-            for seed_dir in sorted(Path(run).glob("seed_*"), key=lambda p: int(p.name[5:])):
-                policy = load_policy(seed_dir)
+            for policy in seed_policies(run):
                 requests = [RolloutRequest(task=policy.task, context=float(c), params=policy.controller_at(c).to_dict())
                             for c in grid]
                 replies = client.run(requests)
@@ -41,4 +42,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except ValueError as err:
+        sys.exit(f"{Path(__file__).name}: error: {err}")

@@ -91,3 +91,13 @@ def test_a_seed_directory_with_an_edited_checkpoint_is_refused_naming_the_file(t
     with pytest.raises(ValueError, match=r"init: .*checkpoint.json: learner.W: expected a finite \(3, 15\) array, "
                                          r"got shape \(3, 14\)"):
         load_policy(tmp_path)
+
+
+def test_a_runs_seed_policies_or_an_error_naming_what_is_missing(tmp_path):
+    from learner.policy import seed_policies
+
+    with pytest.raises(ValueError, match="holds no seed_<n> directory"):
+        seed_policies(tmp_path)
+    (tmp_path / "seed_0").mkdir()
+    with pytest.raises(ValueError, match="seed_0 holds neither policy.json nor checkpoint.json"):
+        seed_policies(tmp_path)
