@@ -56,6 +56,10 @@ class Policy:
         for name in ("task", "algo", "W", "cov", "family"):
             if name not in data:
                 raise ValueError(f"{where}.{name}: missing")
+        if not isinstance(data["task"], str):
+            raise ValueError(f"{where}.task: expected a task name, got {data['task']!r:.40}")
+        if not isinstance(data.get("source", {}), dict):
+            raise ValueError(f"{where}.source: expected an object (where the policy came from), got {data['source']!r:.40}")
         algo, fields = data["algo"], data["family"]
         if algo not in ALGOS:
             raise ValueError(f"{where}.algo: expected one of {ALGOS}, got {algo!r:.40}")
@@ -146,8 +150,8 @@ def load_policy(path: str | Path) -> Policy:
         raise FileNotFoundError(f"init: no such policy file or run directory: {path}")
     try:
         data = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise ValueError(f"init: {path}: expected a JSON policy file, {err}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as err:
+        raise ValueError(f"init: {path}: expected a JSON policy file, {str(err)[:120]}") from None
     return Policy.from_dict(data, str(path))
 
 

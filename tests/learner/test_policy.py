@@ -72,6 +72,9 @@ def _write_policy(path, change):
     (lambda d: d["cov"][0].__setitem__(0, -1.0), r"policy.json.cov: expected a symmetric positive-definite \(15, 15\)"),
     (lambda d: d.update(width=None), r"policy.json.width: expected a positive finite RBF width, got None"),
     (lambda d: d.update(algo="ppo"), r"policy.json.algo: expected one of \('creps', 'ereps'\), got 'ppo'"),
+    (lambda d: d.update(source=None), r"policy.json.source: expected an object"),
+    (lambda d: d.update(source=[1, 2]), r"policy.json.source: expected an object"),
+    (lambda d: d.update(task=["insertion2d"]), r"policy.json.task: expected a task name"),
 ])
 def test_a_policy_whose_family_does_not_fit_its_arrays_is_refused_at_load(tmp_path, change, message):
     """A policy file whose ``family.variant`` (or task, k0) does not match its W's dimensions is
@@ -101,3 +104,10 @@ def test_a_runs_seed_policies_or_an_error_naming_what_is_missing(tmp_path):
     (tmp_path / "seed_0").mkdir()
     with pytest.raises(ValueError, match="seed_0 holds neither policy.json nor checkpoint.json"):
         seed_policies(tmp_path)
+
+
+def test_a_file_that_is_not_utf8_json_is_refused_naming_it(tmp_path):
+    path = tmp_path / "return.png"
+    path.write_bytes(b"\x89PNG\r\n")
+    with pytest.raises(ValueError, match=r"return.png: expected a JSON policy file, 'utf-8' codec"):
+        load_policy(path)
