@@ -7,23 +7,32 @@ import argparse
 import json
 
 from civic.commands.update_args import FAMILIES
-from civic.options import number, with_option
+from civic.options import integer, number, with_option
 
 OPTIONS = {"family": "--family", "context_ridge": "--context-ridge"}  # TrainConfig fields set by an option
 
 
-def _reproduce(args: argparse.Namespace) -> int:
+def _seeds(text: str) -> list[int]:
     from learner.experiment import parse_seeds
+
+    try:
+        return parse_seeds(text)
+    except ValueError as err:
+        raise ValueError(f"argument --seeds: {err}") from None
+
+
+def _reproduce(args: argparse.Namespace) -> int:
     from learner.reproduce import ALGOS, TASKS, reproduce
 
-    tasks = tuple(args.tasks.split(",")) if args.tasks else TASKS
+    tasks = TASKS if args.tasks is None else tuple(args.tasks.split(","))
     unknown = sorted(set(tasks) - set(TASKS))
-    if unknown:
-        raise ValueError(f"tasks: expected names from {list(TASKS)}, got {unknown}")
+    if unknown or len(set(tasks)) != len(tasks):
+        raise ValueError(f"argument --tasks: expected distinct names from {list(TASKS)}, comma-separated, "
+                         f"got {args.tasks!r:.80}")
     chosen = {field: getattr(args, field) for field in OPTIONS if getattr(args, field) is not None}
     try:
         results = reproduce(args.out, quick=args.quick, workers=args.workers, tasks=tasks, algos=ALGOS,
-                            seeds=parse_seeds(args.seeds) if args.seeds else None, report=args.report, **chosen)
+                            seeds=None if args.seeds is None else _seeds(args.seeds), report=args.report, **chosen)
     except ValueError as err:
         raise with_option(err, OPTIONS) from None
     print(json.dumps(results["claims"], indent=1))
@@ -39,7 +48,7 @@ def register(sub, bench_sub) -> None:
     parser.add_argument("--quick", action="store_true", help="2 seeds, 4 iterations: the pipeline in a few minutes")
     parser.add_argument("--tasks", help="comma-separated subset of insertion2d,insertion_panda")
     parser.add_argument("--seeds", help="override the protocol's seeds, e.g. 0-4")
-    parser.add_argument("--workers", type=int, help="rollout processes (default: one per core)")
+    parser.add_argument("--workers", type=integer(1, 1024), help="rollout processes (default: one per core)")
     parser.add_argument("--report", action="store_true",
                         help="train nothing: figures and results.json from the seeds already finished in --out "
                              "(trained with this configuration: --family, --context-ridge, --quick as they were)")
