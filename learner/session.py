@@ -403,8 +403,12 @@ class Session:
                 finally:
                     self.operator.motion(None)
                 with self._estop_lock:
-                    estopped = self._estopped_in_motion or self.robot.status().get("state") == "estopped"
-                result = {**self._result_of(reply), "estopped": estopped}
+                    status = self.robot.status()
+                    estopped = self._estopped_in_motion or status.get("state") == "estopped"
+                # a fault (the safety layer's, the backend's) stops the robot as an e-stop does: the
+                # operator recovers it, and the rollout measured the robot, not the parameters
+                fault = {"fault": str(status.get("fault"))[:300]} if status.get("state") == "fault" else {}
+                result = {**self._result_of(reply), "estopped": estopped or bool(fault), **fault}
                 self._record("rollout_result", rollout=rollout, result=result)
                 return result
             nxt = self._peek()
@@ -434,7 +438,7 @@ class Session:
             self._record("outcome", rollout=rollout, label="discard", reason="interrupted")
             return "discard", None
         if result["estopped"]:
-            self._record("estop", where=f"rollout {rollout}")
+            self._record("estop", where=f"rollout {rollout}", **({"fault": result["fault"]} if "fault" in result else {}))
             self._recover(f"rollout {rollout}", on_abort=rollout)
         if result["error"] and result["aborted"] is None:
             self._record("outcome", rollout=rollout, label="discard", reason=f"not run: {result['error']}")

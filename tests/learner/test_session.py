@@ -116,3 +116,31 @@ def test_a_journal_from_before_a_training_field_existed_keeps_that_fields_earlie
     train = SessionConfig.from_dict(today).train
     assert (train.kl_grid, train.context_ridge, train.min_std, train.context_min, train.context_max) == \
         (0, 0.0, 0.0007, 0.3, 1.5)
+
+
+def test_a_rollout_that_faults_the_robot_is_recovered_by_the_operator_and_not_learned_from(tmp_path, monkeypatch):
+    """A fault mid-episode (here the backend's state read raising once, as a dropped link does)
+    left the gateway in fault and the session failed at its next home(); now the operator is asked
+    to recover, the journal says which fault, the rollout defaults to discard, and the session ends."""
+    robot = InProcessRobot("insertion2d")
+    catalogue = load_catalogue(EXAMPLES / "parts_ranked.toml")
+    config = SessionConfig(TrainConfig(task="insertion2d", algo="creps", seed=2, k0_ref=SOFT_K0, iterations=1,
+                                       rollouts=2), catalogue)
+    backend, reads = robot.gateway.backend, {"n": 0}
+    read = backend.read
+
+    def drops_once():
+        reads["n"] += 1
+        if reads["n"] == 60:
+            raise OSError("link dropped")
+        return read()
+
+    monkeypatch.setattr(backend, "read", drops_once)
+    summary = Session(tmp_path, robot, SimulatedOperator(robot, catalogue, seed=2), config).run()
+    records = [json.loads(line) for line in (tmp_path / "journal.jsonl").read_text().splitlines()]
+    faults = [r for r in records if r["type"] == "estop" and "fault" in r]
+    assert len(faults) == 1 and "link dropped" in faults[0]["fault"]
+    faulted = faults[0]["where"].removeprefix("rollout ")
+    assert any(r["type"] == "recovered" for r in records)
+    assert [r["label"] for r in records if r["type"] == "outcome" and r["rollout"] == faulted] == ["discard"]
+    assert summary["iterations_done"] == 1 and robot.gateway.status()["state"] != "fault"
