@@ -107,11 +107,13 @@ def claim_run_dir(out: Path, manifest: dict) -> None:
     if isinstance(existing.get("protocol"), dict):
         existing = {**existing, "protocol": with_earlier_fields(existing["protocol"])}
     if existing != manifest:
-        differs = sorted(k for k in set(existing) | set(manifest) if existing.get(k) != manifest.get(k))
-        old = {k: existing.get(k) for k in differs}
-        if isinstance(old.get("protocol"), dict) and isinstance(manifest.get("protocol"), dict):  # only its fields that differ
-            old["protocol"] = {f: v for f, v in old["protocol"].items() if manifest["protocol"].get(f, "missing") != v}
-        raise ValueError(f"out: {out} holds another experiment ({str(old)[:160]}); refused, nothing was run: "
+        old, new = dict(existing), dict(manifest)
+        if isinstance(old.get("protocol"), dict) and isinstance(new.get("protocol"), dict):  # its fields, one by one
+            old.update(old.pop("protocol"))
+            new.update(new.pop("protocol"))
+        differs = ", ".join(f"{k} {old.get(k, 'missing')!r} there, {new.get(k, 'missing')!r} asked"
+                            for k in sorted(set(old) | set(new)) if old.get(k, "missing") != new.get(k, "missing"))
+        raise ValueError(f"out: {out} holds another experiment ({differs[:240]}); refused, nothing was run: "
                          f"use another --out, or the same arguments to resume it")
 
 

@@ -157,12 +157,12 @@ def test_a_run_directory_holds_one_experiment(tmp_path, client):
     manifest = {"task": "insertion2d", "algo": "ereps", "seeds": [0], "protocol": protocol}
     claim_run_dir(tmp_path, manifest)
     claim_run_dir(tmp_path, manifest)  # the same experiment again: resumes
-    with pytest.raises(ValueError, match=r"holds another experiment \({'seeds': \[0\]}\); refused, nothing was run"):
+    with pytest.raises(ValueError, match=r"holds another experiment \(seeds \[0\] there, \[1\] asked\); refused, nothing was run"):
         run_experiment("insertion2d", "ereps", [1], tmp_path, client=client, quiet=True, **small)
     assert not (tmp_path / "seed_1").exists()
-    with pytest.raises(ValueError, match=r"holds another experiment \({'protocol': {'rollouts': 2}}\)"):
+    with pytest.raises(ValueError, match=r"holds another experiment \(rollouts 2 there, 3 asked\)"):
         run_experiment("insertion2d", "ereps", [0], tmp_path, client=client, quiet=True, **{**small, "rollouts": 3})
-    with pytest.raises(ValueError, match=r"holds another experiment \({'protocol': {'family': 'full'}}\)"):
+    with pytest.raises(ValueError, match=r"holds another experiment \(family 'full' there, 'reduced' asked\)"):
         run_experiment("insertion2d", "ereps", [0], tmp_path, client=client, quiet=True, **small, family="reduced")
 
 
