@@ -315,13 +315,16 @@ def checked_array(value: object, field: str, shape: tuple[int | None, ...]) -> N
     """``value`` as a finite float array of ``shape`` (None: any positive length); a ValueError
     naming ``field``, the value (cut short) and the expected shape otherwise."""
     try:
-        array = np.asarray(value, dtype=float)
+        raw = np.asarray(value, dtype=object)  # numbers only: not "1.0", not true
+        numbers = all(type(x) in (int, float) or isinstance(x, np.floating | np.integer) for x in raw.ravel())
+        array = raw.astype(float) if numbers else None
     except (TypeError, ValueError):
         array = None
     fits = (array is not None and array.ndim == len(shape)
             and all(n > 0 if want is None else n == want for n, want in zip(array.shape, shape)))
     if not fits or not np.all(np.isfinite(array)):
-        want = "(" + ", ".join("n" if n is None else str(n) for n in shape) + ("," if len(shape) == 1 else "") + ")"
+        free = iter("mnpq")
+        want = "(" + ", ".join(next(free) if n is None else str(n) for n in shape) + ("," if len(shape) == 1 else "") + ")"
         got = ("not an array of numbers" if array is None else f"shape {array.shape}" if not fits
                else f"shape {array.shape} with non-finite entries")
         raise ValueError(f"{field}: expected a finite {want} array, got {got}: {value!r:.60}")

@@ -67,12 +67,14 @@ def _write_policy(path, change):
     (lambda d: d["family"].update(k0=-5.0), r"family.k0: expected a stiffness in \(0, "),
     (lambda d: d.update(W=[row[:-1] for row in d["W"]]), r"family.variant: 'full' learns 15 parameters, but W \(3, 14\)"),
     (lambda d: d.update(W=d["W"][:2]), r"policy.json.centers: expected a finite \(1,\) array, got shape \(2,\)"),
-    (lambda d: d["W"][0].__setitem__(0, float("nan")), r"policy.json.W: expected a finite \(n, n\) array, got shape "
+    (lambda d: d["W"][0].__setitem__(0, float("nan")), r"policy.json.W: expected a finite \(m, n\) array, got shape "
                                                        r"\(3, 15\) with non-finite entries"),
     (lambda d: d["cov"][0].__setitem__(0, -1.0), r"policy.json.cov: expected a symmetric positive-definite \(15, 15\)"),
     (lambda d: d.update(width=None), r"policy.json.width: expected a positive finite RBF width, got None"),
     (lambda d: d.update(algo="ppo"), r"policy.json.algo: expected one of \('creps', 'ereps'\), got 'ppo'"),
     (lambda d: d.update(source=None), r"policy.json.source: expected an object"),
+    (lambda d: d["W"][0].__setitem__(0, "1.0"), r"policy.json.W: expected a finite \(m, n\) array, got not an array of numbers"),
+    (lambda d: d["W"][0].__setitem__(0, True), r"policy.json.W: expected a finite \(m, n\) array, got not an array of numbers"),
     (lambda d: d.update(source=[1, 2]), r"policy.json.source: expected an object"),
     (lambda d: d.update(task=["insertion2d"]), r"policy.json.task: expected a task name"),
 ])
