@@ -15,15 +15,18 @@ from civic.options import TASK_NAMES, integer, number
 
 
 def _friction_pairs(items: list[str]) -> dict[str, float]:
+    """``--sim-friction PART=MU`` options as ``{part: mu}``, each MU a friction coefficient of the task range."""
+    from sim_backend.tasks import check_context
+
     pairs = {}
     for item in items:
         name, sep, value = item.partition("=")
+        if not (sep and name and value.isascii()):
+            raise ValueError(f"argument --sim-friction: expected PART=MU, got {item!r:.60}")
         try:
-            pairs[name] = float(value) if sep else float("nan")
-        except ValueError:
-            raise ValueError(f"sim-friction: expected NAME=MU, got {item!r:.60}") from None
-        if not sep:
-            raise ValueError(f"sim-friction: expected NAME=MU, got {item!r:.60}")
+            pairs[name] = check_context(value)
+        except ValueError as err:
+            raise ValueError(f"argument --sim-friction: {item}: {err}") from None
     return pairs
 
 

@@ -50,7 +50,8 @@ def test_the_help_states_the_trainers_defaults():
                                          ("--prior-strength", "-1"), ("--context-ridge", "inf"),
                                          ("--family", "diagonal"), ("--iterations", "0"), ("--rollouts", "x"),
                                          ("--seed", "-1"), ("--init-k0", "0"), ("--stop-at-success", "1.5"),
-                                         ("--sim-skip-probability", "2"), ("--sim-delay", "-1")])
+                                         ("--sim-skip-probability", "2"), ("--sim-delay", "-1"),
+                                         ("--sim-friction", "brass=nan"), ("--sim-friction", "brass")])
 def test_a_bad_session_flag_is_one_line_naming_it(flag, value, capsys, tmp_path):
     out = tmp_path / "session"
     assert main(["session", "--task", "insertion2d", "--catalogue", "examples/parts_ranked.toml", "--operator", "sim",
