@@ -50,9 +50,12 @@ class Policy:
         short) and what was expected. ``W`` (m, d) must have as many columns as ``family`` learns
         parameters and a row per feature (the bias and one per RBF centre; EREPS: the bias only),
         ``cov`` be a positive-definite (d, d) matrix, all finite."""
-        if not isinstance(data, dict) or data.get("kind") != KIND or data.get("schema") != SCHEMA:
+        if not isinstance(data, dict) or data.get("kind") != KIND:
             raise ValueError(f"{where}: expected a civic policy (kind {KIND!r}, schema {SCHEMA}), "
                              f"got kind {data.get('kind') if isinstance(data, dict) else data!r:.40}")
+        if type(data.get("schema")) is not int or data["schema"] != SCHEMA:  # true == 1 in Python, not in JSON
+            raise ValueError(f"{where}.schema: expected {SCHEMA} (this civic reads schema {SCHEMA} policies), "
+                             f"got {data.get('schema')!r:.40}")
         for name in ("task", "algo", "W", "cov", "family"):
             if name not in data:
                 raise ValueError(f"{where}.{name}: missing")

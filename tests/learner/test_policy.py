@@ -73,6 +73,8 @@ def _write_policy(path, change):
     (lambda d: d.update(width=None), r"policy.json.width: expected a positive finite RBF width, got None"),
     (lambda d: d.update(algo="ppo"), r"policy.json.algo: expected one of \('creps', 'ereps'\), got 'ppo'"),
     (lambda d: d.update(source=None), r"policy.json.source: expected an object"),
+    (lambda d: d.update(schema=True), r"policy.json.schema: expected 1 \(this civic reads schema 1 policies\), got True"),
+    (lambda d: d.update(schema=2), r"policy.json.schema: expected 1 .*, got 2"),
     (lambda d: d["W"][0].__setitem__(0, "1.0"), r"policy.json.W: expected a finite \(m, n\) array, got not an array of numbers"),
     (lambda d: d["W"][0].__setitem__(0, True), r"policy.json.W: expected a finite \(m, n\) array, got not an array of numbers"),
     (lambda d: d.update(source=[1, 2]), r"policy.json.source: expected an object"),
