@@ -10,9 +10,6 @@ from pathlib import Path
 
 import numpy as np
 
-print("| run | seeds | reached 95 % | rollouts to 95 % per seed | final success per seed | seeds final >= 0.95 "
-      "| final return mean (sd) | policy KL per update median / max |")
-print("| --- | --- | --- | --- | --- | --- | --- | --- |")
 
 
 def finished(directory: Path) -> dict:
@@ -33,6 +30,11 @@ def finished(directory: Path) -> dict:
                                for h in history]}
 
 
+if len(sys.argv) < 2 or any("=" not in arg for arg in sys.argv[1:]):
+    sys.exit(f"usage: {Path(__file__).name} LABEL=DIR [LABEL=DIR ...] (each run directory with the row's label)")
+print("| run | seeds | reached 95 % | rollouts to 95 % per seed | final success per seed | seeds final >= 0.95 "
+      "| final return mean (sd) | policy KL per update median / max |")
+print("| --- | --- | --- | --- | --- | --- | --- | --- |")
 for arg in sys.argv[1:]:
     label, _, directory = arg.rpartition("=")
     s = finished(Path(directory))
