@@ -122,6 +122,9 @@ def test_estop_during_an_episode_reaches_zero_torque_within_the_configured_ticks
         assert stop["ticks_to_zero_torque"] is not None and stop["ticks_to_zero_torque"] <= limits.damping_ticks + ramp
         assert np.all(gateway.backend.env.data.ctrl == 0.0) and gateway.backend.state is Lifecycle.INACTIVE
         stopping = [x for x in samples if x["state"] == "estopped"]  # the stop's telemetry: damping, then zero
+        # (after at most one sample of the tick between the request, which sets the state, and the trip)
+        if stopping[0]["safety_mode"] == "normal":
+            stopping = stopping[1:]
         assert [m for m in dict.fromkeys(x["safety_mode"] for x in stopping)] == ["damping", "zero_torque"]
         assert not np.any(stopping[-1]["tau_safe"]) and stopping[-1]["safety_mode"] == "zero_torque"
         refused = gateway.rollout(request("panda", "after"))
