@@ -18,7 +18,8 @@ from rich.console import Console
 from rich.table import Table
 
 from civic.commands.update_args import add_update_arguments, update_arguments
-from civic.options import TASK_NAMES, from_checker, integer, integer_list, number, png_file, with_option, writable_dir
+from civic.options import (TASK_NAMES, friction, friction_range, frictions, from_checker, integer, integer_list, number,
+                           png_file, seed_list, with_option, writable_dir)
 
 SEED = integer(0, 2**63 - 1)
 TRAIN_OPTIONS = {"k0_ref": "--init-k0", "context_ridge": "--context-ridge", "context_min": "--context-range",
@@ -30,37 +31,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(2, f"civic: error: {message}\n")
-
-
-def _context(text: str) -> float:
-    from sim_backend.tasks import check_context
-
-    if not text.isascii():  # float() takes every script's digits ('٠.٥')
-        raise ValueError(f"expected a friction coefficient in ASCII digits, got {text!r:.60}")
-    try:
-        return check_context(float(text))
-    except ValueError:
-        return check_context(text)
-
-
-def _contexts(text: str) -> list[float]:
-    return [_context(part) for part in text.split(",")]
-
-
-def _context_range(text: str) -> tuple[float, float]:
-    parts = text.split(",")
-    if len(parts) != 2:
-        raise ValueError(f"expected LOW,HIGH (two friction coefficients, e.g. 0.3,0.6 or 0.9,0.9), got {text!r:.60}")
-    low, high = (_context(part) for part in parts)
-    if low > high:
-        raise ValueError(f"expected LOW <= HIGH, got {text!r:.60}")
-    return low, high
-
-
-def _seeds(text: str) -> list[int]:
-    from learner.experiment import parse_seeds
-
-    return parse_seeds(text)
 
 
 def _json_line(result: dict) -> str:
@@ -355,7 +325,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     rollout = sub.add_parser("rollout", help="one episode with a fixed-gain or a learned controller through the loop")
     rollout.add_argument("--task", choices=TASK_NAMES, required=True)
-    rollout.add_argument("--context", type=from_checker(_context), required=True, help="friction coefficient in [0.3, 1.5]")
+    rollout.add_argument("--context", type=from_checker(friction), required=True, help="friction coefficient in [0.3, 1.5]")
     controller = rollout.add_mutually_exclusive_group()
     controller.add_argument("--fixed-stiffness", type=number(0.0, open_low=True),
                             help="N/m; default: the task's hand-tuned baseline")
@@ -368,7 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     landscape = sub.add_parser("landscape", help="fixed-stiffness returns over contexts (does friction matter?)")
     landscape.add_argument("--task", choices=TASK_NAMES, required=True)
-    landscape.add_argument("--contexts", type=from_checker(_contexts), default=[0.3, 0.6, 0.9, 1.2, 1.5])
+    landscape.add_argument("--contexts", type=from_checker(frictions), default=[0.3, 0.6, 0.9, 1.2, 1.5])
     landscape.add_argument("--k-min", type=number(0.0, open_low=True), default=5.0,
                            help="N/m, low enough to show failing controllers")
     landscape.add_argument("--k-step", type=number(1.0, open_low=True), default=1.25)
@@ -382,11 +352,11 @@ def build_parser() -> argparse.ArgumentParser:
     train = sub.add_parser("train", help="EREPS or CREPS training with the thesis protocol")
     train.add_argument("--task", choices=TASK_NAMES, required=True)
     train.add_argument("--algo", choices=("creps", "ereps"), required=True)
-    train.add_argument("--seeds", type=from_checker(_seeds), default=[0], help="e.g. 0-9 or 0,1,2 (distinct)")
+    train.add_argument("--seeds", type=from_checker(seed_list), default=[0], help="e.g. 0-9 or 0,1,2 (distinct)")
     train.add_argument("--iterations", type=integer(1, 100_000), default=25)
     train.add_argument("--rollouts", type=integer(1, 100_000), default=10, help="per iteration")
     train.add_argument("--eval-contexts", type=integer(1, 100_000), default=10)
-    train.add_argument("--context-range", type=from_checker(_context_range), metavar="LOW,HIGH",
+    train.add_argument("--context-range", type=from_checker(friction_range), metavar="LOW,HIGH",
                        help="frictions training and evaluation draw from (default 0.3,1.5; LOW = HIGH: one part)")
     add_update_arguments(train)
     train.add_argument("--init-k0", type=number(0.0, open_low=True),

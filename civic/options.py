@@ -113,3 +113,38 @@ def with_option(err: ValueError, options: dict[str, str]) -> ValueError:
     message = str(err)
     field = message.split(":", 1)[0]
     return ValueError(f"argument {options[field]}: {message}" if field in options else message)
+
+
+def friction(text: str) -> float:
+    """A friction coefficient (a context) in the task range, in ASCII digits."""
+    from sim_backend.tasks import check_context
+
+    if not text.isascii():  # float() takes every script's digits ('٠.٥')
+        raise ValueError(f"expected a friction coefficient in ASCII digits, got {text!r:.60}")
+    try:
+        return check_context(float(text))
+    except ValueError:
+        return check_context(text)
+
+
+def frictions(text: str) -> list[float]:
+    """Comma-separated friction coefficients."""
+    return [friction(part) for part in text.split(",")]
+
+
+def friction_range(text: str) -> tuple[float, float]:
+    """``LOW,HIGH``: two friction coefficients, ``LOW <= HIGH``."""
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise ValueError(f"expected LOW,HIGH (two friction coefficients, e.g. 0.3,0.6 or 0.9,0.9), got {text!r:.60}")
+    low, high = (friction(part) for part in parts)
+    if low > high:
+        raise ValueError(f"expected LOW <= HIGH, got {text!r:.60}")
+    return low, high
+
+
+def seed_list(text: str) -> list[int]:
+    """Distinct seeds: ``0-9``, ``0,1,2`` (``learner.experiment.parse_seeds``)."""
+    from learner.experiment import parse_seeds
+
+    return parse_seeds(text)

@@ -7,18 +7,9 @@ import argparse
 import json
 
 from civic.commands.update_args import FAMILIES
-from civic.options import integer, number, with_option
+from civic.options import from_checker, integer, number, seed_list, with_option
 
 OPTIONS = {"family": "--family", "context_ridge": "--context-ridge"}  # TrainConfig fields set by an option
-
-
-def _seeds(text: str) -> list[int]:
-    from learner.experiment import parse_seeds
-
-    try:
-        return parse_seeds(text)
-    except ValueError as err:
-        raise ValueError(f"argument --seeds: {err}") from None
 
 
 def _reproduce(args: argparse.Namespace) -> int:
@@ -32,7 +23,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     chosen = {field: getattr(args, field) for field in OPTIONS if getattr(args, field) is not None}
     try:
         results = reproduce(args.out, quick=args.quick, workers=args.workers, tasks=tasks, algos=ALGOS,
-                            seeds=None if args.seeds is None else _seeds(args.seeds), report=args.report, **chosen)
+                            seeds=args.seeds, report=args.report, **chosen)
     except ValueError as err:
         raise with_option(err, OPTIONS) from None
     print(json.dumps(results["claims"], indent=1))
@@ -47,7 +38,7 @@ def register(sub, bench_sub) -> None:
     parser.add_argument("--out", required=True, help="directory for runs, figures and results.json")
     parser.add_argument("--quick", action="store_true", help="2 seeds, 4 iterations: the pipeline in a few minutes")
     parser.add_argument("--tasks", help="comma-separated subset of insertion2d,insertion_panda")
-    parser.add_argument("--seeds", help="override the protocol's seeds, e.g. 0-4")
+    parser.add_argument("--seeds", type=from_checker(seed_list), help="override the protocol's seeds, e.g. 0-4")
     parser.add_argument("--workers", type=integer(1, 1024), help="rollout processes (default: one per core)")
     parser.add_argument("--report", action="store_true",
                         help="train nothing: figures and results.json from the seeds already finished in --out "

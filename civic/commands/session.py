@@ -11,20 +11,18 @@ from rich.console import Console
 from rich.table import Table
 
 from civic.commands.update_args import add_update_arguments, update_arguments
-from civic.options import TASK_NAMES, integer, number
+from civic.options import TASK_NAMES, friction, integer, number
 
 
 def _friction_pairs(items: list[str]) -> dict[str, float]:
     """``--sim-friction PART=MU`` options as ``{part: mu}``, each MU a friction coefficient of the task range."""
-    from sim_backend.tasks import check_context
-
     pairs = {}
     for item in items:
         name, sep, value = item.partition("=")
-        if not (sep and name and value.isascii()):
+        if not (sep and name):
             raise ValueError(f"argument --sim-friction: expected PART=MU, got {item!r:.60}")
         try:
-            pairs[name] = check_context(value)
+            pairs[name] = friction(value)
         except ValueError as err:
             raise ValueError(f"argument --sim-friction: {item}: {err}") from None
     return pairs
