@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from gateway.files import write_atomic
+from gateway.protocol import RolloutReply, RolloutRequest
+from learner.clients import RolloutClient
 from learner.features import RBF
 from learner.files import read_json_object
 from learner.parameterization import ImpedanceFamily, family_for
@@ -185,3 +188,12 @@ def seed_policies(run: str | Path) -> list[Policy]:
         return [load_policy(seed) for seed in seeds]
     except OSError as err:
         raise ValueError(str(err)) from None
+
+
+def policy_rollouts(policy: Policy, client: RolloutClient, frictions: Sequence[float],
+                    fed: Sequence[float] | None = None) -> list[RolloutReply]:
+    """Roll out ``policy``'s mean for the context ``fed[i]`` (default: the friction itself) where
+    the friction truly is ``frictions[i]``, one episode each, through ``client``."""
+    fed = frictions if fed is None else fed
+    return client.run([RolloutRequest(task=policy.task, context=float(mu), params=policy.controller_at(c).to_dict())
+                       for mu, c in zip(frictions, fed, strict=True)])

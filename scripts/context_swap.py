@@ -11,17 +11,15 @@ from pathlib import Path
 
 import numpy as np
 
-from gateway.protocol import RolloutRequest
+from civic.options import frictions, from_checker, integer
 from learner.clients import InProcessClient
-from civic.cli import _contexts
-from civic.options import from_checker, integer
-from learner.policy import seed_policies
+from learner.policy import policy_rollouts, seed_policies
 
 
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("runs", nargs="+")
-    parser.add_argument("--contexts", type=from_checker(_contexts), default="0.3,0.6,0.9,1.2,1.5")
+    parser.add_argument("--contexts", type=from_checker(frictions), default="0.3,0.6,0.9,1.2,1.5")
     parser.add_argument("--workers", type=integer(1, 64), default=2)
     args = parser.parse_args()
     grid = args.contexts
@@ -29,10 +27,9 @@ def main() -> None:
     try:
         for run in args.runs:
             returns, seated = [], []
+            true, fed = np.repeat(grid, len(grid)), np.tile(grid, len(grid))  # row: the true friction
             for policy in seed_policies(run):
-                requests = [RolloutRequest(task=policy.task, context=true, params=policy.controller_at(fed).to_dict())
-                            for true in grid for fed in grid]
-                replies = client.run(requests)
+                replies = policy_rollouts(policy, client, true, fed)
                 returns.append(np.reshape([r.return_ for r in replies], (len(grid), len(grid))))
                 seated.append(np.reshape([r.success for r in replies], (len(grid), len(grid))))
             mean_return, mean_seated = np.mean(returns, axis=0), np.mean(seated, axis=0)

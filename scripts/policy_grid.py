@@ -10,10 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gateway.protocol import RolloutRequest
-from learner.clients import InProcessClient
 from civic.options import integer
-from learner.policy import seed_policies
+from learner.clients import InProcessClient
+from learner.policy import policy_rollouts, seed_policies
 from sim_backend.tasks import CONTEXT_RANGE
 
 def main() -> None:
@@ -28,12 +27,10 @@ def main() -> None:
         for run in args.runs:
             rows = []
             for policy in seed_policies(run):
-                requests = [RolloutRequest(task=policy.task, context=float(c), params=policy.controller_at(c).to_dict())
-                            for c in grid]
-                replies = client.run(requests)
-                seated = [float(c) for c, r in zip(grid, replies) if r.success]
-                rows.append({"seed": policy.source.get("seed"), "seated": len(seated), "of": len(grid),
-                             "failed_at": [round(float(c), 3) for c, r in zip(grid, replies) if not r.success],
+                replies = policy_rollouts(policy, client, grid)
+                failed_at = [round(float(c), 3) for c, r in zip(grid, replies) if not r.success]
+                rows.append({"seed": policy.source.get("seed"), "seated": len(grid) - len(failed_at), "of": len(grid),
+                             "failed_at": failed_at,
                              "mean_return": float(np.mean([r.return_ for r in replies]))})
             print(json.dumps({"run": run, "seeds": rows,
                               "seeds_seating_all": sum(row["seated"] == row["of"] for row in rows)}))
