@@ -105,8 +105,13 @@ class Policy:
 
     def controller_at(self, context: float):
         """The controller (eq. 3.1's ``theta``) of the policy's mean at friction ``context``."""
-        z = np.atleast_2d(self.learner().mean(np.array([float(context)])))[0]
-        return self.impedance_family().to_theta(z)
+        return self.controllers_at([context])[0]
+
+    def controllers_at(self, contexts: Sequence[float]) -> list:
+        """The controllers of the policy's mean at each friction of ``contexts`` (one family, one
+        learner for all)."""
+        family = self.impedance_family()
+        return [family.to_theta(z) for z in self.learner().mean(np.asarray(contexts, dtype=float))]
 
     def learner(self, **options) -> CREPS:
         """A fresh learner whose search distribution is this policy's (no reused batches), with
@@ -195,5 +200,5 @@ def policy_rollouts(policy: Policy, client: RolloutClient, frictions: Sequence[f
     """Roll out ``policy``'s mean for the context ``fed[i]`` (default: the friction itself) where
     the friction truly is ``frictions[i]``, one episode each, through ``client``."""
     fed = frictions if fed is None else fed
-    return client.run([RolloutRequest(task=policy.task, context=float(mu), params=policy.controller_at(c).to_dict())
-                       for mu, c in zip(frictions, fed, strict=True)])
+    return client.run([RolloutRequest(task=policy.task, context=float(mu), params=theta.to_dict())
+                       for mu, theta in zip(frictions, policy.controllers_at(fed), strict=True)])
