@@ -64,11 +64,6 @@ def _print_summary(summary: dict, out: str) -> None:
                   f"{out}/summary.json, {out}/journal.jsonl")
 
 
-def _given(value, default):
-    """An option's value, or its default when not given (None: so that --resume can tell)."""
-    return default if value is None else value
-
-
 def _session(args: argparse.Namespace) -> int:
     from learner.catalogue import load_catalogue
     from learner.policy import load_policy
@@ -100,8 +95,10 @@ def _session(args: argparse.Namespace) -> int:
                     raise ValueError(f"argument {flag}: the controller family is --init's policy's ({init.family}); "
                                      f"expected no {flag} with --init")
             update["family"], k0 = init.family["variant"], init.family["k0"]
-        train = TrainConfig(task=args.task, algo="creps", seed=_given(args.seed, 0), eval_contexts=1, k0_ref=k0,
-                            iterations=_given(args.iterations, 25), rollouts=_given(args.rollouts, 10), **update)
+        protocol = {name: value for name, value in (("iterations", args.iterations), ("rollouts", args.rollouts))
+                    if value is not None}  # not given (None, so that --resume can tell): TrainConfig's
+        train = TrainConfig(task=args.task, algo="creps", seed=0 if args.seed is None else args.seed, eval_contexts=1,
+                            k0_ref=k0, **protocol, **update)
         config = SessionConfig(train=train, catalogue=load_catalogue(args.catalogue), init=init)
     robot = _robot(args, config.train.task)
     try:
