@@ -126,7 +126,7 @@ class Policy:
         W, cov = np.asarray(self.W), np.asarray(self.cov)
         if self.centers is None:
             options = {k: v for k, v in options.items() if k not in ("kl_contexts", "context_ridge", "context_shrinkage",
-                                                                         "dual_context")}
+                                                                         "dual_context", "context_fit", "context_epsilon")}
             learner: CREPS = EREPS(W[0], cov, **options)
         else:
             learner = CREPS(W[0], cov, RBF(self.centers, self.width), **options)

@@ -37,6 +37,15 @@ parameters (EREPS: ``psi(s) = [1]``). An update
    weights) and fits the contextual policy to those weights. ``prior_strength`` > 0 adds a fixed pull on
    top (the earlier default, kept for the ablation).
 
+``context_fit="residual"`` splits the mean ``W^T psi(s) = mu_bar + D^T (phi(s) - phi_bar)`` into a
+context-free part ``mu_bar`` (the mean over the step's contexts, ``phi_bar`` their features' mean) and
+the context weights ``D``, and updates them in turn: ``mu_bar`` and ``Sigma`` take EREPS's step
+(the episodic dual's weights, fitted to each sample less its old context part ``D_old^T (phi(s_i) -
+phi_bar)``, bounded by ``epsilon``); then ``D`` is fitted by the contextual dual's weights to what the
+new ``mu_bar`` leaves (ridge or leave-one-out shrinkage as above), its step
+``mean_s 1/2 |Sigma^-1/2 (D - D_old)^T (phi(s) - phi_bar)|^2`` bounded by ``context_epsilon``. From a
+context-free policy the first step's ``mu_bar`` and ``Sigma`` are EREPS's on the same batch.
+
 Sample reuse (``reuse`` = earlier batches kept) weighs every kept sample by mixture importance
 sampling (the balance heuristic; Peters's ``mixtureIS``): ``q_i ~ pi_now(theta_i | s_i) /
 sum_b (n_b / N) pi_b(theta_i | s_i)`` over the kept batches' sampling policies ``pi_b``. Unlike
@@ -58,6 +67,7 @@ from scipy.special import logsumexp
 ETA_MIN = 1e-8
 SHRINKAGE_GRID = np.logspace(-4.0, 4.0, 33)  # candidate ridges on the context weights (leave-one-out CV)
 SHRINKAGES = ("fixed", "loocv")
+CONTEXT_FITS = ("joint", "residual")
 
 
 @dataclass(frozen=True)
@@ -150,7 +160,8 @@ class CREPS:
                  epsilon: float = 1.0, reuse: int = 0, prior_strength: float = 0.0, ridge: float = 1e-6,
                  min_std: ArrayLike | None = None, bound_step: bool = True,
                  kl_contexts: ArrayLike | None = None, context_ridge: float = 0.0,
-                 context_shrinkage: str = "fixed", dual_context: bool = True) -> None:
+                 context_shrinkage: str = "fixed", dual_context: bool = True, context_fit: str = "joint",
+                 context_epsilon: float | None = None) -> None:
         mean0 = np.asarray(mean0, dtype=float)
         cov0 = np.asarray(cov0, dtype=float)
         d = mean0.shape[0]
@@ -172,6 +183,12 @@ class CREPS:
             raise ValueError(f"context_shrinkage: expected one of {list(SHRINKAGES)}, got {context_shrinkage!r}")
         self.context_shrinkage = context_shrinkage
         self.dual_context = bool(dual_context)
+        if context_fit not in CONTEXT_FITS:
+            raise ValueError(f"context_fit: expected one of {list(CONTEXT_FITS)}, got {context_fit!r}")
+        self.context_fit = context_fit
+        self.context_epsilon = self.epsilon if context_epsilon is None else float(context_epsilon)
+        if not self.context_epsilon > 0:
+            raise ValueError(f"context_epsilon: expected a positive KL bound, got {context_epsilon!r}")
         self.last_context_ridge = self.context_ridge  # the ridge the last update used
         self.bound_step = bool(bound_step)
         self.kl_psi = None if kl_contexts is None else np.atleast_2d(features(np.asarray(kl_contexts, dtype=float)))
@@ -182,6 +199,7 @@ class CREPS:
         self.min_var = (1e-3 * np.sqrt(np.diag(cov0)) if min_std is None else np.asarray(min_std, dtype=float)) ** 2
         self._history: deque = deque(maxlen=self.reuse + 1)
         self._x0: NDArray | None = None
+        self._x0_shared: NDArray | None = None  # the episodic dual's start (context_fit="residual")
 
     @property
     def dim(self) -> int:
@@ -224,11 +242,14 @@ class CREPS:
         R = np.concatenate([h[2] for h in self._history])
         q = self._mixture_weights(psi, theta)
         R = (R - q @ R) / max(np.sqrt(q @ (R - q @ R) ** 2), 1e-12)
-        phi = psi[:, 1:] if self.dual_context else psi[:, :0]
-        x0 = self._x0 if self._x0 is not None and self._x0.size == phi.shape[1] + 1 else None
-        sol = solve_dual(R, self.epsilon, phi, q, x0)
-        self._x0 = np.concatenate(([sol.eta], sol.vartheta))
-        kappa, kl_step = self._bounded_fit(psi, theta, sol.p, q)
+        if self.context_fit == "residual" and psi.shape[1] > 1:
+            sol, kappa, kl_step = self._residual_update(psi, theta, R, q)
+        else:
+            phi = psi[:, 1:] if self.dual_context else psi[:, :0]
+            x0 = self._x0 if self._x0 is not None and self._x0.size == phi.shape[1] + 1 else None
+            sol = solve_dual(R, self.epsilon, phi, q, x0)
+            self._x0 = np.concatenate(([sol.eta], sol.vartheta))
+            kappa, kl_step = self._bounded_fit(psi, theta, sol.p, q)
         return UpdateInfo(eta=sol.eta, kl=sol.kl, ess=sol.ess, n_samples=int(R.size), converged=sol.converged,
                           kl_step=kl_step, kappa=kappa)
 
@@ -255,19 +276,69 @@ class CREPS:
             W, cov = self._fit(psi, theta, p, q, kappa, old_W, old_cov)
             return float(weight @ gaussian_kl(at @ W, cov, old_mean, old_cov)), W, cov
 
+        kappa, kl, (self.W, self.cov) = self._least_pull(step_kl)
+        return kappa, kl
+
+    def _least_pull(self, step_kl: Callable[[float], tuple], bound: float | None = None) -> tuple[float, float, tuple]:
+        """The least pull ``kappa >= prior_strength`` whose fit ``step_kl(kappa) = (KL, *fit)`` keeps
+        ``KL <= bound`` (``epsilon`` if None; bisection on ``log kappa``; ``prior_strength`` itself
+        without ``bound_step``); returns ``(kappa, KL, fit)``."""
+        bound = self.epsilon if bound is None else bound
         kappa = self.prior_strength
-        kl, W, cov = step_kl(kappa)
-        if self.bound_step and kl > self.epsilon:
+        kl, *fit = step_kl(kappa)
+        if self.bound_step and kl > bound:
             lo, hi = np.log(max(kappa, 1e-3)), np.log(max(kappa, 1e-3)) + 1.0
-            while step_kl(np.exp(hi))[0] > self.epsilon and hi < 30.0:
+            while step_kl(np.exp(hi))[0] > bound and hi < 30.0:
                 lo, hi = hi, hi + 2.0
             for _ in range(40):
                 mid = 0.5 * (lo + hi)
-                lo, hi = (mid, hi) if step_kl(np.exp(mid))[0] > self.epsilon else (lo, mid)
+                lo, hi = (mid, hi) if step_kl(np.exp(mid))[0] > bound else (lo, mid)
             kappa = float(np.exp(hi))
-            kl, W, cov = step_kl(kappa)
-        self.W, self.cov = W, cov
-        return kappa, kl
+            kl, *fit = step_kl(kappa)
+        return kappa, kl, tuple(fit)
+
+    def _residual_update(self, psi: NDArray, theta: NDArray, R: NDArray, q: NDArray) -> tuple[DualSolution, float, float]:
+        """``context_fit="residual"`` (module docstring): EREPS's step for the context-free part of the
+        policy, then the context features' weights fitted to what it leaves; returns the contextual
+        dual's solution, the shared step's ``kappa`` and the policy KL over the step's contexts."""
+        episodic = solve_dual(R, self.epsilon, None, q, self._x0_shared)
+        self._x0_shared = np.array([episodic.eta])
+        phi = psi[:, 1:]
+        x0 = self._x0 if self._x0 is not None and self._x0.size == phi.shape[1] + 1 else None
+        contextual = solve_dual(R, self.epsilon, phi, q, x0)
+        self._x0 = np.concatenate(([contextual.eta], contextual.vartheta))
+        at, weight = (psi, q) if self.kl_psi is None else (self.kl_psi, np.full(len(self.kl_psi), 1.0 / len(self.kl_psi)))
+        phi_bar = weight @ at[:, 1:]  # the features' mean over the step's contexts: their weights then move no shared mean
+        old_W, old_cov = self.W, self.cov
+        old_D = old_W[1:]
+        old_shared = old_W[:1] + phi_bar @ old_D
+        centred = phi - phi_bar
+        ones = psi[:, :1]
+        shared_theta = theta - centred @ old_D  # each sample as drawn around the old context-free mean
+
+        def shared_kl(kappa: float) -> tuple[float, NDArray, NDArray]:
+            W, cov = self._fit(ones, shared_theta, episodic.p, q, kappa, old_shared, old_cov)
+            return float(q @ gaussian_kl(ones @ W, cov, ones @ old_shared, old_cov)), W, cov
+
+        kappa, _, (shared, cov) = self._least_pull(shared_kl)
+        design = np.hstack((ones, centred))
+        residual = theta - ones @ shared
+        old_dev = np.vstack((np.zeros_like(old_shared), old_D))
+        if self.context_shrinkage == "loocv":
+            self.last_context_ridge = self._loocv_ridge(design, residual, contextual.p, cov)
+        at_centred = at[:, 1:] - phi_bar
+        L = np.linalg.cholesky(cov)
+
+        def deviation_kl(kappa_dev: float) -> tuple[float, NDArray]:
+            D = self._fit(design, residual, contextual.p, q, kappa_dev, old_dev, cov)[0][1:]
+            moved = np.linalg.solve(L, (at_centred @ (D - old_D)).T)
+            return float(weight @ (0.5 * np.sum(moved**2, axis=0))), D
+
+        D = self._least_pull(deviation_kl, self.context_epsilon)[2][0]
+        new_W = np.vstack((shared - phi_bar @ D, D))
+        kl_step = float(weight @ gaussian_kl(at @ new_W, cov, at @ old_W, old_cov))
+        self.W, self.cov = new_W, cov
+        return contextual, kappa, kl_step
 
     def _normal_matrix(self, psi: NDArray, weights: NDArray, context_ridge: float) -> NDArray:
         """``psi^T diag(weights) psi`` with the numerical ridge and the ridge on the context weights."""
@@ -313,6 +384,7 @@ class CREPS:
     def state_dict(self) -> dict:
         """Everything an exact resume needs (JSON-ready)."""
         return {"W": self.W.tolist(), "cov": self.cov.tolist(), "x0": None if self._x0 is None else self._x0.tolist(),
+                "x0_shared": None if self._x0_shared is None else self._x0_shared.tolist(),
                 "history": [[h.tolist() for h in entry] for entry in self._history]}
 
     def load_state_dict(self, state: dict) -> None:
@@ -327,6 +399,8 @@ class CREPS:
         W = checked_array(state["W"], "W", (m, d))
         cov = checked_covariance(state["cov"], "cov", d)
         x0 = None if state["x0"] is None else checked_array(state["x0"], "x0", (m,))
+        x0_shared = state.get("x0_shared")  # absent in checkpoints from before context_fit
+        x0_shared = None if x0_shared is None else checked_array(x0_shared, "x0_shared", (1,))
         history = state["history"]
         if not isinstance(history, list) or len(history) > self.reuse + 1:
             raise ValueError(f"history: expected a list of at most {self.reuse + 1} batches (reuse + 1), "
@@ -343,7 +417,7 @@ class CREPS:
                             checked_array(entry[2], f"history[{i}].returns", (n,)),
                             checked_array(entry[3], f"history[{i}].W", (m, d)),
                             checked_covariance(entry[4], f"history[{i}].cov", d)))
-        self.W, self.cov, self._x0 = W, cov, x0
+        self.W, self.cov, self._x0, self._x0_shared = W, cov, x0, x0_shared
         self._history.clear()
         self._history.extend(batches)
 

@@ -34,7 +34,7 @@ from gateway.protocol import RolloutReply, RolloutRequest, new_run_id
 from learner.clients import RolloutClient
 from learner.features import RBF
 from learner.parameterization import VARIANTS, ImpedanceFamily, family_for
-from learner.reps import CREPS, EREPS, SHRINKAGES
+from learner.reps import CONTEXT_FITS, CREPS, EREPS, SHRINKAGES
 from robots import load_robot
 from safety import ParamsRejected, validate_params
 from tasks import TaskSpec, load_task
@@ -62,7 +62,9 @@ class TrainConfig:
     toward zero in every fit (a ridge; None: ``CREPS_CONTEXT_RIDGE`` for CREPS, 0 for EREPS, which
     has no context features: another value is refused for it); ``context_shrinkage`` "loocv"
     chooses that ridge per update by leave-one-out cross-validation instead (``learner.reps``);
-    ``dual_context`` false weighs CREPS's samples by the episodic dual (EREPS's weights); ``k0_ref`` (N/m), if given, is the
+    ``dual_context`` false weighs CREPS's samples by the episodic dual (EREPS's weights); ``context_fit``
+    "residual" gives CREPS's context-free part EREPS's step and fits the context weights to what it
+    leaves, their own step bounded by ``context_epsilon`` (None: ``epsilon``; ``learner.reps``); ``k0_ref`` (N/m), if given, is the
     initial mean's stiffness near the goal (a cold start is a small one); ``context_min`` and
     ``context_max`` bound the frictions that training and evaluation draw from (and CREPS's step
     grid spans), within the task's context range (None: its ends): equal, a policy for one part.
@@ -89,6 +91,8 @@ class TrainConfig:
     context_ridge: float | None = None
     context_shrinkage: str = "fixed"
     dual_context: bool = True
+    context_fit: str = "joint"
+    context_epsilon: float | None = None
     k0_ref: float | None = None
     context_min: float | None = None
     context_max: float | None = None
@@ -127,6 +131,15 @@ class TrainConfig:
                 raise ValueError(f"{name}: expected true or false, got {getattr(self, name)!r}")
         if self.context_shrinkage not in SHRINKAGES:
             raise ValueError(f"context_shrinkage: expected one of {list(SHRINKAGES)}, got {self.context_shrinkage!r}")
+        if self.context_fit not in CONTEXT_FITS:
+            raise ValueError(f"context_fit: expected one of {list(CONTEXT_FITS)}, got {self.context_fit!r}")
+        if self.context_epsilon is not None and not (isinstance(self.context_epsilon, (int, float))
+                                                     and not isinstance(self.context_epsilon, bool)
+                                                     and math.isfinite(self.context_epsilon) and self.context_epsilon > 0):
+            raise ValueError(f"context_epsilon: expected a positive finite KL bound or none, got {self.context_epsilon!r}")
+        if self.algo == "ereps" and (self.context_fit != "joint" or self.context_epsilon is not None):
+            raise ValueError(f"context_fit, context_epsilon: EREPS has no context features to fit; expected 'joint' "
+                             f"and none, got {self.context_fit!r} and {self.context_epsilon!r}")
         if self.algo == "ereps" and self.context_shrinkage != "fixed":
             raise ValueError(f"context_shrinkage: EREPS has no context features to shrink; expected 'fixed' or none "
                              f"given, got {self.context_shrinkage!r}")
@@ -156,7 +169,8 @@ class TrainConfig:
 # did: a checkpoint or manifest without the field is read with it (min_std 0.0007 is 1e-3 of the
 # initial 0.7, the floor before the field; kl_grid 0 the step bound over the samples' contexts).
 EARLIER_FIELDS = {"min_std": 0.0007, "kl_grid": 0, "context_ridge": 0.0, "context_min": 0.3, "context_max": 1.5,
-                  "context_shrinkage": "fixed", "dual_context": True}
+                  "context_shrinkage": "fixed", "dual_context": True, "context_fit": "joint",
+                  "context_epsilon": None}
 
 
 def with_earlier_fields(config: dict) -> dict:
@@ -188,7 +202,8 @@ def update_options(config: TrainConfig, size: int) -> dict:
     if config.algo == "creps":
         grid = np.linspace(config.context_min, config.context_max, config.kl_grid) if config.kl_grid else None
         options.update(kl_contexts=grid, context_ridge=config.context_ridge, context_shrinkage=config.context_shrinkage,
-                       dual_context=config.dual_context)
+                       dual_context=config.dual_context, context_fit=config.context_fit,
+                       context_epsilon=config.context_epsilon)
     return options
 
 

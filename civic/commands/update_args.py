@@ -1,6 +1,6 @@
 """The flags that set the learner's update, shared by ``civic train`` and ``civic session``:
 ``--epsilon``, ``--reuse``, ``--prior-strength``, ``--[no-]bound-step``, ``--family``,
-``--context-ridge``, ``--context-shrinkage``. A flag not given is left to ``learner.trainer.TrainConfig``'s default (the
+``--context-ridge``, ``--context-shrinkage``, ``--context-fit``, ``--context-epsilon``. A flag not given is left to ``learner.trainer.TrainConfig``'s default (the
 parser is built without importing the learner, which imports the simulator)."""
 
 from __future__ import annotations
@@ -10,8 +10,10 @@ from typing import Any
 
 from civic.options import integer, number
 
-UPDATE_FIELDS = ("epsilon", "reuse", "prior_strength", "bound_step", "family", "context_ridge", "context_shrinkage")
+UPDATE_FIELDS = ("epsilon", "reuse", "prior_strength", "bound_step", "family", "context_ridge", "context_shrinkage",
+                 "context_fit", "context_epsilon")
 SHRINKAGES = ("fixed", "loocv")  # learner.reps.SHRINKAGES
+CONTEXT_FITS = ("joint", "residual")  # learner.reps.CONTEXT_FITS
 FAMILIES = ("full", "reduced", "reduced_free_damping")
 
 
@@ -33,6 +35,13 @@ def add_update_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--context-shrinkage", choices=SHRINKAGES, default=unset,
                         help="CREPS: the ridge on the context weights is --context-ridge's (fixed) or chosen per "
                              "update by leave-one-out cross-validation (loocv); default fixed")
+    parser.add_argument("--context-fit", choices=CONTEXT_FITS, default=unset,
+                        help="CREPS: fit the mean's bias and context weights together (joint) or give the "
+                             "context-free part EREPS's step and fit the context weights to what it leaves "
+                             "(residual); default joint")
+    parser.add_argument("--context-epsilon", type=number(0.0, open_low=True), default=unset,
+                        help="CREPS with --context-fit residual: the KL bound of the context weights' own step "
+                             "(default none: --epsilon's)")
 
 
 def update_arguments(args: argparse.Namespace) -> dict[str, Any]:

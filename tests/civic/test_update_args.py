@@ -30,9 +30,11 @@ def test_no_update_flag_means_the_trainers_defaults(command):
 @pytest.mark.parametrize("command", COMMANDS)
 def test_given_update_flags_reach_the_config(command):
     args = build_parser().parse_args([*COMMANDS[command], "--epsilon", "0.5", "--reuse", "0", "--prior-strength", "2",
-                                      "--no-bound-step", "--family", "reduced", "--context-ridge", "0.3"])
+                                      "--no-bound-step", "--family", "reduced", "--context-ridge", "0.3",
+                                      "--context-fit", "residual", "--context-epsilon", "0.05"])
     assert update_arguments(args) == {"epsilon": 0.5, "reuse": 0, "prior_strength": 2.0, "bound_step": False,
-                                      "family": "reduced", "context_ridge": 0.3}
+                                      "family": "reduced", "context_ridge": 0.3, "context_fit": "residual",
+                                      "context_epsilon": 0.05}
 
 
 def test_the_help_states_the_trainers_defaults():
@@ -42,13 +44,13 @@ def test_the_help_states_the_trainers_defaults():
     assert set(shown) == set(UPDATE_FIELDS)
     for name, text in shown.items():
         default = DEFAULTS[name]
-        assert text == ("on" if default else "off") if isinstance(default, bool) else (
+        assert text == "none" if default is None else text == ("on" if default else "off") if isinstance(default, bool) else (
             float(text) == default if isinstance(default, (int, float)) else text == default), (name, text)
 
 
 @pytest.mark.parametrize("flag, value", [("--reuse", "-1"), ("--epsilon", "0"), ("--epsilon", "nan"),
                                          ("--prior-strength", "-1"), ("--context-ridge", "inf"),
-                                         ("--family", "diagonal"), ("--iterations", "0"), ("--rollouts", "x"),
+                                         ("--family", "diagonal"), ("--context-fit", "stacked"), ("--context-epsilon", "0"), ("--iterations", "0"), ("--rollouts", "x"),
                                          ("--seed", "-1"), ("--init-k0", "0"), ("--stop-at-success", "1.5"),
                                          ("--sim-skip-probability", "2"), ("--sim-delay", "-1"),
                                          ("--sim-friction", "brass=nan"), ("--sim-friction", "brass")])

@@ -202,3 +202,49 @@ def test_the_context_ridge_shrinks_only_the_weights_of_the_context_features():
         learner.update(s, theta, -np.sum((theta - optimum(s)) ** 2, axis=1))
         fits[ridge] = learner.W
     assert np.linalg.norm(fits[0.1][1:]) < 0.2 * np.linalg.norm(fits[0.0][1:])
+
+
+def test_the_residual_fits_shared_step_is_ereps_step():
+    """``context_fit="residual"``: from a context-free policy, the new policy's mean over the step's
+    contexts and its covariance are EREPS's update on the same batch (the context-free part takes
+    EREPS's step), and its context weights move no shared mean."""
+    grid = np.linspace(0.3, 1.5, 25)
+    rng = np.random.default_rng(4)
+    creps = CREPS(np.zeros(3), np.eye(3), RBF.spanning(0.3, 1.5, 2), reuse=3, kl_contexts=grid, context_fit="residual")
+    ereps = EREPS(np.zeros(3), np.eye(3), reuse=3)
+    s = rng.uniform(0.3, 1.5, 10)
+    theta = creps.sample(s, rng)
+    returns = -np.sum((theta - optimum(s)) ** 2, axis=1)
+    creps.update(s, theta, returns)
+    ereps.update(s, theta, returns)
+    np.testing.assert_allclose(creps.mean(grid).mean(axis=0), ereps.mean(), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(creps.cov, ereps.cov, rtol=1e-12, atol=0)
+    assert np.linalg.norm(creps.W[1:]) > 0.01  # the context weights did move
+
+
+def test_the_residual_fit_learns_a_context_mapping_and_holds_each_step():
+    """The residual fit still recovers the synthetic task's context mapping (within half of what
+    a context-free policy can reach), and each of its two steps keeps its KL within epsilon."""
+    from learner.reps import gaussian_kl
+
+    grid = np.linspace(0.3, 1.5, 50)
+    blind_floor = float(np.sqrt(np.mean((optimum(grid) - optimum(grid).mean(axis=0)) ** 2)))
+    rng = np.random.default_rng(0)
+    learner = CREPS(np.zeros(3), np.eye(3), RBF.spanning(0.3, 1.5, 3), reuse=3, prior_strength=3.0, kl_contexts=grid,
+                    context_fit="residual")  # synthetic_run's options
+    for _ in range(25):
+        old_W, old_cov = learner.W.copy(), learner.cov.copy()
+        s = rng.uniform(0.3, 1.5, 10)
+        theta = learner.sample(s, rng)
+        info = learner.update(s, theta, -np.sum((theta - optimum(s)) ** 2, axis=1))
+        psi = learner._psi(grid)
+        assert info.kl_step == pytest.approx(gaussian_kl(psi @ learner.W, learner.cov, psi @ old_W, old_cov).mean())
+        shared_old, shared_new = (psi @ old_W).mean(axis=0), (psi @ learner.W).mean(axis=0)
+        assert gaussian_kl(shared_new[None], learner.cov, shared_old[None], old_cov)[0] <= 1.0 + 1e-6
+    error = float(np.sqrt(np.mean((learner.mean(grid) - optimum(grid)) ** 2)))
+    assert error < 0.5 * blind_floor, (error, blind_floor)
+
+
+def test_an_unknown_context_fit_is_refused():
+    with pytest.raises(ValueError, match="context_fit: expected one of"):
+        CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2), context_fit="stacked")

@@ -1,6 +1,10 @@
 """The move of the tasks into files changed no result: a fixed-gain episode per task and context,
 run through the loop and the safety layer, returns what it returned when the tasks were code
-(values measured on commit 9b8ff92 with ``civic rollout --task T --context MU --json``)."""
+(values measured on commit 9b8ff92 with ``civic rollout --task T --context MU --json``). Steps and
+insertion times are exact; the return to 1e-4 relative: on one machine it repeats to the last digit,
+but another CPU's OpenBLAS kernels round the controller's products differently and contact amplifies
+it (seen on an AMD EPYC against the machine of the reference: 2e-15 on Insertion2D, 4.3e-6 on
+the Panda at mu 1.5)."""
 
 from __future__ import annotations
 
@@ -24,5 +28,7 @@ def test_a_fixed_gain_rollout_returns_what_it_did_before_tasks_were_files(task, 
     spec = load_task(task)
     runner = EpisodeRunner(spec)
     info = runner.run(fixed_gain_params(spec.baseline_stiffness(mu), spec.effective_mass, runner.dim), mu).info
-    assert (info["return"], info["steps"], info["insertion_time_s"]) == BEFORE[task, mu]
+    before_return, steps, insertion_time = BEFORE[task, mu]
+    assert (info["steps"], info["insertion_time_s"]) == (steps, insertion_time)
+    assert info["return"] == pytest.approx(before_return, rel=1e-4, abs=0)
     assert info["success"]
