@@ -14,6 +14,7 @@ Simulation only: a robot's episodes run one at a time through its backend (``Rob
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -23,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gateway import batch_kernel as bk
+from gateway.episode import damage_reason
 from gateway.rollout import EpisodeRunner, RolloutResult
 from rt_controller.controllers import CartesianImogicController
 from rt_controller.params import ImogicParams
@@ -138,21 +140,25 @@ class BatchRunner:
         tracking = np.zeros(n_ep, dtype=np.bool_)  # a torque-limit or torque-rate trip active (cleared by a tick without)
         ctrl = [data.ctrl for _, data in scenes]  # views of each data's buffers, valid while the data lives
         qpos, qvel = [data.qpos for _, data in scenes], [data.qvel for _, data in scenes]
+        damage_speed = math.inf if spec.damage_speed is None else float(spec.damage_speed)
         running = np.arange(n_ep)
         while running.size:
             if self.cartesian:
                 self._update_terms(running, q, dq, terms)
                 bk.cartesian_tick(running, q, dq, t, contact, S, D, Sxa, l, *terms, law.goal.position, law.goal.rotation,
-                                  law._gains, law._joint_damping, to_goal, spec.success_tolerance, spec.max_steps, *common)
+                                  law._gains, law._joint_damping, to_goal, spec.success_tolerance, spec.max_steps,
+                                  damage_speed, *common)
             else:
                 bk.joint_tick(running, q, dq, t, contact, S, D, Sxa, l, goal, to_goal, float(robot.model.tool.mass),
-                              spec.success_tolerance, spec.max_steps, *common)
+                              spec.success_tolerance, spec.max_steps, damage_speed, *common)
             for i in running[(I[running, bk.FLAGS] != 0) | tracking[running]]:
                 tracking[i] = self._events(int(i), trips[i], I, F, q, dq, t, tau_law, target, clipped, terms)
             ended = I[running, bk.END] != bk.END_RUNNING
             for i in running[ended]:
                 if I[i, bk.END] == bk.END_SAFETY:
                     self._abort(int(i), trips[i], I, F, q[i], goal)
+                elif I[i, bk.END] == bk.END_DAMAGED:
+                    self._damaged(int(i), trips[i], I, F)
             running = running[~ended]
             for i in running:
                 model, data = scenes[i]
@@ -243,6 +249,11 @@ class BatchRunner:
         F[i, bk.DIST] = self._distance(i, q, goal)
         F[i, bk.RETURN] -= self.spec.reward.alpha * F[i, bk.START_DIST] * (self.spec.max_steps - I[i, bk.STEPS])
         trips.aborted = f"safety: {cause}"
+
+    def _damaged(self, i: int, trips: _Trips, I, F) -> None:
+        """``Episode._damage``: the part reached its seat too fast, charged as an abort."""
+        F[i, bk.RETURN] -= self.spec.reward.alpha * F[i, bk.START_DIST] * (self.spec.max_steps - I[i, bk.STEPS])
+        trips.aborted = damage_reason(float(F[i, bk.SPEED]), float(self.spec.damage_speed))
 
     def _result(self, i: int, trips: _Trips, I, F, context: float, trace: NDArray, trace_every: int,
                 peak_contact: float, data: mujoco.MjData) -> RolloutResult:

@@ -8,8 +8,9 @@ Per episode ``i`` the kernel, given the state read after its last command (``q``
 ``contact``):
 
 1. ends it (``END_SAFETY``) if the filter has left its normal mode (the loop's ``until``);
-2. measures it (``gateway.episode.Episode.observe``): seated ends it with success, the step limit
-   ends it (``END_DONE``); else
+2. measures it (``gateway.episode.Episode.observe``): a fragile part that reached its seat too
+   fast ends it (``END_DAMAGED``, the speed in ``F[i, SPEED]``), seated ends it with success, the
+   step limit ends it (``END_DONE``); else
 3. computes the law's torque (joint IMOGIC, ``joint_torque``; or the Panda law from the model terms
    the caller copied in, ``cartesian_torque``), then the filter (``safety.filter.SafetyFilter.filter``:
    the state's limit checks, the workspace box, a non-finite command, the mode's target bounded by
@@ -36,9 +37,9 @@ from safety import filter_kernel as fk
 MODE, FAULT, FAULT_TICKS, FTICK, STEPS, SUCCESS, END, HAS_PREV, NTRACE, FLAGS, CAUSE = range(11)
 N_INT = 11
 # F columns
-RETURN, PEAK, DIST, T0, INSERTION, START_DIST, V_PREV, LARGEST, V_BEFORE = range(9)
-N_FLOAT = 9
-END_RUNNING, END_DONE, END_SAFETY = 0, 1, 2
+RETURN, PEAK, DIST, T0, INSERTION, START_DIST, V_PREV, LARGEST, V_BEFORE, AXIAL, AXIAL_T, SPEED = range(12)
+N_FLOAT = 12
+END_RUNNING, END_DONE, END_SAFETY, END_DAMAGED = 0, 1, 2, 3
 # event flags of a tick, in the order the filter raises them
 EV_NONFINITE_STATE, EV_POSITION, EV_VELOCITY, EV_WORKSPACE, EV_TOOL_FAILED = 1, 2, 4, 8, 16
 EV_NONFINITE_COMMAND, EV_ZERO_TORQUE, EV_TORQUE_LIMIT, EV_TORQUE_RATE, EV_LYAPUNOV = 32, 64, 128, 256, 512
@@ -60,8 +61,9 @@ def _enter(I, i, cause, fault):
 
 
 @nb.njit(cache=True, nogil=True)
-def _observe(I, F, i, p, goal, to_goal, tol, t, max_steps):
-    """``Episode.observe`` on the tool point ``p``: True when the episode has ended."""
+def _observe(I, F, i, p, goal, to_goal, tol, t, max_steps, damage_speed):
+    """``Episode.observe`` on the tool point ``p`` (``damage_speed``: the task's, ``inf`` for a part
+    that is not fragile): True when the episode has ended."""
     d = goal.shape[0]
     axial, dist2 = 0.0, 0.0
     for r in range(d):
@@ -71,10 +73,19 @@ def _observe(I, F, i, p, goal, to_goal, tol, t, max_steps):
         dist2 += e * e
         if r == d - 1:
             axial = e
+    F[i, DIST] = math.sqrt(dist2)
+    if damage_speed < math.inf:
+        if I[i, STEPS] > 0 and abs(axial) <= tol and t > F[i, AXIAL_T]:
+            speed = abs(axial - F[i, AXIAL]) / (t - F[i, AXIAL_T])
+            if speed > damage_speed:
+                F[i, SPEED] = speed
+                I[i, END] = END_DAMAGED
+                return True
+        F[i, AXIAL] = axial
+        F[i, AXIAL_T] = t
     if I[i, STEPS] > 0 and abs(axial) <= tol and math.sqrt(max(dist2 - axial * axial, 0.0)) <= tol:
         I[i, SUCCESS] = 1
         F[i, INSERTION] = t - F[i, T0]
-    F[i, DIST] = math.sqrt(dist2)
     if I[i, SUCCESS] == 1 or I[i, STEPS] >= max_steps:
         I[i, END] = END_DONE
         return True
@@ -82,14 +93,14 @@ def _observe(I, F, i, p, goal, to_goal, tol, t, max_steps):
 
 
 @nb.njit(cache=True, nogil=True)
-def _ends(I, F, i, p, goal, to_goal, tol, t, max_steps):
+def _ends(I, F, i, p, goal, to_goal, tol, t, max_steps, damage_speed):
     """The loop's ``until`` (the filter has left its normal mode) then ``Episode.observe`` on the tool
     point ``p``: True when episode ``i`` ends at this state."""
     I[i, FLAGS] = 0
     if I[i, MODE] != fk.NORMAL:
         I[i, END] = END_SAFETY
         return True
-    return _observe(I, F, i, p, goal, to_goal, tol, t, max_steps)
+    return _observe(I, F, i, p, goal, to_goal, tol, t, max_steps, damage_speed)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -182,7 +193,8 @@ def _same(a, b):
 
 
 @nb.njit(cache=True, nogil=True)
-def joint_tick(running, q, dq, t, contact, S, D, Sxa, l, goal, to_goal, mass, tol, max_steps, soft_lower, soft_upper,
+def joint_tick(running, q, dq, t, contact, S, D, Sxa, l, goal, to_goal, mass, tol, max_steps, damage_speed, soft_lower,
+               soft_upper,
                velocity_limit, damping_gain, torque_limit, max_step, damping_ticks, lyapunov_tolerance, monitor_every,
                trace_every, alpha, beta, eps, I, F, last, tau_law, target, clipped, out, trace, w):
     """One tick of the episodes ``running`` of a 'point' robot (joint-space IMOGIC, no gravity; the
@@ -193,7 +205,7 @@ def joint_tick(running, q, dq, t, contact, S, D, Sxa, l, goal, to_goal, mass, to
     x = np.empty(n)
     for idx in range(running.shape[0]):
         i = running[idx]
-        if _ends(I, F, i, q[i], goal, to_goal, tol, t[i], max_steps):
+        if _ends(I, F, i, q[i], goal, to_goal, tol, t[i], max_steps, damage_speed):
             continue
         kernels.joint_torque(S[i], D[i], Sxa[i], l[i], q[i], goal, dq[i], w, tau_law[i])
         flags = _filter(I, F, i, q[i], dq[i], tau_law[i], zero, no_box, soft_lower, soft_upper, velocity_limit, no_box,
@@ -218,7 +230,7 @@ def joint_tick(running, q, dq, t, contact, S, D, Sxa, l, goal, to_goal, mass, to
 
 @nb.njit(cache=True, nogil=True)
 def cartesian_tick(running, q, dq, t, contact, S, D, Sxa, l, position, rotation, J, nle, g, mass_upper, goal_p,
-                   goal_R, gains, joint_damping, to_goal, tol, max_steps, soft_lower, soft_upper, velocity_limit,
+                   goal_R, gains, joint_damping, to_goal, tol, max_steps, damage_speed, soft_lower, soft_upper, velocity_limit,
                    workspace, damping_gain, torque_limit, max_step, damping_ticks, lyapunov_tolerance, monitor_every,
                    trace_every, alpha, beta, eps, I, F, last, tau_law, target, clipped, out, trace, w):
     """One tick of the episodes ``running`` of a URDF robot under the Panda law, from the model terms
@@ -229,7 +241,7 @@ def cartesian_tick(running, q, dq, t, contact, S, D, Sxa, l, position, rotation,
     x = np.empty(3)
     for idx in range(running.shape[0]):
         i = running[idx]
-        if _ends(I, F, i, position[i], goal_p, to_goal, tol, t[i], max_steps):
+        if _ends(I, F, i, position[i], goal_p, to_goal, tol, t[i], max_steps, damage_speed):
             continue
         kernels.cartesian_torque(S[i], D[i], Sxa[i], l[i], position[i], rotation[i], J[i], dq[i], nle[i], g[i], False,
                                  goal_p, goal_R, gains, joint_damping, w, tau_law[i])

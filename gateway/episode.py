@@ -23,6 +23,15 @@ last coordinate of a point robot) and across it; the episode ends then, at the s
 by ``abort`` (a safety trip, a stop), which charges the start's distance for every remaining
 step, so a controller cannot save effort by tripping the safety layer. The constants are
 the task file's (``tasks``); MuJoCo measures the same episode itself, and a test shows they agree.
+
+A fragile part (the task's ``damage_speed``, m/s): a state within ``success_tolerance`` of the
+seat's depth along the insertion axis, reached moving faster than ``damage_speed`` along that axis
+(the axial coordinate's change since the previous state over the time between them, a finite
+difference of the measured positions, so on any backend; a state whose time has not advanced is
+not checked), has damaged the part. That state ends
+the episode, before the seating check: a part that arrives too fast is broken, not seated. It is
+charged as an abort (``aborted`` = ``damage_reason``: the start's distance for every remaining
+step, so breaking a part costs what a failure that never moved costs) and is no success.
 """
 
 from __future__ import annotations
@@ -124,6 +133,11 @@ class EpisodeSummary:
                 "distance": self.distance, "peak_torque": self.peak_torque}
 
 
+def damage_reason(speed: float, limit: float) -> str:
+    """The ``aborted`` reason of an episode that damaged its part (``speed`` m/s above ``limit``)."""
+    return f"damaged: the part reached its seat at {speed:.4f} m/s, above its {limit:g} m/s"
+
+
 class Episode:
     """The bookkeeping of one episode of ``spec`` on ``robot``: ``start(context, state)``, then per
     tick ``observe(state)`` (True: the episode has ended, command nothing more) and, for a state
@@ -137,6 +151,7 @@ class Episode:
         self.measure = measure
         self.start_q = poses.start_q
         self._reward = spec.reward
+        self._damage_speed = spec.damage_speed
         self.context = float("nan")
         self._reset()
 
@@ -148,8 +163,11 @@ class Episode:
         self.insertion_time: float | None = None
         self.peak_torque = 0.0
         self.distance = float("nan")
+        self.damaged = False
         self._t0 = 0.0
         self._ended = False
+        self._axial = math.nan  # the previous observed state's axial error and time (damage_speed)
+        self._t = math.nan
 
     def distance_at(self, q: NDArray[np.float64]) -> float:
         """Distance (m) of the tool point at ``q`` from the seated pose."""
@@ -180,12 +198,29 @@ class Episode:
         tol = self.spec.success_tolerance
         axial = float(err[-1])
         distance2 = float(err @ err)
+        self.distance = math.sqrt(distance2)
+        limit = self._damage_speed
+        if limit is not None:
+            t = float(state.t)
+            if self.steps > 0 and abs(axial) <= tol and t > self._t:
+                speed = abs(axial - self._axial) / (t - self._t)
+                if speed > limit:
+                    self._damage(speed, limit)
+                    return True
+            self._axial, self._t = axial, t
         # one pass: the distance (the next reward's) and the seating check from the same error
         if self.steps > 0 and abs(axial) <= tol and math.sqrt(max(distance2 - axial * axial, 0.0)) <= tol:
             self.success = True
             self.insertion_time = float(state.t) - self._t0
-        self.distance = math.sqrt(distance2)
         return self.done
+
+    def _damage(self, speed: float, limit: float) -> None:
+        """The part is broken (module docstring): the episode ends here, charged as an abort."""
+        remaining = self.spec.max_steps - self.steps
+        self.return_ -= self._reward.alpha * self.start_distance * remaining
+        self.aborted = damage_reason(speed, limit)
+        self.damaged = True
+        self._ended = True
 
     def charge(self, state: JointState, commanded: NDArray[np.float64], sent: NDArray[np.float64]) -> float:
         """The reward of this tick's command at ``state`` (the state ``observe`` saw): thesis 4.1 on

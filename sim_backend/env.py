@@ -24,10 +24,17 @@ from sim_backend.slot import CONTEXT_GEOMS
 from tasks import TaskSpec
 
 
+def damage_reason(speed: float, limit: float) -> str:
+    """``aborted`` of an episode that damaged its fragile part (``gateway.episode.damage_reason``'s
+    words: the simulator cannot import the gateway)."""
+    return f"damaged: the part reached its seat at {speed:.4f} m/s, above its {limit:g} m/s"
+
+
 @dataclass(frozen=True)
 class StepResult:
     """What one 1 ms step returns: the observation, the step's reward, and whether the episode
-    ended by success (``terminated``) or by the step limit (``truncated``)."""
+    ended by success or a damaged part (``terminated``; ``info().aborted`` tells them apart) or by
+    the step limit (``truncated``)."""
 
     q: NDArray[np.float64]
     dq: NDArray[np.float64]
@@ -138,6 +145,8 @@ class InsertionEnv(ABC):
         self.aborted: str | None = None
         self.peak_contact_force = 0.0
         self.peak_torque = 0.0
+        self._axial = float("nan")  # the last state's signed axial error and time (the task's damage_speed)
+        self._axial_t = float("nan")
 
     def reset(self, context: float, seed: int | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Start an episode with friction coefficient ``context``; returns ``(q, dq)``.
@@ -166,6 +175,7 @@ class InsertionEnv(ABC):
         self._reset_episode()
         self._t0 = self.time
         self.start_distance = self.distance()
+        self._axial, self._axial_t = float(self.peg_point()[-1] - self.goal[-1]), self.time
         return self.q, self.dq
 
     def advance(self, tau: ArrayLike) -> None:
@@ -282,6 +292,16 @@ class InsertionEnv(ABC):
         self.peak_torque = max(self.peak_torque, effort)
         self.peak_contact_force = max(self.peak_contact_force, self.peg_contact_force())
         axial, lateral = self.seating_error()
+        limit = self.spec.damage_speed
+        if limit is not None:  # a fragile part: gateway.episode's rule, on the state after this step
+            signed, t = float(self.peg_point()[-1] - self.goal[-1]), self.time
+            if axial <= self.spec.success_tolerance and t > self._axial_t:
+                speed = abs(signed - self._axial) / (t - self._axial_t)
+                if speed > limit:
+                    self.return_ -= self.spec.reward.alpha * self.start_distance * (self.spec.max_steps - self.steps)
+                    self.aborted = damage_reason(speed, limit)
+                    return StepResult(self.q, self.dq, reward, True, False)
+            self._axial, self._axial_t = signed, t
         if axial <= self.spec.success_tolerance and lateral <= self.spec.success_tolerance:
             self.success = True
             self.insertion_time = self.time - self._t0

@@ -5,7 +5,8 @@ identity: rollout requests, gateways and run directories carry it) and ``descrip
 ``[robot]`` (``name``: a shipped robot or a robot file's path relative to the task file;
 ``poses``: the robot file's ``[tasks.<poses>]`` table, which holds the start and seated poses,
 homing's via-points and the learned family's references); ``[episode]`` (``max_steps``,
-``success_tolerance`` m); ``[reward]`` (thesis 4.1's ``alpha``, ``beta``, ``eps``); ``[context]``
+``success_tolerance`` m, and optionally ``damage_speed`` m/s: a fragile part, damaged when it
+reaches its seat faster than that; ``gateway.episode``); ``[reward]`` (thesis 4.1's ``alpha``, ``beta``, ``eps``); ``[context]``
 (``name``, ``description``, ``units``, ``range = [low, high]``); ``[scene]`` (``kind``: the
 simulated scene that builds it, ``timestep`` s, and the scene's design tables, e.g. ``[scene.slot]``,
 whose field names the simulator checks); ``[baseline]`` (the hand-tuned fixed gains: the
@@ -133,6 +134,9 @@ class TaskSpec:
     baseline_stiffnesses: tuple[float, ...]
     search: SearchSpec
     digest: str  # SHA-256 of the file's bytes: two tasks of one name but other contents differ in it
+    # m/s: the part is damaged when it reaches its seat's depth (within success_tolerance along the
+    # insertion axis) moving faster than this along the axis (gateway.episode); None: not fragile
+    damage_speed: float | None = None
 
     def check_context(self, value: Any) -> float:
         """``value`` as a context of this task (``ContextSpec.check``)."""
@@ -172,12 +176,19 @@ def _robot(data: Any, src: str, directory: Path) -> tuple[str, str]:
     return name, identifier(data["poses"], f"{src}: robot.poses")
 
 
-def _episode(data: Any, src: str) -> tuple[int, float]:
-    data = table(data, f"{src}: episode", ("max_steps", "success_tolerance"))
+def _episode(data: Any, src: str) -> tuple[int, float, float | None]:
+    data = table(data, f"{src}: episode", ("max_steps", "success_tolerance"), ("damage_speed",))
     steps = data["max_steps"]
     if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= MAX_STEPS:
         raise ValueError(f"{src}: episode.max_steps: expected an integer from 1 to {MAX_STEPS}, got {steps!r:.60}")
-    return steps, number(data["success_tolerance"], f"{src}: episode.success_tolerance")
+    damage = data.get("damage_speed")
+    if damage is not None:
+        try:
+            damage = number(damage, f"{src}: episode.damage_speed")
+        except ValueError:
+            raise ValueError(f"{src}: episode.damage_speed: expected a positive finite speed in m/s (the fastest the "
+                             f"part may reach its seat), got {damage!r:.60}") from None
+    return steps, number(data["success_tolerance"], f"{src}: episode.success_tolerance"), damage
 
 
 def _reward(data: Any, src: str) -> RewardSpec:
@@ -253,13 +264,14 @@ def _load(path: Path, mtime_ns: int, size: int) -> TaskSpec:
                                         "baseline", "search"))
     context = _context(data["context"], src)
     robot, poses = _robot(data["robot"], src, path.parent)
-    max_steps, tolerance = _episode(data["episode"], src)
+    max_steps, tolerance, damage_speed = _episode(data["episode"], src)
     mass, contexts, stiffnesses = _baseline(data["baseline"], src, context)
     return TaskSpec(name=identifier(data["name"], f"{src}: name"), path=path, digest=digest,
                     description=_text(data["description"], f"{src}: description"), robot=robot, poses=poses,
                     max_steps=max_steps, success_tolerance=tolerance, reward=_reward(data["reward"], src),
                     context=context, scene=_scene(data["scene"], src), effective_mass=mass,
-                    baseline_contexts=contexts, baseline_stiffnesses=stiffnesses, search=_search(data["search"], src))
+                    baseline_contexts=contexts, baseline_stiffnesses=stiffnesses, search=_search(data["search"], src),
+                    damage_speed=damage_speed)
 
 
 def load_task(task: "str | Path | TaskSpec") -> TaskSpec:
