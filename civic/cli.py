@@ -137,37 +137,47 @@ def _landscape(args: argparse.Namespace) -> int:
     from tasks import load_task
 
     spec = load_task(args.task)
-    contexts = list(spec.context.grid(5)) if args.contexts is None else args.contexts
+    contexts = (list(spec.context.grid(args.context_count or 5)) if args.contexts is None else args.contexts)
     k_max = load_robot(spec.robot).limits.stiffness_max if args.k_max is None else args.k_max
     count = args.k_count or max(1, int(np.floor(np.log(k_max / args.k_min) / np.log(args.k_step) + 1e-9)) + 1)
     with np.errstate(over="ignore"):
         stiffnesses = list(args.k_min * args.k_step ** np.arange(count))
     try:
-        check_grid(spec, stiffnesses)
+        check_grid(spec, stiffnesses, damping_ratio=args.damping_ratio)
     except ValueError as err:
         raise ValueError(f"arguments --k-min, --k-step, --k-count: {err}") from None
     out = check_writable_dir(args.out) if args.out else None  # before the episodes, so none is lost
     with Progress(transient=True) as progress:
         bar = progress.add_task(f"landscape {spec.name}", total=len(contexts) * len(stiffnesses))
-        landscape = measure_landscape(spec, contexts, stiffnesses, progress=lambda: progress.advance(bar))
+        landscape = measure_landscape(spec, contexts, stiffnesses, progress=lambda: progress.advance(bar),
+                                      damping_ratio=args.damping_ratio)
     summary = landscape.summary()
     if out is not None:
-        write_atomic(out / f"landscape_{spec.name}.json", json.dumps(to_standard({
-            **summary, "stiffnesses": landscape.stiffnesses, "returns": landscape.returns.tolist(),
-            "success": landscape.success.tolist()}), indent=1, allow_nan=False))
+        suffix = "" if args.damping_ratio == 1.0 else f"_zeta{args.damping_ratio:g}"
+        fields = {**summary, "stiffnesses": landscape.stiffnesses, "returns": landscape.returns.tolist(),
+                  "success": landscape.success.tolist()}
+        if spec.damage_speed is not None:
+            fields["damaged"] = landscape.damaged.tolist()
+        write_atomic(out / f"landscape_{spec.name}{suffix}.json", json.dumps(to_standard(fields), indent=1,
+                                                                            allow_nan=False))
     if args.json:
         print(_json_line(summary))
         return 0
     table = Table(title=f"fixed-stiffness landscape, {spec.name}")
-    for column in ("mu", "least successful k (N/m)", "return-best k (N/m)", "seated at best",
-                   "best non-seating worse by"):
+    fragile = spec.damage_speed is not None
+    for column in ("mu", "least successful k (N/m)", *(("least damaging k (N/m)",) if fragile else ()),
+                   "return-best k (N/m)", "seated at best", "best non-seating worse by"):
         table.add_column(column, justify="right")
-    for mu, least, best, ok, gap in zip(contexts, summary["least_successful_stiffness"], summary["best_stiffness"],
-                                        summary["best_success"], summary["seating_gap"]):
-        table.add_row(f"{mu:.2f}", "none" if least is None else f"{least:.0f}", f"{best:.0f}", str(ok),
+    for mu, least, broke, best, ok, gap in zip(contexts, summary["least_successful_stiffness"],
+                                               summary["least_damaging_stiffness"], summary["best_stiffness"],
+                                               summary["best_success"], summary["seating_gap"]):
+        table.add_row(f"{mu:.2f}", "none" if least is None else f"{least:.0f}",
+                      *((("none" if broke is None else f"{broke:.0f}"),) if fragile else ()), f"{best:.0f}", str(ok),
                       "-" if gap is None else f"{100 * gap:.0f}%")
     console = Console()
     console.print(table)
+    console.print(f"the stiffness that seats the most contexts: {summary['most_seating_stiffness']:.0f} N/m, "
+                  f"{100 * summary['most_seating_fraction']:.0f}% of them")
     console.print(f"mean return, best k per context: {summary['mean_return_best_per_context']:.1f}; "
                   f"best single k ({summary['best_single_stiffness']:.0f} N/m): {summary['mean_return_best_single']:.1f} "
                   f"({100 * summary['single_loss_fraction']:.1f}% worse)")
@@ -359,6 +369,10 @@ def build_parser() -> argparse.ArgumentParser:
     landscape.add_argument("--task", type=from_checker(task_option), required=True, help=TASK_HELP)
     landscape.add_argument("--contexts", type=from_checker(frictions),
                            help="comma-separated frictions (default: 5 evenly over the task's range, 0.3,0.6,...,1.5)")
+    landscape.add_argument("--context-count", type=integer(2, 1000),
+                           help="contexts evenly over the task's range (default 5; --contexts lists them instead)")
+    landscape.add_argument("--damping-ratio", type=number(0.0, open_low=True), default=1.0,
+                           help="D = 2 zeta sqrt(k m) (default 1: critically damped)")
     landscape.add_argument("--k-min", type=number(0.0, open_low=True), default=5.0,
                            help="N/m, low enough to show failing controllers")
     landscape.add_argument("--k-step", type=number(1.0, open_low=True), default=1.25)

@@ -2,7 +2,10 @@
 
 It answers the two questions the experiment stands on (thesis 4.1): does the least stiffness
 that seats the peg grow with friction, and does the return-best stiffness depend on the
-context, so that one stiffness for all contexts loses against the best per context?
+context, so that one stiffness for all contexts loses against the best per context? On a task
+with a fragile part (``damage_speed``) it also says which stiffnesses break the part, and how
+many contexts the best single stiffness seats (issue 18: a task where the part matters for
+success). ``damping_ratio`` sets ``D = 2 zeta sqrt(k m)`` (1: critically damped, the default).
 """
 
 from __future__ import annotations
@@ -28,6 +31,8 @@ class Landscape:
     returns: np.ndarray
     success: np.ndarray
     insertion_time: np.ndarray
+    damaged: np.ndarray | None = None  # the part broke (gateway.episode), same shape; None: not measured
+    damping_ratio: float = 1.0
 
     def least_successful_stiffness(self) -> list[float | None]:
         """Per context, the smallest grid stiffness that seated the peg (None if none did)."""
@@ -36,6 +41,19 @@ class Landscape:
             idx = np.flatnonzero(row)
             out.append(float(self.stiffnesses[idx[0]]) if idx.size else None)
         return out
+
+    def least_damaging_stiffness(self) -> list[float | None]:
+        """Per context, the smallest grid stiffness whose episode damaged the part (None if none did)."""
+        if self.damaged is None:
+            return [None] * len(self.contexts)
+        return [float(self.stiffnesses[np.flatnonzero(row)[0]]) if row.any() else None for row in self.damaged]
+
+    def most_seating_stiffness(self) -> tuple[float, float]:
+        """The grid stiffness that seats the most contexts, and the fraction of contexts it seats
+        (the smallest such stiffness on a tie)."""
+        share = self.success.mean(axis=0)
+        j = int(share.argmax())
+        return float(self.stiffnesses[j]), float(share[j])
 
     def best_stiffness(self) -> list[float]:
         """Per context, the return-maximising grid stiffness."""
@@ -59,9 +77,14 @@ class Landscape:
         per_context = float(self.returns.max(axis=1).mean())
         single_idx = int(self.returns.mean(axis=0).argmax())
         single = float(self.returns.mean(axis=0)[single_idx])
+        most, share = self.most_seating_stiffness()
         return {
             "task": self.task,
             "contexts": self.contexts,
+            "damping_ratio": self.damping_ratio,
+            "least_damaging_stiffness": self.least_damaging_stiffness(),
+            "most_seating_stiffness": most,
+            "most_seating_fraction": share,
             "seating_gap": self.seating_gap(),
             "least_successful_stiffness": self.least_successful_stiffness(),
             "best_stiffness": self.best_stiffness(),
@@ -73,7 +96,8 @@ class Landscape:
         }
 
 
-def check_grid(task: str | TaskSpec, stiffnesses: list[float], mass: float | None = None) -> None:
+def check_grid(task: str | TaskSpec, stiffnesses: list[float], mass: float | None = None,
+               damping_ratio: float = 1.0) -> None:
     """Every fixed-gain controller of the grid passes the safety layer of the task's robot (so no
     episode is lost to a refusal after the others ran); a ValueError naming the first that fails."""
     spec = load_task(task)
@@ -81,25 +105,29 @@ def check_grid(task: str | TaskSpec, stiffnesses: list[float], mass: float | Non
     limits, dim = robot.limits, robot.task(spec.poses).goal_position.shape[0]
     for k in stiffnesses:
         try:
-            validate_params(fixed_gain_params(k, spec.effective_mass if mass is None else mass, dim), limits, dim)
+            validate_params(fixed_gain_params(k, spec.effective_mass if mass is None else mass, dim, damping_ratio),
+                            limits, dim)
         except (ParamsRejected, ValueError) as err:
             raise ValueError(f"stiffness {k:.6g} N/m of the grid is refused by the safety layer ({err})") from None
 
 
 def measure_landscape(task: str | TaskSpec, contexts: list[float], stiffnesses: list[float], mass: float | None = None,
-                      progress=None) -> Landscape:
-    """Run a fixed-gain episode for every (context, stiffness) pair (the grid checked first)."""
-    check_grid(task, stiffnesses, mass)
+                      progress=None, damping_ratio: float = 1.0) -> Landscape:
+    """Run a fixed-gain episode (damping ratio ``damping_ratio``) for every (context, stiffness)
+    pair (the grid checked first)."""
+    check_grid(task, stiffnesses, mass, damping_ratio)
     runner = EpisodeRunner(task)
     task = runner.task
     mass = runner.backend.env.spec.effective_mass if mass is None else mass
     shape = (len(contexts), len(stiffnesses))
     returns, success, times = np.zeros(shape), np.zeros(shape, dtype=bool), np.full(shape, np.nan)
+    damaged = np.zeros(shape, dtype=bool)
     for i, mu in enumerate(contexts):
         for j, k in enumerate(stiffnesses):
-            info = runner.run(fixed_gain_params(k, mass, runner.dim), mu).info
+            info = runner.run(fixed_gain_params(k, mass, runner.dim, damping_ratio), mu).info
             returns[i, j], success[i, j] = info["return"], info["success"]
+            damaged[i, j] = (info["aborted"] or "").startswith("damaged:")
             times[i, j] = info["insertion_time_s"] if info["success"] else np.nan
             if progress is not None:
                 progress()
-    return Landscape(task, list(contexts), list(stiffnesses), returns, success, times)
+    return Landscape(task, list(contexts), list(stiffnesses), returns, success, times, damaged, float(damping_ratio))
