@@ -71,3 +71,35 @@ def test_the_gateway_batches_what_it_would_run_one_by_one_and_refuses_the_rest()
         assert batched == alone
     assert replies[1].error.startswith("context: expected a friction coefficient in [0.3, 1.5]")
     assert replies[3].error is not None and replies[3].aborted.startswith("rejected: ")
+
+
+def test_a_batch_of_a_fragile_part_breaks_seats_and_times_out_as_the_episodes_run_alone():
+    """Fragile2D (``damage_speed``): damaged, seated and timed-out episodes, fixed gains and random
+    members of the learned family, batched equal the ones run alone to the last digit."""
+    task = "fragile2d"
+    runner = EpisodeRunner(task)
+    spec = runner.spec
+    items = [(fixed_gain_params(6311.0, 1.0, 2), 0.3), (fixed_gain_params(6311.0, 1.0, 2), 1.5),
+             (fixed_gain_params(2068.0, 1.0, 2), 1.5), (fixed_gain_params(2068.0, 1.0, 2, damping_ratio=0.5), 0.3),
+             (fixed_gain_params(spec.baseline_stiffness(0.9), 1.0, 2), 0.9)]
+    family = family_for(task, k0=3000.0)
+    rng = np.random.default_rng(11)
+    while len(items) < 15:
+        theta = family.to_theta(rng.normal(scale=0.5, size=family.size))
+        try:
+            validate_params(theta, runner.limits, 2)
+        except ParamsRejected:
+            continue
+        items.append((theta, float(rng.uniform(*spec.context.range))))
+    alone = [runner.run(theta, mu) for theta, mu in items]
+    batched = BatchRunner(task).run(items)
+    kinds = {"seated": 0, "timed out": 0, "damaged": 0}
+    for a, b in zip(alone, batched, strict=True):
+        for key in ("success", "steps", "aborted", "insertion_time_s", "peak_contact_force", "depth", "return",
+                    "peak_torque", "distance"):
+            assert a.info[key] == b.info[key], key
+        assert b.safety_events == a.safety_events
+        assert b.stiffness_trace == a.stiffness_trace
+        aborted = a.info["aborted"] or ""
+        kinds["seated" if a.info["success"] else "damaged" if aborted.startswith("damaged:") else "timed out"] += 1
+    assert all(kinds.values()), kinds

@@ -20,12 +20,16 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def test_shipped_tasks_load_with_their_robot_and_context():
     specs = {spec.name: spec for spec in shipped_tasks()}
-    assert sorted(specs) == shipped_names() == ["insertion2d", "insertion_panda"]
+    assert sorted(specs) == shipped_names() == ["fragile2d", "insertion2d", "insertion_panda"]
     assert specs["insertion2d"].robot == "insertion2d" and specs["insertion_panda"].robot == "panda"
+    assert specs["fragile2d"].robot == "insertion2d"
     for spec in specs.values():
         assert spec.context.range == (0.3, 1.5) and spec.context.name == "friction"
-        assert spec.path == TASKS_DIR / f"{spec.name}.toml" and spec.max_steps == 3000
+        assert spec.path == TASKS_DIR / f"{spec.name}.toml"
         assert pickle.loads(pickle.dumps(spec)) == spec  # it reaches pool workers
+    assert specs["insertion2d"].max_steps == specs["insertion_panda"].max_steps == 3000
+    assert specs["insertion2d"].damage_speed is specs["insertion_panda"].damage_speed is None  # not fragile
+    assert (specs["fragile2d"].max_steps, specs["fragile2d"].damage_speed) == (400, 0.025)
     assert load_task(specs["insertion2d"]) is specs["insertion2d"]
     assert load_task(TASKS_DIR / "insertion2d.toml") == specs["insertion2d"]
 
@@ -72,7 +76,7 @@ def test_the_scene_refuses_slot_fields_it_does_not_know_naming_the_file(tmp_path
 def test_missing_and_unknown_tasks_are_named():
     with pytest.raises(FileNotFoundError, match="task: no file nowhere/task.toml"):
         load_task("nowhere/task.toml")
-    with pytest.raises(ValueError, match=r"task: expected one of \['insertion2d', 'insertion_panda'\]"):
+    with pytest.raises(ValueError, match=r"task: expected one of \['fragile2d', 'insertion2d', 'insertion_panda'\]"):
         load_task("insertion3d")
 
 
@@ -109,10 +113,11 @@ def test_civic_tasks_lists_the_shipped_tasks():
     out = _civic("tasks", "--json")
     assert out.returncode == 0, out.stderr
     rows = [json.loads(line) for line in out.stdout.splitlines()]
-    assert [(r["name"], r["robot"], r["range"]) for r in rows] == [("insertion2d", "insertion2d", [0.3, 1.5]),
+    assert [(r["name"], r["robot"], r["range"]) for r in rows] == [("fragile2d", "insertion2d", [0.3, 1.5]),
+                                                                   ("insertion2d", "insertion2d", [0.3, 1.5]),
                                                                    ("insertion_panda", "panda", [0.3, 1.5])]
     bad = _civic("tasks", "no_such_task")
-    assert bad.returncode == 2 and "task: expected one of ['insertion2d', 'insertion_panda']" in bad.stderr
+    assert bad.returncode == 2 and "task: expected one of ['fragile2d', 'insertion2d', 'insertion_panda']" in bad.stderr
 
 
 @pytest.mark.parametrize("edit, message", [
