@@ -18,7 +18,7 @@ def env2d():
 
 
 def test_make_rejects_unknown_tasks_and_options():
-    with pytest.raises(ValueError, match=r"task: expected one of \['insertion2d', 'insertion_panda'\] or a task file's path, got 'insertion3d'"):
+    with pytest.raises(ValueError, match=r"task: expected one of \['fragile2d', 'insertion2d', 'insertion_panda'\] or a task file's path, got 'insertion3d'"):
         sim_backend.make("insertion3d")
     with pytest.raises(ValueError, match="options: unknown"):
         sim_backend.make("insertion2d", stiffness=3)
