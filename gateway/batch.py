@@ -258,6 +258,8 @@ class BatchRunner:
     def _result(self, i: int, trips: _Trips, I, F, context: float, trace: NDArray, trace_every: int,
                 peak_contact: float, data: mujoco.MjData) -> RolloutResult:
         success = bool(I[i, bk.SUCCESS])
+        if not success:  # Episode._miss: an episode that ended unseated, charged reward.miss once, after the rest
+            F[i, bk.RETURN] -= self.spec.reward.miss
         info = {"context": float(context), "success": success, "aborted": trips.aborted,
                 "insertion_time_s": float(F[i, bk.INSERTION]) if success else None, "return": float(F[i, bk.RETURN]),
                 "steps": int(I[i, bk.STEPS]), "distance": float(F[i, bk.DIST]), "peak_torque": float(F[i, bk.PEAK]),

@@ -32,6 +32,12 @@ not checked), has damaged the part. That state ends
 the episode, before the seating check: a part that arrives too fast is broken, not seated. It is
 charged as an abort (``aborted`` = ``damage_reason``: the start's distance for every remaining
 step, so breaking a part costs what a failure that never moved costs) and is no success.
+
+A missed cycle (the task's ``reward.miss``, in the return's units; 0 for a task without it): an
+episode that ends without the part seated (at the step limit, a damaged part, an abort, a refusal)
+is charged ``miss`` once, when it ends, after every other charge: a part not seated in its cycle is
+rejected and stops the line, whatever the controller did before. Every per-step reward is <= 0,
+so an episode that does not seat returns at most ``-miss``.
 """
 
 from __future__ import annotations
@@ -166,6 +172,7 @@ class Episode:
         self.damaged = False
         self._t0 = 0.0
         self._ended = False
+        self._missed = False  # reward.miss charged (once, when the episode ended unseated)
         self._axial = math.nan  # the previous observed state's axial error and time (damage_speed)
         self._t = math.nan
 
@@ -212,7 +219,16 @@ class Episode:
         if self.steps > 0 and abs(axial) <= tol and math.sqrt(max(distance2 - axial * axial, 0.0)) <= tol:
             self.success = True
             self.insertion_time = float(state.t) - self._t0
-        return self.done
+        if self.done:
+            self._miss()
+            return True
+        return False
+
+    def _miss(self) -> None:
+        """An episode that has ended unseated: charged ``reward.miss`` once (module docstring)."""
+        if not self.success and not self._missed:
+            self._missed = True
+            self.return_ -= self._reward.miss
 
     def _damage(self, speed: float, limit: float) -> None:
         """The part is broken (module docstring): the episode ends here, charged as an abort."""
@@ -221,6 +237,7 @@ class Episode:
         self.aborted = damage_reason(speed, limit)
         self.damaged = True
         self._ended = True
+        self._miss()
 
     def charge(self, state: JointState, commanded: NDArray[np.float64], sent: NDArray[np.float64]) -> float:
         """The reward of this tick's command at ``state`` (the state ``observe`` saw): thesis 4.1 on
@@ -239,9 +256,10 @@ class Episode:
 
     def abort(self, reason: str, state: JointState | None = None) -> None:
         """End the episode now, charged as a failure that never moved: the start's distance cost
-        for every remaining step (``steps`` stays the control steps that ran: 0 for an episode
+        for every remaining step, then ``reward.miss`` (``steps`` stays the control steps that ran: 0 for an episode
         refused before it moved). ``state``: the last state, for the reported distance."""
         if self.done:
+            self._miss()  # at the step limit, the final state not observed (the loop stopped first)
             return
         if state is not None:
             self.distance = self.distance_at(state.q)
@@ -249,6 +267,7 @@ class Episode:
         self.return_ -= self._reward.alpha * self.start_distance * remaining
         self.aborted = reason
         self._ended = True
+        self._miss()
 
     def summary(self) -> EpisodeSummary:
         """The episode's figures so far."""

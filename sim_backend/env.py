@@ -300,12 +300,16 @@ class InsertionEnv(ABC):
                 if speed > limit:
                     self.return_ -= self.spec.reward.alpha * self.start_distance * (self.spec.max_steps - self.steps)
                     self.aborted = damage_reason(speed, limit)
+                    self.return_ -= self.spec.reward.miss
                     return StepResult(self.q, self.dq, reward, True, False)
             self._axial, self._axial_t = signed, t
         if axial <= self.spec.success_tolerance and lateral <= self.spec.success_tolerance:
             self.success = True
             self.insertion_time = self.time - self._t0
-        return StepResult(self.q, self.dq, reward, self.success, not self.success and self.steps >= self.spec.max_steps)
+        truncated = not self.success and self.steps >= self.spec.max_steps
+        if truncated:  # the cycle missed: gateway.episode's reward.miss, once
+            self.return_ -= self.spec.reward.miss
+        return StepResult(self.q, self.dq, reward, self.success, truncated)
 
     def abort(self, reason: str) -> None:
         """End the episode now (a safety trip, an operator stop). It is charged as a failure
@@ -316,6 +320,7 @@ class InsertionEnv(ABC):
             return
         remaining = self.spec.max_steps - self.steps
         self.return_ -= self.spec.reward.alpha * self.start_distance * remaining
+        self.return_ -= self.spec.reward.miss  # not seated: gateway.episode's reward.miss, once
         self.aborted = reason
 
     def info(self) -> EpisodeInfo:

@@ -6,7 +6,9 @@ identity: rollout requests, gateways and run directories carry it) and ``descrip
 ``poses``: the robot file's ``[tasks.<poses>]`` table, which holds the start and seated poses,
 homing's via-points and the learned family's references); ``[episode]`` (``max_steps``,
 ``success_tolerance`` m, and optionally ``damage_speed`` m/s: a fragile part, damaged when it
-reaches its seat faster than that; ``gateway.episode``); ``[reward]`` (thesis 4.1's ``alpha``, ``beta``, ``eps``); ``[context]``
+reaches its seat faster than that; ``gateway.episode``); ``[reward]`` (thesis 4.1's ``alpha``, ``beta``, ``eps``,
+and optionally ``miss``: a charge, in the reward's units, once at the end of every episode that does
+not end seated; absent: 0); ``[context]``
 (``name``, ``description``, ``units``, ``range = [low, high]``); ``[scene]`` (``kind``: the
 simulated scene that builds it, ``timestep`` s, and the scene's design tables, e.g. ``[scene.slot]``,
 whose field names the simulator checks); ``[baseline]`` (the hand-tuned fixed gains: the
@@ -35,11 +37,14 @@ MAX_STEPS = 10_000_000  # 2.8 h at 1 kHz: beyond any episode, below what a step 
 
 @dataclass(frozen=True)
 class RewardSpec:
-    """Constants of the thesis 4.1 reward: ``alpha`` (1/m per step), ``beta`` (1/N per step), ``eps`` (m)."""
+    """Constants of the thesis 4.1 reward: ``alpha`` (1/m per step), ``beta`` (1/N per step), ``eps`` (m);
+    ``miss`` (the return's units, >= 0): charged once, at its end, to an episode that does not end
+    seated (timed out, a damaged part, an abort): a part not seated in its cycle (``gateway.episode``)."""
 
     alpha: float
     beta: float
     eps: float
+    miss: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -192,10 +197,19 @@ def _episode(data: Any, src: str) -> tuple[int, float, float | None]:
 
 
 def _reward(data: Any, src: str) -> RewardSpec:
-    data = table(data, f"{src}: reward", ("alpha", "beta", "eps"))
+    data = table(data, f"{src}: reward", ("alpha", "beta", "eps"), ("miss",))
+    miss = data.get("miss", 0.0)
+    expected = (f"{src}: reward.miss: expected a finite charge >= 0 in the reward's units (once, to an episode "
+                f"that does not end seated), got {miss!r:.60}")
+    try:
+        miss = number(miss, f"{src}: reward.miss", positive=False)
+    except ValueError:
+        raise ValueError(expected) from None
+    if miss < 0:
+        raise ValueError(expected)
     return RewardSpec(alpha=number(data["alpha"], f"{src}: reward.alpha"),
                       beta=number(data["beta"], f"{src}: reward.beta", positive=False),
-                      eps=number(data["eps"], f"{src}: reward.eps", positive=False))
+                      eps=number(data["eps"], f"{src}: reward.eps", positive=False), miss=miss)
 
 
 def _context(data: Any, src: str) -> ContextSpec:

@@ -73,15 +73,18 @@ def test_the_gateway_batches_what_it_would_run_one_by_one_and_refuses_the_rest()
     assert replies[3].error is not None and replies[3].aborted.startswith("rejected: ")
 
 
-def test_a_batch_of_a_fragile_part_breaks_seats_and_times_out_as_the_episodes_run_alone():
-    """Fragile2D (``damage_speed``): damaged, seated and timed-out episodes, fixed gains and random
-    members of the learned family, batched equal the ones run alone to the last digit."""
+def test_a_batch_of_a_fragile_part_breaks_seats_and_times_out_as_the_episodes_run_alone(tmp_path):
+    """Fragile2D (``damage_speed``, ``reward.miss``): damaged, seated and timed-out episodes, fixed
+    gains and random members of the learned family, batched equal the ones run alone to the last
+    digit, the missed ones charged ``reward.miss`` (their return that much below the same batch
+    under the file without it)."""
     task = "fragile2d"
     runner = EpisodeRunner(task)
     spec = runner.spec
     items = [(fixed_gain_params(6311.0, 1.0, 2), 0.3), (fixed_gain_params(6311.0, 1.0, 2), 1.5),
              (fixed_gain_params(2068.0, 1.0, 2), 1.5), (fixed_gain_params(2068.0, 1.0, 2, damping_ratio=0.5), 0.3),
-             (fixed_gain_params(spec.baseline_stiffness(0.9), 1.0, 2), 0.9)]
+             (fixed_gain_params(spec.baseline_stiffness(0.9), 1.0, 2), 0.9),
+             (fixed_gain_params(runner.limits.stiffness_max * 0.9, 1.0, 2, damping_ratio=0.05), 0.3)]
     family = family_for(task, k0=3000.0)
     rng = np.random.default_rng(11)
     while len(items) < 15:
@@ -93,7 +96,7 @@ def test_a_batch_of_a_fragile_part_breaks_seats_and_times_out_as_the_episodes_ru
         items.append((theta, float(rng.uniform(*spec.context.range))))
     alone = [runner.run(theta, mu) for theta, mu in items]
     batched = BatchRunner(task).run(items)
-    kinds = {"seated": 0, "timed out": 0, "damaged": 0}
+    kinds = {"seated": 0, "timed out": 0, "damaged": 0, "safety": 0}
     for a, b in zip(alone, batched, strict=True):
         for key in ("success", "steps", "aborted", "insertion_time_s", "peak_contact_force", "depth", "return",
                     "peak_torque", "distance"):
@@ -101,5 +104,13 @@ def test_a_batch_of_a_fragile_part_breaks_seats_and_times_out_as_the_episodes_ru
         assert b.safety_events == a.safety_events
         assert b.stiffness_trace == a.stiffness_trace
         aborted = a.info["aborted"] or ""
-        kinds["seated" if a.info["success"] else "damaged" if aborted.startswith("damaged:") else "timed out"] += 1
+        kinds["seated" if a.info["success"] else "damaged" if aborted.startswith("damaged:")
+              else "safety" if aborted.startswith("safety:") else "timed out"] += 1
     assert all(kinds.values()), kinds
+    assert spec.reward.miss > 0
+    free = tmp_path / "fragile_free.toml"
+    free.write_text(spec.path.read_text().replace("miss = 25.0 ", "miss = 0.0 "))
+    uncharged = BatchRunner(str(free)).run(items)
+    for a, b in zip(batched, uncharged, strict=True):
+        assert a.info["success"] == b.info["success"] and a.info["steps"] == b.info["steps"]
+        assert a.info["return"] == b.info["return"] - (0.0 if a.info["success"] else spec.reward.miss)

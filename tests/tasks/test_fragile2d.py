@@ -47,6 +47,19 @@ def test_a_bad_damage_speed_is_refused_naming_the_file_field_and_value(tmp_path,
         load_task(path)
 
 
+@pytest.mark.parametrize("value", ["-1.0", "\"25\"", "inf", "nan", "true"])
+def test_a_bad_miss_charge_is_refused_naming_the_file_field_and_value(tmp_path, value):
+    path = _variant(tmp_path, "miss = 25.0 ", f"miss = {value} ")
+    with pytest.raises(ValueError, match=re.escape(f"{path}: reward.miss: expected a finite charge >= 0 in the "
+                                                   "reward's units (once, to an episode that does not end seated), got")):
+        load_task(path)
+
+
+def test_a_miss_charge_of_zero_or_absent_is_none(tmp_path):
+    assert load_task(_variant(tmp_path, "miss = 25.0 ", "miss = 0 ")).reward.miss == 0.0
+    assert load_task(_variant(tmp_path, "miss = 25.0 ", "")).reward.miss == 0.0
+
+
 def test_an_unknown_episode_field_is_refused(tmp_path):
     path = _variant(tmp_path, "damage_speed = 0.025 ", "damage_sped = 0.025 ")
     with pytest.raises(ValueError, match=r"variant.toml: episode: unknown fields \['damage_sped'\]"):
@@ -84,3 +97,40 @@ def test_a_soft_controller_seats_a_slippery_part_and_misses_the_cycle_time_on_a_
     broken, _ = _run(runner, STIFF, 0.3)
     unseated = _run(runner, 300.0, 0.3)[0]
     assert not unseated["success"] and broken["return"] < unseated["return"]
+
+
+def test_every_episode_that_does_not_end_seated_is_charged_the_miss_once(runner, tmp_path):
+    """Timed out, damaged, safety-aborted and refused episodes return ``reward.miss`` less than under
+    the same file without it (the gateway's measurement and MuJoCo's own); a seated one the same."""
+    free = EpisodeRunner(_variant(tmp_path, "miss = 25.0 ", "miss = 0.0 "), cross_check=True)
+    miss = runner.spec.reward.miss
+    assert miss == 25.0
+    cases = {"seated": (STIFF, 1.5), "timed out": (SOFT, 1.5), "damaged": (STIFF, 0.3)}
+    for kind, (k, mu) in cases.items():
+        charged, charged_mujoco = _run(runner, k, mu)
+        uncharged, uncharged_mujoco = _run(free, k, mu)
+        assert charged["success"] == (kind == "seated")
+        assert kind != "damaged" or charged["aborted"].startswith("damaged:")
+        assert kind != "timed out" or (charged["aborted"] is None and charged["steps"] == runner.spec.max_steps)
+        expected = uncharged["return"] - (0.0 if kind == "seated" else miss)
+        assert charged["return"] == expected, kind
+        assert charged_mujoco.return_ == pytest.approx(uncharged_mujoco.return_ - (0.0 if kind == "seated" else miss),
+                                                       rel=1e-12)
+        assert charged_mujoco.return_ == pytest.approx(charged["return"], rel=1e-9)
+    # an operator's stop after 50 ticks (an abort) and a refusal before the first tick
+    theta = fixed_gain_params(SOFT, runner.spec.effective_mass, runner.dim)
+    ticks = {"n": 0}
+
+    def stop():
+        ticks["n"] += 1
+        return "stopped" if ticks["n"] > 50 else None
+
+    stopped = runner.run(theta, 0.9, stop=stop).info
+    ticks["n"] = 0
+    free_stopped = free.run(theta, 0.9, stop=stop).info
+    assert stopped["aborted"] == free_stopped["aborted"] == "stopped"
+    assert stopped["return"] == free_stopped["return"] - miss
+    refused, free_refused = runner.refuse(0.9, "rejected: x"), free.refuse(0.9, "rejected: x")
+    assert refused.info["return"] == free_refused.info["return"] - miss
+    assert refused.info["return"] == -(runner.spec.reward.alpha * runner.episode.start_distance * runner.spec.max_steps
+                                       + miss)

@@ -30,6 +30,8 @@ def test_shipped_tasks_load_with_their_robot_and_context():
     assert specs["insertion2d"].max_steps == specs["insertion_panda"].max_steps == 3000
     assert specs["insertion2d"].damage_speed is specs["insertion_panda"].damage_speed is None  # not fragile
     assert (specs["fragile2d"].max_steps, specs["fragile2d"].damage_speed) == (400, 0.025)
+    assert specs["insertion2d"].reward.miss == specs["insertion_panda"].reward.miss == 0.0  # no charge for a miss
+    assert specs["fragile2d"].reward.miss == 25.0
     assert load_task(specs["insertion2d"]) is specs["insertion2d"]
     assert load_task(TASKS_DIR / "insertion2d.toml") == specs["insertion2d"]
 
