@@ -23,6 +23,21 @@ last coordinate of a point robot) and across it; the episode ends then, at the s
 by ``abort`` (a safety trip, a stop), which charges the start's distance for every remaining
 step, so a controller cannot save effort by tripping the safety layer. The constants are
 the task file's (``tasks``); MuJoCo measures the same episode itself, and a test shows they agree.
+
+A fragile part (the task's ``damage_speed``, m/s): a state within ``success_tolerance`` of the
+seat's depth along the insertion axis, reached moving faster than ``damage_speed`` along that axis
+(the axial coordinate's change since the previous state over the time between them, a finite
+difference of the measured positions, so on any backend; a state whose time has not advanced is
+not checked), has damaged the part. That state ends
+the episode, before the seating check: a part that arrives too fast is broken, not seated. It is
+charged as an abort (``aborted`` = ``damage_reason``: the start's distance for every remaining
+step, so breaking a part costs what a failure that never moved costs) and is no success.
+
+A missed cycle (the task's ``reward.miss``, in the return's units; 0 for a task without it): an
+episode that ends without the part seated (at the step limit, a damaged part, an abort, a refusal)
+is charged ``miss`` once, when it ends, after every other charge: a part not seated in its cycle is
+rejected and stops the line, whatever the controller did before. Every per-step reward is <= 0,
+so an episode that does not seat returns at most ``-miss``.
 """
 
 from __future__ import annotations
@@ -124,6 +139,11 @@ class EpisodeSummary:
                 "distance": self.distance, "peak_torque": self.peak_torque}
 
 
+def damage_reason(speed: float, limit: float) -> str:
+    """The ``aborted`` reason of an episode that damaged its part (``speed`` m/s above ``limit``)."""
+    return f"damaged: the part reached its seat at {speed:.4f} m/s, above its {limit:g} m/s"
+
+
 class Episode:
     """The bookkeeping of one episode of ``spec`` on ``robot``: ``start(context, state)``, then per
     tick ``observe(state)`` (True: the episode has ended, command nothing more) and, for a state
@@ -137,6 +157,7 @@ class Episode:
         self.measure = measure
         self.start_q = poses.start_q
         self._reward = spec.reward
+        self._damage_speed = spec.damage_speed
         self.context = float("nan")
         self._reset()
 
@@ -148,8 +169,12 @@ class Episode:
         self.insertion_time: float | None = None
         self.peak_torque = 0.0
         self.distance = float("nan")
+        self.damaged = False
         self._t0 = 0.0
         self._ended = False
+        self._missed = False  # reward.miss charged (once, when the episode ended unseated)
+        self._axial = math.nan  # the previous observed state's axial error and time (damage_speed)
+        self._t = math.nan
 
     def distance_at(self, q: NDArray[np.float64]) -> float:
         """Distance (m) of the tool point at ``q`` from the seated pose."""
@@ -180,12 +205,39 @@ class Episode:
         tol = self.spec.success_tolerance
         axial = float(err[-1])
         distance2 = float(err @ err)
+        self.distance = math.sqrt(distance2)
+        limit = self._damage_speed
+        if limit is not None:
+            t = float(state.t)
+            if self.steps > 0 and abs(axial) <= tol and t > self._t:
+                speed = abs(axial - self._axial) / (t - self._t)
+                if speed > limit:
+                    self._damage(speed, limit)
+                    return True
+            self._axial, self._t = axial, t
         # one pass: the distance (the next reward's) and the seating check from the same error
         if self.steps > 0 and abs(axial) <= tol and math.sqrt(max(distance2 - axial * axial, 0.0)) <= tol:
             self.success = True
             self.insertion_time = float(state.t) - self._t0
-        self.distance = math.sqrt(distance2)
-        return self.done
+        if self.done:
+            self._miss()
+            return True
+        return False
+
+    def _miss(self) -> None:
+        """An episode that has ended unseated: charged ``reward.miss`` once (module docstring)."""
+        if not self.success and not self._missed:
+            self._missed = True
+            self.return_ -= self._reward.miss
+
+    def _damage(self, speed: float, limit: float) -> None:
+        """The part is broken (module docstring): the episode ends here, charged as an abort."""
+        remaining = self.spec.max_steps - self.steps
+        self.return_ -= self._reward.alpha * self.start_distance * remaining
+        self.aborted = damage_reason(speed, limit)
+        self.damaged = True
+        self._ended = True
+        self._miss()
 
     def charge(self, state: JointState, commanded: NDArray[np.float64], sent: NDArray[np.float64]) -> float:
         """The reward of this tick's command at ``state`` (the state ``observe`` saw): thesis 4.1 on
@@ -204,9 +256,10 @@ class Episode:
 
     def abort(self, reason: str, state: JointState | None = None) -> None:
         """End the episode now, charged as a failure that never moved: the start's distance cost
-        for every remaining step (``steps`` stays the control steps that ran: 0 for an episode
+        for every remaining step, then ``reward.miss`` (``steps`` stays the control steps that ran: 0 for an episode
         refused before it moved). ``state``: the last state, for the reported distance."""
         if self.done:
+            self._miss()  # at the step limit, the final state not observed (the loop stopped first)
             return
         if state is not None:
             self.distance = self.distance_at(state.q)
@@ -214,6 +267,7 @@ class Episode:
         self.return_ -= self._reward.alpha * self.start_distance * remaining
         self.aborted = reason
         self._ended = True
+        self._miss()
 
     def summary(self) -> EpisodeSummary:
         """The episode's figures so far."""

@@ -5,7 +5,10 @@ identity: rollout requests, gateways and run directories carry it) and ``descrip
 ``[robot]`` (``name``: a shipped robot or a robot file's path relative to the task file;
 ``poses``: the robot file's ``[tasks.<poses>]`` table, which holds the start and seated poses,
 homing's via-points and the learned family's references); ``[episode]`` (``max_steps``,
-``success_tolerance`` m); ``[reward]`` (thesis 4.1's ``alpha``, ``beta``, ``eps``); ``[context]``
+``success_tolerance`` m, and optionally ``damage_speed`` m/s: a fragile part, damaged when it
+reaches its seat faster than that; ``gateway.episode``); ``[reward]`` (thesis 4.1's ``alpha``, ``beta``, ``eps``,
+and optionally ``miss``: a charge, in the reward's units, once at the end of every episode that does
+not end seated; absent: 0); ``[context]``
 (``name``, ``description``, ``units``, ``range = [low, high]``); ``[scene]`` (``kind``: the
 simulated scene that builds it, ``timestep`` s, and the scene's design tables, e.g. ``[scene.slot]``,
 whose field names the simulator checks); ``[baseline]`` (the hand-tuned fixed gains: the
@@ -34,11 +37,14 @@ MAX_STEPS = 10_000_000  # 2.8 h at 1 kHz: beyond any episode, below what a step 
 
 @dataclass(frozen=True)
 class RewardSpec:
-    """Constants of the thesis 4.1 reward: ``alpha`` (1/m per step), ``beta`` (1/N per step), ``eps`` (m)."""
+    """Constants of the thesis 4.1 reward: ``alpha`` (1/m per step), ``beta`` (1/N per step), ``eps`` (m);
+    ``miss`` (the return's units, >= 0): charged once, at its end, to an episode that does not end
+    seated (timed out, a damaged part, an abort): a part not seated in its cycle (``gateway.episode``)."""
 
     alpha: float
     beta: float
     eps: float
+    miss: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -133,6 +139,9 @@ class TaskSpec:
     baseline_stiffnesses: tuple[float, ...]
     search: SearchSpec
     digest: str  # SHA-256 of the file's bytes: two tasks of one name but other contents differ in it
+    # m/s: the part is damaged when it reaches its seat's depth (within success_tolerance along the
+    # insertion axis) moving faster than this along the axis (gateway.episode); None: not fragile
+    damage_speed: float | None = None
 
     def check_context(self, value: Any) -> float:
         """``value`` as a context of this task (``ContextSpec.check``)."""
@@ -172,19 +181,35 @@ def _robot(data: Any, src: str, directory: Path) -> tuple[str, str]:
     return name, identifier(data["poses"], f"{src}: robot.poses")
 
 
-def _episode(data: Any, src: str) -> tuple[int, float]:
-    data = table(data, f"{src}: episode", ("max_steps", "success_tolerance"))
+def _episode(data: Any, src: str) -> tuple[int, float, float | None]:
+    data = table(data, f"{src}: episode", ("max_steps", "success_tolerance"), ("damage_speed",))
     steps = data["max_steps"]
     if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= MAX_STEPS:
         raise ValueError(f"{src}: episode.max_steps: expected an integer from 1 to {MAX_STEPS}, got {steps!r:.60}")
-    return steps, number(data["success_tolerance"], f"{src}: episode.success_tolerance")
+    damage = data.get("damage_speed")
+    if damage is not None:
+        try:
+            damage = number(damage, f"{src}: episode.damage_speed")
+        except ValueError:
+            raise ValueError(f"{src}: episode.damage_speed: expected a positive finite speed in m/s (the fastest the "
+                             f"part may reach its seat), got {damage!r:.60}") from None
+    return steps, number(data["success_tolerance"], f"{src}: episode.success_tolerance"), damage
 
 
 def _reward(data: Any, src: str) -> RewardSpec:
-    data = table(data, f"{src}: reward", ("alpha", "beta", "eps"))
+    data = table(data, f"{src}: reward", ("alpha", "beta", "eps"), ("miss",))
+    miss = data.get("miss", 0.0)
+    expected = (f"{src}: reward.miss: expected a finite charge >= 0 in the reward's units (once, to an episode "
+                f"that does not end seated), got {miss!r:.60}")
+    try:
+        miss = number(miss, f"{src}: reward.miss", positive=False)
+    except ValueError:
+        raise ValueError(expected) from None
+    if miss < 0:
+        raise ValueError(expected)
     return RewardSpec(alpha=number(data["alpha"], f"{src}: reward.alpha"),
                       beta=number(data["beta"], f"{src}: reward.beta", positive=False),
-                      eps=number(data["eps"], f"{src}: reward.eps", positive=False))
+                      eps=number(data["eps"], f"{src}: reward.eps", positive=False), miss=miss)
 
 
 def _context(data: Any, src: str) -> ContextSpec:
@@ -253,13 +278,14 @@ def _load(path: Path, mtime_ns: int, size: int) -> TaskSpec:
                                         "baseline", "search"))
     context = _context(data["context"], src)
     robot, poses = _robot(data["robot"], src, path.parent)
-    max_steps, tolerance = _episode(data["episode"], src)
+    max_steps, tolerance, damage_speed = _episode(data["episode"], src)
     mass, contexts, stiffnesses = _baseline(data["baseline"], src, context)
     return TaskSpec(name=identifier(data["name"], f"{src}: name"), path=path, digest=digest,
                     description=_text(data["description"], f"{src}: description"), robot=robot, poses=poses,
                     max_steps=max_steps, success_tolerance=tolerance, reward=_reward(data["reward"], src),
                     context=context, scene=_scene(data["scene"], src), effective_mass=mass,
-                    baseline_contexts=contexts, baseline_stiffnesses=stiffnesses, search=_search(data["search"], src))
+                    baseline_contexts=contexts, baseline_stiffnesses=stiffnesses, search=_search(data["search"], src),
+                    damage_speed=damage_speed)
 
 
 def load_task(task: "str | Path | TaskSpec") -> TaskSpec:
