@@ -1,5 +1,8 @@
-"""The thesis's experiments end to end (chapter 4): CREPS and EREPS on both tasks from a cold
-start, then Figs. 4.2-4.5 and ``results.json`` with every number behind them.
+"""The thesis's experiments end to end (chapter 4): CREPS and EREPS on the thesis's two tasks and
+fragile2d (where the part decides success, issue 18) from a cold start, then Figs. 4.2-4.5 and
+``results.json`` with every number behind them: the runs, the profiles, the thesis's claims per
+task and CREPS against EREPS (``learner.compare``: rollouts to 95 %, final return, bootstrap
+intervals).
 
 Protocol (thesis 4.2): 10 seeds, 25 iterations of 10 rollouts with contexts from the task's range,
 epsilon 1.0, after every iteration the policy's mean evaluated on 10 fresh contexts; iteration 0
@@ -27,6 +30,7 @@ from scipy.stats import spearmanr
 
 from gateway.protocol import RolloutRequest
 from learner.clients import InProcessClient, RolloutClient
+from learner.compare import compare
 from learner.experiment import manifest_differences, manifest_of, read_manifest, run_experiment, summarize
 from gateway.files import write_atomic
 from learner.files import read_json_object
@@ -35,7 +39,7 @@ from learner.trainer import TrainConfig, Trainer, with_earlier_fields
 from rt_controller.controllers import fixed_gain_params
 from tasks import TaskSpec, load_task
 
-TASKS = ("insertion2d", "insertion_panda")
+TASKS = ("insertion2d", "insertion_panda", "fragile2d")
 ALGOS = ("creps", "ereps")
 FIGURE_POINTS = 5  # contexts of Figs. 4.4 and 4.5: evenly over the task's range (0.3, 0.6, ..., 1.5)
 FIGURES = {"insertion2d": "fig4_2_insertion2d.png", "insertion_panda": "fig4_3_insertion_panda.png"}  # thesis numbering
@@ -224,7 +228,10 @@ def reproduce(out: str | Path, quick: bool = False, workers: int | None = None, 
     results = {"protocol": {**proto, "family": chosen.family, "context_ridge": ridge, "seeds": used,
                             "cold_start_k0": {name: spec.search.cold_start_k0 for name, (_, spec) in specs.items()},
                             "quick": quick, "report": report},
-               "runs": runs, "profiles": profiles, "claims": claims(runs, profiles)}
+               "runs": runs, "profiles": profiles, "claims": claims(runs, profiles),
+               "comparison": {name: compare(runs[name]["creps"], runs[name]["ereps"])
+                              for name in specs if {"creps", "ereps"} <= set(runs[name])
+                              and min(len(runs[name][a]["seeds"]) for a in ("creps", "ereps")) >= 2}}
     for name in specs:
         if runs[name]:
             plot_training_figure(runs[name], out / training_figure(name), f"{name}: CREPS vs EREPS from a cold start")

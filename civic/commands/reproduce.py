@@ -42,11 +42,11 @@ def _reproduce(args: argparse.Namespace) -> int:
 def register(sub, bench_sub) -> None:
     """Add ``civic reproduce``."""
     del bench_sub
-    parser = sub.add_parser("reproduce", help="thesis chapter 4: CREPS and EREPS on both tasks, Figs. 4.2-4.5")
+    parser = sub.add_parser("reproduce", help="thesis chapter 4: CREPS and EREPS on the three tasks, Figs. 4.2-4.5")
     parser.add_argument("--out", required=True, help="directory for runs, figures and results.json")
     parser.add_argument("--quick", action="store_true", help="2 seeds, 4 iterations: the pipeline in a few minutes")
     parser.add_argument("--tasks", help="comma-separated tasks: shipped names or task files "
-                                        "(default insertion2d,insertion_panda)")
+                                        "(default insertion2d,insertion_panda,fragile2d)")
     parser.add_argument("--seeds", type=from_checker(seed_list), help="override the protocol's seeds, e.g. 0-4")
     parser.add_argument("--workers", type=integer(1, 1024), help="rollout processes (default: one per core)")
     add_ray_argument(parser)

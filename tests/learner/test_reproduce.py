@@ -105,3 +105,22 @@ def test_a_report_of_a_run_whose_experiment_json_was_edited_is_refused(reproduce
     with pytest.raises(ValueError, match=r"report: .*insertion2d_creps/experiment.json unreadable"):
         reproduce(copy, **SMALL, report=True)
     assert (copy / "results.json").read_bytes() == written
+
+
+def test_the_default_tasks_include_fragile2d_and_results_compare_creps_with_ereps(tmp_path):
+    """``civic reproduce`` runs the task where the part decides success too, and ``results.json``
+    carries CREPS against EREPS per task (``learner.compare``) once each has two seeds."""
+    from learner.reproduce import TASKS
+
+    assert "fragile2d" in TASKS
+    results = reproduce(tmp_path, quick=True, workers=1, tasks=("fragile2d",), seeds=[0, 1], quiet=True, iterations=1,
+                        rollouts=3, eval_contexts=2)
+    saved = json.loads((tmp_path / "results.json").read_text())
+    comparison = saved["comparison"]["fragile2d"]
+    assert comparison == json.loads(json.dumps(results["comparison"]["fragile2d"]))
+    assert comparison["creps"]["seeds"] == comparison["ereps"]["seeds"] == 2
+    creps, ereps = (saved["runs"]["fragile2d"][a]["final_eval_return"] for a in ("creps", "ereps"))
+    difference = comparison["difference"]
+    assert difference["final_return_mean"] == pytest.approx(sum(creps) / 2 - sum(ereps) / 2)
+    low, high = difference["ci95"]
+    assert low <= high and difference["return_at_least"] == (high >= 0)
