@@ -32,9 +32,10 @@ def damage_reason(speed: float, limit: float) -> str:
 
 @dataclass(frozen=True)
 class StepResult:
-    """What one 1 ms step returns: the observation, the step's reward, and whether the episode
-    ended by success or a damaged part (``terminated``; ``info().aborted`` tells them apart) or by
-    the step limit (``truncated``)."""
+    """What one 1 ms step returns: the observation, the step's reward (the step that ends an episode
+    also carries its end's charges: a damaged part's remaining steps, ``reward.miss``; so an
+    episode's rewards sum to its return), and whether the episode ended by success or a damaged
+    part (``terminated``; ``info().aborted`` tells them apart) or by the step limit (``truncated``)."""
 
     q: NDArray[np.float64]
     dq: NDArray[np.float64]
@@ -298,10 +299,11 @@ class InsertionEnv(ABC):
             if axial <= self.spec.success_tolerance and t > self._axial_t:
                 speed = abs(signed - self._axial) / (t - self._axial_t)
                 if speed > limit:
-                    self.return_ -= self.spec.reward.alpha * self.start_distance * (self.spec.max_steps - self.steps)
+                    charge = self.spec.reward.alpha * self.start_distance * (self.spec.max_steps - self.steps)
+                    self.return_ -= charge
                     self.aborted = damage_reason(speed, limit)
                     self.return_ -= self.spec.reward.miss
-                    return StepResult(self.q, self.dq, reward, True, False)
+                    return StepResult(self.q, self.dq, reward - charge - self.spec.reward.miss, True, False)
             self._axial, self._axial_t = signed, t
         if axial <= self.spec.success_tolerance and lateral <= self.spec.success_tolerance:
             self.success = True
@@ -309,6 +311,7 @@ class InsertionEnv(ABC):
         truncated = not self.success and self.steps >= self.spec.max_steps
         if truncated:  # the cycle missed: gateway.episode's reward.miss, once
             self.return_ -= self.spec.reward.miss
+            reward -= self.spec.reward.miss
         return StepResult(self.q, self.dq, reward, self.success, truncated)
 
     def abort(self, reason: str) -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 import pytest
@@ -96,3 +98,20 @@ def test_the_effort_penalty_charges_the_controllers_own_command(env2d):
     dist = env2d.distance()
     result = env2d.step(applied, commanded=np.array([np.nan, 0.0]))  # a broken command: charge what was applied
     assert result.reward == pytest.approx(-(spec.reward.alpha * dist + spec.reward.beta * 5.0))
+
+
+@pytest.mark.parametrize("k, mu, ending", [(20000.0, 0.3, "damaged"), (600.0, 0.3, "timed out"), (2068.0, 0.3, "seated")])
+def test_the_gymnasium_rewards_of_a_fragile_episode_sum_to_its_return(k, mu, ending):
+    """Fragile2D's damaged part and missed cycle are charged in the step rewards an agent sees, not
+    only in ``info["return"]`` (else breaking the part early would pay better than seating it)."""
+    env = InsertionGymEnv("fragile2d")
+    obs, _ = env.reset(options={"context": mu})
+    rewards = []
+    while True:
+        obs, reward, terminated, truncated, info = env.step(-k * obs[:2] - 2.0 * np.sqrt(k) * obs[2:])
+        rewards.append(reward)
+        if terminated or truncated:
+            break
+    aborted = info["aborted"] or ""
+    assert ending == ("seated" if info["success"] else "damaged" if aborted.startswith("damaged:") else "timed out")
+    assert math.fsum(rewards) == pytest.approx(info["return"], rel=1e-12)
