@@ -140,6 +140,9 @@ class TrainConfig:
         if self.algo == "ereps" and (self.context_fit != "joint" or self.context_epsilon is not None):
             raise ValueError(f"context_fit, context_epsilon: EREPS has no context features to fit; expected 'joint' "
                              f"and none, got {self.context_fit!r} and {self.context_epsilon!r}")
+        if self.algo == "creps" and self.context_fit == "joint" and self.context_epsilon is not None:
+            raise ValueError(f"context_epsilon: bounds the context weights' own step of context_fit 'residual' only; "
+                             f"expected none with context_fit 'joint', got {self.context_epsilon!r}")
         if self.algo == "ereps" and self.context_shrinkage != "fixed":
             raise ValueError(f"context_shrinkage: EREPS has no context features to shrink; expected 'fixed' or none "
                              f"given, got {self.context_shrinkage!r}")

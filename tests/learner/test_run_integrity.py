@@ -198,6 +198,8 @@ def test_seeds_are_ascii_ranges_and_comma_lists():
     (dict(init_std=0.01, min_std=0.02), "min_std: expected min_std <= init_std (0.01"),
     (dict(algo="ereps", context_ridge=0.5), "context_ridge: EREPS has no context features to ridge; expected 0 or "
                                             "none given, got 0.5"),
+    (dict(context_epsilon=0.5), "context_epsilon: bounds the context weights' own step of context_fit 'residual' "
+                                "only; expected none with context_fit 'joint', got 0.5"),
 ])
 def test_training_options_are_checked_before_any_rollout(overrides, message):
     with pytest.raises(ValueError) as err:
