@@ -3,7 +3,8 @@ to 95 % evaluation success (a seed that never reached it counts as beyond the bu
 final evaluation return of each, and A - B of both with 95 % bootstrap intervals over seeds
 (scipy.stats.bootstrap: BCa for the mean, percentile for the median, whose values on a grid of
 ``rollouts`` tie; seeds resampled within each learner). A's return is "at least B's" when its
-interval's upper end is not below zero."""
+interval's upper end is not below zero. A median beyond the budget is None (standard JSON, as a
+seed's ``rollouts_to_95``), and so is "at most" when neither learner's median reached 95 %."""
 
 from __future__ import annotations
 
@@ -20,7 +21,8 @@ def _to_95(summary: dict) -> np.ndarray:
 def learner_row(summary: dict) -> dict:
     """One learner's figures from its summary (``learner.experiment.summarize``'s keys)."""
     to95 = _to_95(summary)
-    return {"seeds": len(summary["final_eval_return"]), "median_rollouts_to_95": float(np.median(to95)),
+    median = float(np.median(to95))
+    return {"seeds": len(summary["final_eval_return"]), "median_rollouts_to_95": median if np.isfinite(median) else None,
             "reached_95": int(np.isfinite(to95).sum()),
             "final_return_mean": float(np.mean(summary["final_eval_return"])),
             "final_success_mean": float(np.mean(summary["final_eval_success"]))}
@@ -47,4 +49,5 @@ def compare(a: dict, b: dict, labels: tuple[str, str] = ("creps", "ereps")) -> d
                            "median_rollouts_to_95": (float(np.median(ta) - np.median(tb))
                                                      if np.isfinite([np.median(ta), np.median(tb)]).all() else None),
                            "median_ci95": None if median_ci is None else [float(median_ci.low), float(median_ci.high)],
-                           "median_at_most": bool(np.median(ta) <= np.median(tb))}}
+                           "median_at_most": (bool(np.median(ta) <= np.median(tb))
+                                              if np.isfinite([np.median(ta), np.median(tb)]).any() else None)}}

@@ -1,0 +1,33 @@
+"""``learner.compare``: CREPS against EREPS over seeds, as standard JSON whatever the seeds did."""
+
+from __future__ import annotations
+
+import json
+
+from learner.compare import compare
+
+
+def _strict(text: str):
+    def refuse(constant: str):
+        raise ValueError(f"not standard JSON: {constant}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def _summary(returns: list[float], to_95: list) -> dict:
+    return {"final_eval_return": returns, "rollouts_to_95": to_95, "final_eval_success": [0.5] * len(returns)}
+
+
+def test_learners_that_never_reached_95_percent_compare_as_standard_json_with_no_claim_on_the_median():
+    """A median beyond the budget (a seed that never reached 95 % counts as beyond it) is None, not
+    Infinity, and two medians beyond it say nothing of which learner reaches 95 % sooner."""
+    result = compare(_summary([-10.0, -11.0, -12.0], [None, None, None]), _summary([-20.0, -21.0, -19.0], [40, None, None]))
+    saved = _strict(json.dumps(result))
+    assert saved["creps"]["median_rollouts_to_95"] is None and saved["creps"]["reached_95"] == 0
+    assert saved["ereps"]["median_rollouts_to_95"] is None and saved["ereps"]["reached_95"] == 1
+    assert saved["difference"]["median_rollouts_to_95"] is None and saved["difference"]["median_at_most"] is None
+    reached = compare(_summary([-10.0, -11.0], [30, 50]), _summary([-20.0, -21.0], [None, None]))
+    assert reached["creps"]["median_rollouts_to_95"] == 40.0 and reached["difference"]["median_at_most"] is True
+    assert compare(_summary([-20.0, -21.0], [None, None]), _summary([-10.0, -11.0], [30, 50]),
+                   )["difference"]["median_at_most"] is False
+
