@@ -1,15 +1,18 @@
 """Two learners on one task compared over seeds (issue 18's criteria): the median training rollouts
 to 95 % evaluation success (a seed that never reached it counts as beyond the budget) and the mean
 final evaluation return of each, and A - B of both with 95 % bootstrap intervals over seeds
-(scipy.stats.bootstrap: BCa for the mean, percentile for the median, whose values on a grid of
+(scipy.stats.bootstrap: BCa for the mean, percentile where BCa has no interval, as when every
+seed of each returned the same; percentile for the median, whose values on a grid of
 ``rollouts`` tie; seeds resampled within each learner). A's return is "at least B's" when its
 interval's upper end is not below zero. A median beyond the budget is None (standard JSON, as a
 seed's ``rollouts_to_95``), and so is "at most" when neither learner's median reached 95 %."""
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
-from scipy.stats import bootstrap
+from scipy.stats import DegenerateDataWarning, bootstrap
 
 RESAMPLES = 20_000
 
@@ -35,8 +38,15 @@ def compare(a: dict, b: dict, labels: tuple[str, str] = ("creps", "ereps")) -> d
     if min(ra.size, rb.size) < 2:
         raise ValueError(f"compare: expected at least 2 seeds of each learner for an interval, got {ra.size} of "
                          f"{la} and {rb.size} of {lb}")
-    mean_ci = bootstrap((ra, rb), lambda x, y, axis=-1: np.mean(x, axis=axis) - np.mean(y, axis=axis),
-                        n_resamples=RESAMPLES, confidence_level=0.95, method="BCa", random_state=0).confidence_interval
+    def mean_interval(method: str):
+        return bootstrap((ra, rb), lambda x, y, axis=-1: np.mean(x, axis=axis) - np.mean(y, axis=axis),
+                         n_resamples=RESAMPLES, confidence_level=0.95, method=method, random_state=0).confidence_interval
+
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DegenerateDataWarning)
+        mean_ci = mean_interval("BCa")
+    if not np.isfinite([mean_ci.low, mean_ci.high]).all():  # no spread for BCa's jackknife: percentile's
+        mean_ci = mean_interval("percentile")
     ta, tb = _to_95(a), _to_95(b)
     both_reached = np.isfinite(ta).all() and np.isfinite(tb).all()
     median_ci = (bootstrap((ta, tb), lambda x, y, axis=-1: np.median(x, axis=axis) - np.median(y, axis=axis),

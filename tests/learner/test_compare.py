@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from learner.compare import compare
 
 
@@ -31,3 +33,11 @@ def test_learners_that_never_reached_95_percent_compare_as_standard_json_with_no
     assert compare(_summary([-20.0, -21.0], [None, None]), _summary([-10.0, -11.0], [30, 50]),
                    )["difference"]["median_at_most"] is False
 
+
+def test_seeds_that_all_returned_the_same_still_give_an_interval():
+    """Every seed of each learner returning the same (BCa's jackknife has no spread to work with): the
+    interval is the difference itself, not NaN, and the claim on it holds."""
+    result = compare(_summary([-10.0, -10.0, -10.0], [10, 10, 10]), _summary([-20.0, -20.0, -20.0], [10, 10, 10]))
+    saved = _strict(json.dumps(result))
+    assert saved["difference"]["ci95"] == [pytest.approx(10.0), pytest.approx(10.0)]
+    assert saved["difference"]["return_at_least"] is True
