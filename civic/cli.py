@@ -145,7 +145,7 @@ def _landscape(args: argparse.Namespace) -> int:
     try:
         check_grid(spec, stiffnesses, damping_ratio=args.damping_ratio)
     except ValueError as err:
-        raise ValueError(f"arguments --k-min, --k-step, --k-count: {err}") from None
+        raise ValueError(f"arguments --k-min, --k-step, --k-count, --damping-ratio: {err}") from None
     out = check_writable_dir(args.out) if args.out else None  # before the episodes, so none is lost
     with Progress(transient=True) as progress:
         bar = progress.add_task(f"landscape {spec.name}", total=len(contexts) * len(stiffnesses))

@@ -66,6 +66,8 @@ BAD = [  # (argv, what the one-line error must contain)
     (["landscape", *T2, "--k-min", "1e5", "--k-count", "2"], "--k-min, --k-step, --k-count"),
     (["landscape", *T2, "--k-min", "1e300", "--k-step", "1e10", "--k-count", "3"], "--k-min, --k-step, --k-count"),
     (["landscape", *T2, "--out", "/etc/hostname"], "--out"),
+    # a damping ratio the safety layer refuses is named (the error named only the stiffness grid's flags)
+    (["landscape", *T2, "--damping-ratio", "1e6", "--k-min", "1000", "--k-count", "2"], "--damping-ratio"),
     (["demo", "--duration", "-1"], "--duration"), (["demo", "--duration", "inf"], "--duration"),
     (["demo", "--seed", "x"], "--seed"),
     (["reproduce", "--out", OUT, "--family", "nope"], "--family"),
