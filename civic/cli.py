@@ -367,10 +367,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     landscape = sub.add_parser("landscape", help="fixed-stiffness returns over contexts (does friction matter?)")
     landscape.add_argument("--task", type=from_checker(task_option), required=True, help=TASK_HELP)
-    landscape.add_argument("--contexts", type=from_checker(frictions),
-                           help="comma-separated frictions (default: 5 evenly over the task's range, 0.3,0.6,...,1.5)")
-    landscape.add_argument("--context-count", type=integer(2, 1000),
-                           help="contexts evenly over the task's range (default 5; --contexts lists them instead)")
+    grid = landscape.add_mutually_exclusive_group()
+    grid.add_argument("--contexts", type=from_checker(frictions),
+                      help="comma-separated frictions (default: 5 evenly over the task's range, 0.3,0.6,...,1.5)")
+    grid.add_argument("--context-count", type=integer(2, 1000),
+                      help="contexts evenly over the task's range (default 5; --contexts lists them instead)")
     landscape.add_argument("--damping-ratio", type=number(0.0, open_low=True), default=1.0,
                            help="D = 2 zeta sqrt(k m) (default 1: critically damped)")
     landscape.add_argument("--k-min", type=number(0.0, open_low=True), default=5.0,

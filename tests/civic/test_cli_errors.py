@@ -68,6 +68,8 @@ BAD = [  # (argv, what the one-line error must contain)
     (["landscape", *T2, "--out", "/etc/hostname"], "--out"),
     # a damping ratio the safety layer refuses is named (the error named only the stiffness grid's flags)
     (["landscape", *T2, "--damping-ratio", "1e6", "--k-min", "1000", "--k-count", "2"], "--damping-ratio"),
+    # --context-count beside --contexts was silently ignored
+    (["landscape", *T2, "--contexts", "0.3,0.9", "--context-count", "7"], "--context-count"),
     (["demo", "--duration", "-1"], "--duration"), (["demo", "--duration", "inf"], "--duration"),
     (["demo", "--seed", "x"], "--seed"),
     (["reproduce", "--out", OUT, "--family", "nope"], "--family"),
