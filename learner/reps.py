@@ -186,6 +186,9 @@ class CREPS:
         if context_fit not in CONTEXT_FITS:
             raise ValueError(f"context_fit: expected one of {list(CONTEXT_FITS)}, got {context_fit!r}")
         self.context_fit = context_fit
+        if context_fit == "residual" and not self.dual_context:
+            raise ValueError(f"dual_context: context_fit 'residual' fits the context weights by the contextual dual; "
+                             f"expected true with it, got {dual_context!r}")
         self.context_epsilon = self.epsilon if context_epsilon is None else float(context_epsilon)
         if not self.context_epsilon > 0:
             raise ValueError(f"context_epsilon: expected a positive KL bound, got {context_epsilon!r}")

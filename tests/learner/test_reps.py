@@ -248,3 +248,12 @@ def test_the_residual_fit_learns_a_context_mapping_and_holds_each_step():
 def test_an_unknown_context_fit_is_refused():
     with pytest.raises(ValueError, match="context_fit: expected one of"):
         CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2), context_fit="stacked")
+
+
+def test_the_residual_fit_with_the_episodic_dual_is_refused():
+    """``context_fit="residual"`` weighs the context weights' fit by the contextual dual; with
+    ``dual_context=False`` it was accepted and ran exactly as with True (the option ignored)."""
+    with pytest.raises(ValueError, match=r"dual_context: context_fit 'residual' fits the context weights by the "
+                                         r"contextual dual; expected true with it, got False"):
+        CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2), context_fit="residual", dual_context=False)
+    CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2), context_fit="joint", dual_context=False)
