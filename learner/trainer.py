@@ -41,6 +41,8 @@ from tasks import TaskSpec, load_task
 
 ALGOS = ("creps", "ereps")
 CREPS_CONTEXT_RIDGE = 0.1  # the default ridge on CREPS's context features (docs/RESULTS.md: the ablation)
+CREPS_CONTEXT_FIT = "residual"  # CREPS's default update of its context weights (docs/RESULTS.md section 7)
+CREPS_CONTEXT_EPSILON = 0.01  # the default KL bound of the residual fit's context step (docs/RESULTS.md section 7)
 KL_GRID_MAX = 10_000  # contexts the step bound may be measured over (TrainConfig.kl_grid)
 HISTORY_KEYS = ("eval_success", "eval_return", "train_return", "train_success", "kl", "kl_step", "kappa", "ess")
 _CHECKPOINT_KEYS = {"config": dict, "iteration": int, "learner": dict, "rng": dict, "history": dict,
@@ -63,8 +65,10 @@ class TrainConfig:
     has no context features: another value is refused for it); ``context_shrinkage`` "loocv"
     chooses that ridge per update by leave-one-out cross-validation instead (``learner.reps``);
     ``dual_context`` false weighs CREPS's samples by the episodic dual (EREPS's weights); ``context_fit``
-    "residual" gives CREPS's context-free part EREPS's step and fits the context weights to what it
-    leaves, their own step bounded by ``context_epsilon`` (None: ``epsilon``; ``learner.reps``); ``k0_ref`` (N/m), if given, is the
+    "residual" (None: ``CREPS_CONTEXT_FIT`` for CREPS, "joint" for EREPS) gives CREPS's context-free
+    part EREPS's step and fits the context weights to what it leaves, their own step bounded by
+    ``context_epsilon`` (None: ``CREPS_CONTEXT_EPSILON``), "joint" fits both in one step
+    (``learner.reps``); ``k0_ref`` (N/m), if given, is the
     initial mean's stiffness near the goal (a cold start is a small one); ``context_min`` and
     ``context_max`` bound the frictions that training and evaluation draw from (and CREPS's step
     grid spans), within the task's context range (None: its ends): equal, a policy for one part.
@@ -91,7 +95,7 @@ class TrainConfig:
     context_ridge: float | None = None
     context_shrinkage: str = "fixed"
     dual_context: bool = True
-    context_fit: str = "joint"
+    context_fit: str | None = None
     context_epsilon: float | None = None
     k0_ref: float | None = None
     context_min: float | None = None
@@ -131,6 +135,10 @@ class TrainConfig:
                 raise ValueError(f"{name}: expected true or false, got {getattr(self, name)!r}")
         if self.context_shrinkage not in SHRINKAGES:
             raise ValueError(f"context_shrinkage: expected one of {list(SHRINKAGES)}, got {self.context_shrinkage!r}")
+        if self.context_fit is None:
+            object.__setattr__(self, "context_fit", CREPS_CONTEXT_FIT if self.algo == "creps" else "joint")
+        if self.context_fit == "residual" and self.context_epsilon is None:
+            object.__setattr__(self, "context_epsilon", CREPS_CONTEXT_EPSILON)
         if self.context_fit not in CONTEXT_FITS:
             raise ValueError(f"context_fit: expected one of {list(CONTEXT_FITS)}, got {self.context_fit!r}")
         if self.context_epsilon is not None and not (isinstance(self.context_epsilon, (int, float))

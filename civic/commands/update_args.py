@@ -38,10 +38,10 @@ def add_update_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--context-fit", choices=CONTEXT_FITS, default=unset,
                         help="CREPS: fit the mean's bias and context weights together (joint) or give the "
                              "context-free part EREPS's step and fit the context weights to what it leaves "
-                             "(residual); default joint")
+                             "(residual); default residual")
     parser.add_argument("--context-epsilon", type=number(0.0, open_low=True), default=unset,
                         help="CREPS with --context-fit residual: the KL bound of the context weights' own step "
-                             "(default none: --epsilon's)")
+                             "(default 0.01)")
 
 
 def update_arguments(args: argparse.Namespace) -> dict[str, Any]:

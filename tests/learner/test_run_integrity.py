@@ -198,13 +198,24 @@ def test_seeds_are_ascii_ranges_and_comma_lists():
     (dict(init_std=0.01, min_std=0.02), "min_std: expected min_std <= init_std (0.01"),
     (dict(algo="ereps", context_ridge=0.5), "context_ridge: EREPS has no context features to ridge; expected 0 or "
                                             "none given, got 0.5"),
-    (dict(context_epsilon=0.5), "context_epsilon: bounds the context weights' own step of context_fit 'residual' "
+    (dict(context_fit="joint", context_epsilon=0.5), "context_epsilon: bounds the context weights' own step of context_fit 'residual' "
                                 "only; expected none with context_fit 'joint', got 0.5"),
 ])
 def test_training_options_are_checked_before_any_rollout(overrides, message):
     with pytest.raises(ValueError) as err:
         TrainConfig(**{"task": "insertion2d", "algo": "creps", "seed": 0, **overrides})
     assert message in str(err.value)
+
+
+def test_the_context_fit_defaults_per_algorithm():
+    """No ``context_fit`` given: CREPS's residual fit with its context step bounded by 0.01, EREPS's
+    joint one (it has no context weights); ``--context-fit residual`` alone takes the same bound."""
+    creps = TrainConfig("insertion2d", "creps", 0)
+    assert (creps.context_fit, creps.context_epsilon) == ("residual", 0.01)
+    assert TrainConfig("insertion2d", "creps", 0, context_fit="residual").context_epsilon == 0.01
+    assert TrainConfig("insertion2d", "creps", 0, context_fit="joint").context_epsilon is None
+    ereps = TrainConfig("insertion2d", "ereps", 0)
+    assert (ereps.context_fit, ereps.context_epsilon) == ("joint", None)
 
 
 def test_the_context_ridge_defaults_per_algorithm_and_stored_ereps_configs_still_load():
