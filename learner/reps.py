@@ -330,7 +330,7 @@ class CREPS:
         if self.context_shrinkage == "loocv":
             self.last_context_ridge = self._loocv_ridge(design, residual, contextual.p, cov)
         at_centred = at[:, 1:] - phi_bar
-        L = np.linalg.cholesky(cov)
+        L = np.linalg.cholesky(old_cov)  # the metric of KL(new || old): the two steps' KLs add up
 
         def deviation_kl(kappa_dev: float) -> tuple[float, NDArray]:
             D = self._fit(design, residual, contextual.p, q, kappa_dev, old_dev, cov)[0][1:]

@@ -239,6 +239,7 @@ def test_the_residual_fit_learns_a_context_mapping_and_holds_each_step():
         info = learner.update(s, theta, -np.sum((theta - optimum(s)) ** 2, axis=1))
         psi = learner._psi(grid)
         assert info.kl_step == pytest.approx(gaussian_kl(psi @ learner.W, learner.cov, psi @ old_W, old_cov).mean())
+        assert info.kl_step <= 2.0 + 1e-6  # epsilon + context_epsilon (its default, epsilon)
         shared_old, shared_new = (psi @ old_W).mean(axis=0), (psi @ learner.W).mean(axis=0)
         assert gaussian_kl(shared_new[None], learner.cov, shared_old[None], old_cov)[0] <= 1.0 + 1e-6
     error = float(np.sqrt(np.mean((learner.mean(grid) - optimum(grid)) ** 2)))

@@ -43,7 +43,8 @@ def test_a_killed_run_resumes_exactly(tmp_path, client):
     assert {"context", "z", "k0_eig", "x1", "l1", "return", "success", "insertion_time_s"} <= set(lines[0])
     assert lines[0]["iteration"] == 0 and lines[0]["kind"] == "eval"  # iteration 0: the initial policy
     assert len(full.history["eval_success"]) == SMALL["iterations"] + 1 and full.history["kl_step"][0] is None
-    assert all(kl <= config.epsilon * 1.01 for kl in full.history["kl_step"][1:])  # the bound limits each step
+    bound = config.epsilon + (config.context_epsilon or 0.0)  # the residual fit's two steps (learner.reps)
+    assert all(kl <= bound * 1.01 for kl in full.history["kl_step"][1:])  # the bound limits each step
 
 
 def test_a_checkpoint_of_another_config_is_refused(tmp_path, client):
