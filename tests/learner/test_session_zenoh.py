@@ -60,7 +60,10 @@ class EstopInMotion(SimulatedOperator):
             self.pressed = True
 
             def press() -> None:
-                while self.server.status()["server"]["running"] is None:  # until the gateway runs it
+                # until the episode runs: the server holds the request from its arrival, but under load
+                # the gateway may reach 'running' much later, and an e-stop before that refuses the
+                # rollout (no episode to abort), which is not what this test is about
+                while self.server.status()["state"] != "running":
                     time.sleep(0.001)
                 self.session.estop("operator in motion")
 
