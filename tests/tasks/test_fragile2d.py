@@ -39,19 +39,18 @@ def test_the_fragile_task_loads_with_its_limits():
     assert load_task(FILE) is spec
 
 
-@pytest.mark.parametrize("value", ["-0.02", "0", "\"0.02\"", "inf", "true"])
-def test_a_bad_damage_speed_is_refused_naming_the_file_field_and_value(tmp_path, value):
-    path = _variant(tmp_path, "damage_speed = 0.025 ", f"damage_speed = {value} ")
-    with pytest.raises(ValueError, match=re.escape(f"{path}: episode.damage_speed: expected a positive finite speed "
-                                                   "in m/s (the fastest the part may reach its seat), got")):
-        load_task(path)
+DAMAGE = ("damage_speed = 0.025 ", "damage_speed", "episode.damage_speed: expected a positive finite speed in m/s "
+          "(the fastest the part may reach its seat), got")
+MISS = ("miss = 25.0 ", "miss", "reward.miss: expected a finite charge >= 0 in the reward's units (once, to an episode "
+        "that does not end seated), got")
 
 
-@pytest.mark.parametrize("value", ["-1.0", "\"25\"", "inf", "nan", "true"])
-def test_a_bad_miss_charge_is_refused_naming_the_file_field_and_value(tmp_path, value):
-    path = _variant(tmp_path, "miss = 25.0 ", f"miss = {value} ")
-    with pytest.raises(ValueError, match=re.escape(f"{path}: reward.miss: expected a finite charge >= 0 in the "
-                                                   "reward's units (once, to an episode that does not end seated), got")):
+@pytest.mark.parametrize("field, value", [(DAMAGE, v) for v in ("-0.02", "0", "\"0.02\"", "inf", "true")]
+                         + [(MISS, v) for v in ("-1.0", "\"25\"", "inf", "nan", "true")])
+def test_a_bad_damage_speed_or_miss_charge_is_refused_naming_the_file_field_and_value(tmp_path, field, value):
+    line, name, message = field
+    path = _variant(tmp_path, line, f"{name} = {value} ")
+    with pytest.raises(ValueError, match=re.escape(f"{path}: {message}")):
         load_task(path)
 
 
