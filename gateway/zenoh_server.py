@@ -7,7 +7,8 @@
 - ``civic/<name>/telemetry``: published while running, at most every ``telemetry_period`` s of
   robot time (100 Hz): time, q, dq, commanded and safe torque, stiffness norm, safety mode; a
   sample that changes the state, the safety mode or whether any torque is applied (a stop's
-  damping, its zero torque) is published whatever the period.
+  damping, its zero torque) is published whatever the period, and with congestion control
+  ``BLOCK`` (the others ``DROP``): a loaded transport may drop samples between, never those.
 - ``civic/<name>/estop``: subscriber; any message stops the robot (the safety layer's damping,
   then zero torque) until a ``recover``.
 - ``civic/<name>/recover``: queryable; leaves estopped/fault, replies the status.
@@ -198,6 +199,10 @@ class GatewayServer:
         estop = s.declare_subscriber(key(self.name, "estop"), zenoh.handlers.RingChannel(16))
         self._status_pub = s.declare_publisher(key(self.name, "status"), congestion_control=zenoh.CongestionControl.BLOCK)
         self._telemetry_pub = s.declare_publisher(key(self.name, "telemetry"), express=True)
+        # a phase change (the state, the safety mode, the torque reaching zero: an e-stop's damping and
+        # its end) is never dropped by a congested transport, the samples between may be
+        self._phase_pub = s.declare_publisher(key(self.name, "telemetry"), express=True,
+                                              congestion_control=zenoh.CongestionControl.BLOCK)
         self._token = s.liveliness().declare_token(alive_key(self.name, str(s.zid())))
         self.gateway.on_status = self._on_status
         self.gateway.on_telemetry = self._on_telemetry
@@ -320,10 +325,10 @@ class GatewayServer:
                 self.recorder.telemetry(item)
             t = float(item.get("t", 0.0))
             phase = (item.get("state"), item.get("safety_mode"), any(item.get("tau_safe") or ()))
-            if t < self._last_telemetry_t or t - self._last_telemetry_t >= self.telemetry_period - 1e-9 \
-                    or phase != self._last_phase:
+            changed = phase != self._last_phase
+            if changed or t < self._last_telemetry_t or t - self._last_telemetry_t >= self.telemetry_period - 1e-9:
                 self._last_telemetry_t, self._last_phase = t, phase
-                self._telemetry_pub.put(json.dumps(item))
+                (self._phase_pub if changed else self._telemetry_pub).put(json.dumps(item))
         elif kind == "start":
             if self.recorder is not None:
                 self.recorder.start(item)
