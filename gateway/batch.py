@@ -24,7 +24,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gateway import batch_kernel as bk
-from gateway.episode import damage_reason
 from gateway.rollout import EpisodeRunner, RolloutResult
 from rt_controller.controllers import CartesianImogicController
 from rt_controller.params import ImogicParams
@@ -247,13 +246,17 @@ class BatchRunner:
             return
         cause = next((e.values.get("cause") for e in trips.events if e.kind.startswith("mode_")), trips.fault)
         F[i, bk.DIST] = self._distance(i, q, goal)
-        F[i, bk.RETURN] -= self.spec.reward.alpha * F[i, bk.START_DIST] * (self.spec.max_steps - I[i, bk.STEPS])
+        self._charge_remaining(i, I, F)
         trips.aborted = f"safety: {cause}"
 
     def _damaged(self, i: int, trips: _Trips, I, F) -> None:
         """``Episode._damage``: the part reached its seat too fast, charged as an abort."""
+        self._charge_remaining(i, I, F)
+        trips.aborted = self.spec.damage_reason(float(F[i, bk.SPEED]))
+
+    def _charge_remaining(self, i: int, I, F) -> None:
+        """``Episode._end_unseated``'s charge: the start's distance cost for every remaining step."""
         F[i, bk.RETURN] -= self.spec.reward.alpha * F[i, bk.START_DIST] * (self.spec.max_steps - I[i, bk.STEPS])
-        trips.aborted = damage_reason(float(F[i, bk.SPEED]), float(self.spec.damage_speed))
 
     def _result(self, i: int, trips: _Trips, I, F, context: float, trace: NDArray, trace_every: int,
                 peak_contact: float, data: mujoco.MjData) -> RolloutResult:

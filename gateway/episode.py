@@ -30,7 +30,7 @@ seat's depth along the insertion axis, reached moving faster than ``damage_speed
 difference of the measured positions, so on any backend; a state whose time has not advanced is
 not checked), has damaged the part. That state ends
 the episode, before the seating check: a part that arrives too fast is broken, not seated. It is
-charged as an abort (``aborted`` = ``damage_reason``: the start's distance for every remaining
+charged as an abort (``aborted`` = ``TaskSpec.damage_reason``: the start's distance for every remaining
 step, so breaking a part costs what a failure that never moved costs) and is no success.
 
 A missed cycle (the task's ``reward.miss``, in the return's units; 0 for a task without it): an
@@ -139,11 +139,6 @@ class EpisodeSummary:
                 "distance": self.distance, "peak_torque": self.peak_torque}
 
 
-def damage_reason(speed: float, limit: float) -> str:
-    """The ``aborted`` reason of an episode that damaged its part (``speed`` m/s above ``limit``)."""
-    return f"damaged: the part reached its seat at {speed:.4f} m/s, above its {limit:g} m/s"
-
-
 class Episode:
     """The bookkeeping of one episode of ``spec`` on ``robot``: ``start(context, state)``, then per
     tick ``observe(state)`` (True: the episode has ended, command nothing more) and, for a state
@@ -212,7 +207,7 @@ class Episode:
             if self.steps > 0 and abs(axial) <= tol and t > self._t:
                 speed = abs(axial - self._axial) / (t - self._t)
                 if speed > limit:
-                    self._damage(speed, limit)
+                    self._damage(speed)
                     return True
             self._axial, self._t = axial, t
         # one pass: the distance (the next reward's) and the seating check from the same error
@@ -230,12 +225,17 @@ class Episode:
             self._missed = True
             self.return_ -= self._reward.miss
 
-    def _damage(self, speed: float, limit: float) -> None:
+    def _damage(self, speed: float) -> None:
         """The part is broken (module docstring): the episode ends here, charged as an abort."""
+        self.damaged = True
+        self._end_unseated(self.spec.damage_reason(speed))
+
+    def _end_unseated(self, reason: str) -> None:
+        """End the episode for ``reason``, charged as a failure that never moved: the start's distance
+        cost for every remaining step, then ``reward.miss``."""
         remaining = self.spec.max_steps - self.steps
         self.return_ -= self._reward.alpha * self.start_distance * remaining
-        self.aborted = damage_reason(speed, limit)
-        self.damaged = True
+        self.aborted = reason
         self._ended = True
         self._miss()
 
@@ -263,11 +263,7 @@ class Episode:
             return
         if state is not None:
             self.distance = self.distance_at(state.q)
-        remaining = self.spec.max_steps - self.steps
-        self.return_ -= self._reward.alpha * self.start_distance * remaining
-        self.aborted = reason
-        self._ended = True
-        self._miss()
+        self._end_unseated(reason)
 
     def summary(self) -> EpisodeSummary:
         """The episode's figures so far."""

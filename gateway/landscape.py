@@ -18,7 +18,7 @@ from gateway.rollout import EpisodeRunner
 from robots import load_robot
 from rt_controller.controllers import fixed_gain_params
 from safety import ParamsRejected, validate_params
-from tasks import TaskSpec, load_task
+from tasks import DAMAGED, TaskSpec, load_task
 
 
 @dataclass(frozen=True)
@@ -126,7 +126,7 @@ def measure_landscape(task: str | TaskSpec, contexts: list[float], stiffnesses: 
         for j, k in enumerate(stiffnesses):
             info = runner.run(fixed_gain_params(k, mass, runner.dim, damping_ratio), mu).info
             returns[i, j], success[i, j] = info["return"], info["success"]
-            damaged[i, j] = (info["aborted"] or "").startswith("damaged:")
+            damaged[i, j] = (info["aborted"] or "").startswith(DAMAGED)
             times[i, j] = info["insertion_time_s"] if info["success"] else np.nan
             if progress is not None:
                 progress()

@@ -11,7 +11,7 @@ import numpy as np
 
 from gateway.batch import BatchRunner
 from learner.parameterization import family_for
-from tasks import load_task
+from tasks import DAMAGED, load_task
 
 
 def main() -> None:
@@ -24,7 +24,7 @@ def main() -> None:
         theta = family.to_theta(np.zeros(family.size))
         infos = [r.info for r in runner.run([(theta, mu) for mu in contexts])]
         seated = [mu for mu, i in zip(contexts, infos) if i["success"]]
-        damaged = [mu for mu, i in zip(contexts, infos) if (i["aborted"] or "").startswith("damaged:")]
+        damaged = [mu for mu, i in zip(contexts, infos) if (i["aborted"] or "").startswith(DAMAGED)]
         print(json.dumps({"k0": k0, "contexts": count, "seated": len(seated), "seated_fraction": len(seated) / count,
                           "seated_at": seated, "damaged": len(damaged), "damaged_at": damaged,
                           "safety": sum((i["aborted"] or "").startswith("safety:") for i in infos),

@@ -24,12 +24,6 @@ from sim_backend.slot import CONTEXT_GEOMS
 from tasks import TaskSpec
 
 
-def damage_reason(speed: float, limit: float) -> str:
-    """``aborted`` of an episode that damaged its fragile part (``gateway.episode.damage_reason``'s
-    words: the simulator cannot import the gateway)."""
-    return f"damaged: the part reached its seat at {speed:.4f} m/s, above its {limit:g} m/s"
-
-
 @dataclass(frozen=True)
 class StepResult:
     """What one 1 ms step returns: the observation, the step's reward (the step that ends an episode
@@ -301,7 +295,7 @@ class InsertionEnv(ABC):
                 if speed > limit:
                     charge = self.spec.reward.alpha * self.start_distance * (self.spec.max_steps - self.steps)
                     self.return_ -= charge
-                    self.aborted = damage_reason(speed, limit)
+                    self.aborted = self.spec.damage_reason(speed)
                     self.return_ -= self.spec.reward.miss
                     return StepResult(self.q, self.dq, reward - charge - self.spec.reward.miss, True, False)
             self._axial, self._axial_t = signed, t

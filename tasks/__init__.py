@@ -2,8 +2,8 @@
 file, ``tasks/<name>.toml``: the robot it runs on, the episode, the thesis 4.1 reward, the context,
 the simulated scene's design and the hand-tuned baselines. ``load_task(name_or_path)``."""
 
-from tasks.config import (SCENE_KINDS, TASKS_DIR, ContextSpec, RewardSpec, SceneSpec, SearchSpec, TaskSpec, load_task,
+from tasks.config import (DAMAGED, SCENE_KINDS, TASKS_DIR, ContextSpec, RewardSpec, SceneSpec, SearchSpec, TaskSpec, load_task,
                           shipped_names, shipped_tasks)
 
-__all__ = ["SCENE_KINDS", "TASKS_DIR", "ContextSpec", "RewardSpec", "SceneSpec", "SearchSpec", "TaskSpec", "load_task",
+__all__ = ["DAMAGED", "SCENE_KINDS", "TASKS_DIR", "ContextSpec", "RewardSpec", "SceneSpec", "SearchSpec", "TaskSpec", "load_task",
            "shipped_names", "shipped_tasks"]

@@ -32,6 +32,7 @@ from robots.fields import identifier, load_toml, number, resolve_file, table
 
 TASKS_DIR = Path(__file__).parent
 SCENE_KINDS = ("insertion2d", "insertion_panda")
+DAMAGED = "damaged:"  # how an episode's ``aborted`` reason says its fragile part broke (TaskSpec.damage_reason)
 MAX_STEPS = 10_000_000  # 2.8 h at 1 kHz: beyond any episode, below what a step counter or a reply can hold
 
 
@@ -142,6 +143,12 @@ class TaskSpec:
     # m/s: the part is damaged when it reaches its seat's depth (within success_tolerance along the
     # insertion axis) moving faster than this along the axis (gateway.episode); None: not fragile
     damage_speed: float | None = None
+
+    def damage_reason(self, speed: float) -> str:
+        """The ``aborted`` reason of an episode that damaged this task's fragile part at ``speed`` m/s
+        (it starts with ``DAMAGED``; the one wording of ``gateway.episode``, the batch and MuJoCo's
+        own measurement)."""
+        return f"{DAMAGED} the part reached its seat at {speed:.4f} m/s, above its {self.damage_speed:g} m/s"
 
     def check_context(self, value: Any) -> float:
         """``value`` as a context of this task (``ContextSpec.check``)."""
