@@ -43,7 +43,9 @@ the context weights ``D``, and updates them in turn: ``mu_bar`` and ``Sigma`` ta
 (the episodic dual's weights, fitted to each sample less its old context part ``D_old^T (phi(s_i) -
 phi_bar)``, bounded by ``epsilon``); then ``D`` is fitted by the contextual dual's weights to what the
 new ``mu_bar`` leaves (ridge or leave-one-out shrinkage as above), its step
-``mean_s 1/2 |Sigma^-1/2 (D - D_old)^T (phi(s) - phi_bar)|^2`` bounded by ``context_epsilon``. From a
+``mean_s 1/2 |Sigma_old^-1/2 (D - D_old)^T (phi(s) - phi_bar)|^2`` bounded by ``context_epsilon``.
+The features being centred over the step's contexts, the policy's KL over them is the sum of the
+two steps' (the cross term averages to zero), so ``KL_step <= epsilon + context_epsilon``. From a
 context-free policy the first step's ``mu_bar`` and ``Sigma`` are EREPS's on the same batch.
 
 Sample reuse (``reuse`` = earlier batches kept) weighs every kept sample by mixture importance
@@ -248,13 +250,17 @@ class CREPS:
         if self.context_fit == "residual" and psi.shape[1] > 1:
             sol, kappa, kl_step = self._residual_update(psi, theta, R, q)
         else:
-            phi = psi[:, 1:] if self.dual_context else psi[:, :0]
-            x0 = self._x0 if self._x0 is not None and self._x0.size == phi.shape[1] + 1 else None
-            sol = solve_dual(R, self.epsilon, phi, q, x0)
-            self._x0 = np.concatenate(([sol.eta], sol.vartheta))
+            sol = self._dual(R, psi[:, 1:] if self.dual_context else psi[:, :0], q)
             kappa, kl_step = self._bounded_fit(psi, theta, sol.p, q)
         return UpdateInfo(eta=sol.eta, kl=sol.kl, ess=sol.ess, n_samples=int(R.size), converged=sol.converged,
                           kl_step=kl_step, kappa=kappa)
+
+    def _dual(self, R: NDArray, phi: NDArray, q: NDArray) -> DualSolution:
+        """The dual over features ``phi``, started from the last update's solution when its size fits."""
+        x0 = self._x0 if self._x0 is not None and self._x0.size == phi.shape[1] + 1 else None
+        sol = solve_dual(R, self.epsilon, phi, q, x0)
+        self._x0 = np.concatenate(([sol.eta], sol.vartheta))
+        return sol
 
     def _mixture_weights(self, psi: NDArray, theta: NDArray) -> NDArray[np.float64]:
         """Self-normalised mixture importance weights of the kept samples (module docstring);
@@ -307,9 +313,7 @@ class CREPS:
         episodic = solve_dual(R, self.epsilon, None, q, self._x0_shared)
         self._x0_shared = np.array([episodic.eta])
         phi = psi[:, 1:]
-        x0 = self._x0 if self._x0 is not None and self._x0.size == phi.shape[1] + 1 else None
-        contextual = solve_dual(R, self.epsilon, phi, q, x0)
-        self._x0 = np.concatenate(([contextual.eta], contextual.vartheta))
+        contextual = self._dual(R, phi, q)
         at, weight = (psi, q) if self.kl_psi is None else (self.kl_psi, np.full(len(self.kl_psi), 1.0 / len(self.kl_psi)))
         phi_bar = weight @ at[:, 1:]  # the features' mean over the step's contexts: their weights then move no shared mean
         old_W, old_cov = self.W, self.cov
