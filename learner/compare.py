@@ -48,6 +48,7 @@ def compare(a: dict, b: dict, labels: tuple[str, str] = ("creps", "ereps")) -> d
     if not np.isfinite([mean_ci.low, mean_ci.high]).all():  # no spread for BCa's jackknife: percentile's
         mean_ci = mean_interval("percentile")
     ta, tb = _to_95(a), _to_95(b)
+    ma, mb = float(np.median(ta)), float(np.median(tb))
     both_reached = np.isfinite(ta).all() and np.isfinite(tb).all()
     median_ci = (bootstrap((ta, tb), lambda x, y, axis=-1: np.median(x, axis=axis) - np.median(y, axis=axis),
                            n_resamples=RESAMPLES, confidence_level=0.95, method="percentile",
@@ -56,8 +57,6 @@ def compare(a: dict, b: dict, labels: tuple[str, str] = ("creps", "ereps")) -> d
             "difference": {"of": f"{la} - {lb}", "final_return_mean": float(ra.mean() - rb.mean()),
                            "ci95": [float(mean_ci.low), float(mean_ci.high)],
                            "return_at_least": bool(mean_ci.high >= 0.0),
-                           "median_rollouts_to_95": (float(np.median(ta) - np.median(tb))
-                                                     if np.isfinite([np.median(ta), np.median(tb)]).all() else None),
+                           "median_rollouts_to_95": ma - mb if np.isfinite([ma, mb]).all() else None,
                            "median_ci95": None if median_ci is None else [float(median_ci.low), float(median_ci.high)],
-                           "median_at_most": (bool(np.median(ta) <= np.median(tb))
-                                              if np.isfinite([np.median(ta), np.median(tb)]).any() else None)}}
+                           "median_at_most": bool(ma <= mb) if np.isfinite([ma, mb]).any() else None}}
