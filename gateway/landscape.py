@@ -36,17 +36,15 @@ class Landscape:
 
     def least_successful_stiffness(self) -> list[float | None]:
         """Per context, the smallest grid stiffness that seated the peg (None if none did)."""
-        out = []
-        for row in self.success:
-            idx = np.flatnonzero(row)
-            out.append(float(self.stiffnesses[idx[0]]) if idx.size else None)
-        return out
+        return self._least(self.success)
 
     def least_damaging_stiffness(self) -> list[float | None]:
         """Per context, the smallest grid stiffness whose episode damaged the part (None if none did)."""
-        if self.damaged is None:
-            return [None] * len(self.contexts)
-        return [float(self.stiffnesses[np.flatnonzero(row)[0]]) if row.any() else None for row in self.damaged]
+        return [None] * len(self.contexts) if self.damaged is None else self._least(self.damaged)
+
+    def _least(self, hits: np.ndarray) -> list[float | None]:
+        """Per context (row of ``hits``), the smallest grid stiffness with a hit (None if none)."""
+        return [float(self.stiffnesses[np.flatnonzero(row)[0]]) if row.any() else None for row in hits]
 
     def most_seating_stiffness(self) -> tuple[float, float]:
         """The grid stiffness that seats the most contexts, and the fraction of contexts it seats
