@@ -90,3 +90,12 @@ def test_a_session_from_a_policy_refuses_another_family(flag, value, capsys, tmp
     error = capsys.readouterr().err
     assert error.startswith(f"civic: error: argument {flag}:") and "'variant': 'full'" in error
     assert not (tmp_path / "s").exists()
+
+
+def test_the_parsers_choices_are_the_learners():
+    """The flags' choices are copied into the parser (built without importing the learner, which
+    imports the simulator): the copies must be ``learner.reps``'s."""
+    from civic.commands import update_args
+    from learner import reps
+
+    assert (update_args.SHRINKAGES, update_args.CONTEXT_FITS) == (reps.SHRINKAGES, reps.CONTEXT_FITS)
