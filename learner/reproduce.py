@@ -67,12 +67,12 @@ def _run_options(task: TaskSpec, algo: str, proto: dict) -> dict:
     return options
 
 
-def _final_trainers(base: TrainConfig, seeds: list[int], run_dir: Path, client: RolloutClient) -> list[Trainer]:
+def final_trainers(base: TrainConfig, seeds: list[int], run_dir: Path, client: RolloutClient) -> list[Trainer]:
     """The finished trainers of a run directory (each resumes from its final checkpoint)."""
     return [Trainer(replace(base, seed=seed), client, run_dir / f"seed_{seed}") for seed in seeds]
 
 
-def _profile_runs(spec: TaskSpec, trainers: list[Trainer], client: RolloutClient) -> dict:
+def profile_runs(spec: TaskSpec, trainers: list[Trainer], client: RolloutClient) -> dict:
     """Every seed's final mean and the fixed gains at the figures' contexts: traces, times, gains."""
     task, contexts = spec.name, spec.context.grid(FIGURE_POINTS)
     family = trainers[0].family
@@ -213,13 +213,13 @@ def reproduce(out: str | Path, quick: bool = False, workers: int | None = None, 
                 run_dir = out / f"{name}_{algo}"
                 these = used[f"{name}_{algo}"]
                 if these and report:
-                    runs[name][algo] = summarize(_final_trainers(configs[name, algo], these, run_dir, client))
+                    runs[name][algo] = summarize(final_trainers(configs[name, algo], these, run_dir, client))
                 elif these:
                     runs[name][algo] = run_experiment(task, algo, these, run_dir, client=client, quiet=quiet,
                                                       seeds_on_ray=seeds_on_ray, **_run_options(spec, algo, proto))
             if "creps" in runs[name]:
-                trainers = _final_trainers(configs[name, "creps"], used[f"{name}_creps"], out / f"{name}_creps", client)
-                profiles[name] = _profile_runs(spec, trainers, client)
+                trainers = final_trainers(configs[name, "creps"], used[f"{name}_creps"], out / f"{name}_creps", client)
+                profiles[name] = profile_runs(spec, trainers, client)
     finally:
         if own_client:
             client.close()

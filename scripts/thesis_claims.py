@@ -14,7 +14,7 @@ from civic.options import integer
 from learner.clients import InProcessClient
 from learner.compare import compare
 from learner.experiment import read_manifest
-from learner.reproduce import _final_trainers, _profile_runs, claims
+from learner.reproduce import final_trainers, profile_runs, claims
 from learner.trainer import TrainConfig
 
 
@@ -40,8 +40,8 @@ def main() -> None:
                  (("creps", args.creps), ("ereps", args.ereps))}
     client = InProcessClient(args.workers, tasks=(creps_base.spec,))
     try:
-        trainers = _final_trainers(creps_base, creps_seeds, args.creps, client)
-        profiles = {creps_base.spec.name: _profile_runs(creps_base.spec, trainers, client)}
+        trainers = final_trainers(creps_base, creps_seeds, args.creps, client)
+        profiles = {creps_base.spec.name: profile_runs(creps_base.spec, trainers, client)}
     finally:
         client.close()
     task = creps_base.spec.name
