@@ -7,7 +7,6 @@ EREPS (``learner.compare``) as JSON (the measurements behind docs/RESULTS.md's c
 import argparse
 import json
 import sys
-from dataclasses import fields
 from pathlib import Path
 
 from civic.options import integer
@@ -15,7 +14,7 @@ from learner.clients import InProcessClient
 from learner.compare import compare
 from learner.experiment import read_manifest
 from learner.reproduce import final_trainers, profile_runs, claims
-from learner.trainer import TrainConfig
+from learner.trainer import TrainConfig, with_earlier_fields
 
 
 def base_config(run: Path) -> tuple[TrainConfig, list[int]]:
@@ -23,10 +22,9 @@ def base_config(run: Path) -> tuple[TrainConfig, list[int]]:
     manifest = read_manifest(run, "run")
     if manifest is None:
         raise ValueError(f"{run}: no experiment.json (expected a finished run directory)")
-    known = {f.name for f in fields(TrainConfig)}
-    protocol = {k: v for k, v in manifest["protocol"].items() if k in known}
-    seeds = manifest["seeds"]
-    return TrainConfig(task=manifest["task"], algo=manifest["algo"], seed=seeds[0], **protocol), seeds
+    seeds = manifest["seeds"]  # a field added since the run is read at its earlier value, as a resume reads it
+    return TrainConfig(task=manifest["task"], algo=manifest["algo"], seed=seeds[0],
+                       **with_earlier_fields(manifest["protocol"])), seeds
 
 
 def main() -> None:
