@@ -4,10 +4,14 @@ safety events; the return to rounding).
 
 ``BatchRunner(task).run([(theta, context), ...])`` gives each episode a replica of the task's scene
 (its own model copy, whose friction is its context, and data) and, for a URDF robot, a replica of
-the Pinocchio model. Per tick: the model terms of every running episode's state (Pinocchio, one call
-per episode), one compiled call for all of them (``gateway.batch_kernel``: measurement, law, safety
-filter, monitor, reward), the rare safety events turned into ``SafetyEvent`` s as the filter would,
-then one ``mj_step`` per episode still running. Episodes that end leave the batch. Parameter sets are
+the Pinocchio model. Per tick: the model terms of every running episode's state (Pinocchio, one
+call per episode), one compiled call for all of them (``gateway.batch_kernel``: measurement, law,
+safety filter, monitor, reward), the rare safety events turned into ``SafetyEvent`` s as the filter
+would, then one compiled call stepping the episodes still running (``sim_backend.batch_step.advance``:
+``mj_step`` each, states and contacts read back, the contacts from the scene's contact sensors).
+A joint robot needs no model terms, so its ticks and steps run in one compiled call
+(``batch_kernel.joint_run``) until an episode has an event to record or ends. Episodes that end
+leave the batch. Parameter sets are
 validated before (``safety.validate_params``); those of one component count are stepped together.
 Simulation only: a robot's episodes run one at a time through its backend (``RobotGateway``).
 """
@@ -29,6 +33,7 @@ from rt_controller.controllers import CartesianImogicController
 from rt_controller.params import ImogicParams
 from safety import SafetyEvent, SafetyMode
 from safety import filter_kernel as fk
+from sim_backend.batch_step import C, Scenes, advance
 from tasks import TaskSpec
 
 MONITOR_EVERY = 10  # the loop's stability-monitor period (rt_controller.loop.ControlLoop's default)
@@ -75,12 +80,17 @@ class BatchRunner:
         self._soft_upper = lim.position_upper - lim.position_soft_zone
         self._scenes: list[tuple[mujoco.MjModel, mujoco.MjData]] = []
         self._models: list = []  # Pinocchio replicas, URDF robots only
+        self._stepped: Scenes | None = None
 
-    def _replicas(self, n: int) -> None:
+    def _replicas(self, n: int) -> Scenes:
+        """At least ``n`` replicas, and their addresses for ``advance``."""
         while len(self._scenes) < n:
             self._scenes.append(self.env.replica())
             if self.cartesian:
                 self._models.append(self.single.model.replica())
+        if self._stepped is None or len(self._stepped.scenes) < len(self._scenes):
+            self._stepped = Scenes(list(self._scenes), self.env.contact_sensors.start)
+        return self._stepped
 
     def run(self, items: Sequence[tuple[ImogicParams, float]], trace_every: int = 10) -> list[RolloutResult]:
         """Run every ``(theta, context)`` of ``items`` (validated parameter sets) as an episode, those
@@ -102,7 +112,7 @@ class BatchRunner:
         n_ep = len(items)
         thetas = [theta for theta, _ in items]
         contexts = [self.spec.check_context(mu) for _, mu in items]
-        self._replicas(n_ep)
+        stepped = self._replicas(n_ep)
         env, spec, lim, robot = self.env, self.spec, self.limits, self.robot
         n = self.robot.n_joints
         S = np.stack([t.S for t in thetas])
@@ -136,10 +146,13 @@ class BatchRunner:
         common = (*self._limit_arrays(excluding_workspace=not self.cartesian), trace_every, *self._reward(), I, F, last,
                   tau_law, target, clipped, out, trace, w)
         law = self.single.controller.law
-        tracking = np.zeros(n_ep, dtype=np.bool_)  # a torque-limit or torque-rate trip active (cleared by a tick without)
-        ctrl = [data.ctrl for _, data in scenes]  # views of each data's buffers, valid while the data lives
-        qpos, qvel = [data.qpos for _, data in scenes], [data.qvel for _, data in scenes]
         damage_speed = math.inf if spec.damage_speed is None else float(spec.damage_speed)
+        state = np.zeros((n_ep, stepped.state_size))
+        sensor_rows = np.zeros((n_ep, env.contact_sensors.stop - env.contact_sensors.start))
+        step = (C, stepped.models, stepped.datas, stepped.sensors, out, state, sensor_rows, stepped.qpos_at,
+                stepped.qvel_at, env.robot_qpos, env.robot_dof, q, dq, t, contact, peak_contact)
+        joint = (q, dq, t, contact, S, D, Sxa, l, goal, to_goal, float(robot.model.tool.mass), spec.success_tolerance,
+                 spec.max_steps, damage_speed, *common)
         running = np.arange(n_ep)
         while running.size:
             if self.cartesian:
@@ -147,28 +160,18 @@ class BatchRunner:
                 bk.cartesian_tick(running, q, dq, t, contact, S, D, Sxa, l, *terms, law.goal.position, law.goal.rotation,
                                   law._gains, law._joint_damping, to_goal, spec.success_tolerance, spec.max_steps,
                                   damage_speed, *common)
+                noted, ended, running = bk.triage(running, I)
             else:
-                bk.joint_tick(running, q, dq, t, contact, S, D, Sxa, l, goal, to_goal, float(robot.model.tool.mass),
-                              spec.success_tolerance, spec.max_steps, damage_speed, *common)
-            for i in running[(I[running, bk.FLAGS] != 0) | tracking[running]]:
-                tracking[i] = self._events(int(i), trips[i], I, F, q, dq, t, tau_law, target, clipped, terms)
-            ended = I[running, bk.END] != bk.END_RUNNING
-            for i in running[ended]:
+                noted, ended, running = bk.joint_run(running, I, joint, step)
+            for i in noted:
+                self._events(int(i), trips[i], I, F, q, dq, t, tau_law, target, clipped, terms)
+            for i in ended:
                 if I[i, bk.END] == bk.END_SAFETY:
                     self._abort(int(i), trips[i], I, F, q[i], goal)
                 elif I[i, bk.END] == bk.END_DAMAGED:
                     self._damaged(int(i), trips[i], I, F)
-            running = running[~ended]
-            for i in running:
-                model, data = scenes[i]
-                ctrl[i][:] = out[i]
-                mujoco.mj_step(model, data)
-                q[i], dq[i], t[i] = qpos[i][qidx], qvel[i][didx], data.time
-                if data.ncon:
-                    contact[i] = True
-                    peak_contact[i] = max(peak_contact[i], env.peg_contact_force(data))
-                else:
-                    contact[i] = False
+            if running.size:
+                advance(C, running, *step[1:])
         return [self._result(i, trips[i], I, F, contexts[i], trace, trace_every, peak_contact[i], scenes[i][1])
                 for i in range(n_ep)]
 
@@ -203,9 +206,9 @@ class BatchRunner:
             position[i], rotation[i], J[i] = kin.position, kin.rotation, kin.jacobian
             nle[i], g[i], mass_upper[i] = kin.nle, kin.gravity, kin.mass_upper
 
-    def _events(self, i: int, trips: _Trips, I, F, q, dq, t, tau_law, target, clipped, terms) -> bool:
-        """The tick's ``SafetyEvent`` s of episode ``i``, in the filter's order and with its values;
-        whether a torque-limit or torque-rate trip is active after it (the next tick without clears it)."""
+    def _events(self, i: int, trips: _Trips, I, F, q, dq, t, tau_law, target, clipped, terms) -> None:
+        """The tick's ``SafetyEvent`` s of episode ``i``, in the filter's order and with its values (a
+        torque-limit or torque-rate trip flagged as it begins; the kernel counts its ticks)."""
         flags, ti, tick = int(I[i, bk.FLAGS]), float(t[i]), int(I[i, bk.FTICK])
         if flags & bk.EV_NONFINITE_STATE:
             trips.enter(ti, tick, "nonfinite_state", True, q=q[i].tolist(), dq=dq[i].tolist())
@@ -228,17 +231,13 @@ class BatchRunner:
             trips.events.append(SafetyEvent(ti, tick, "mode_zero_torque", {"cause": trips.fault}))
         if flags & bk.EV_TORQUE_LIMIT:
             over = np.flatnonzero(clipped[i] != target[i])
-            trips.trip(ti, tick, "torque_limit", joints=over.tolist(), tau=target[i][over].tolist())
-        else:
-            trips.active.discard("torque_limit")
+            trips.events.append(SafetyEvent(ti, tick, "torque_limit", {"joints": over.tolist(),
+                                                                       "tau": target[i][over].tolist()}))
         if flags & bk.EV_TORQUE_RATE:
-            trips.trip(ti, tick, "torque_rate", max_delta=float(F[i, bk.LARGEST]))
-        else:
-            trips.active.discard("torque_rate")
+            trips.events.append(SafetyEvent(ti, tick, "torque_rate", {"max_delta": float(F[i, bk.LARGEST])}))
         if flags & bk.EV_LYAPUNOV:
             trips.monitor.append(SafetyEvent(ti, int(I[i, bk.STEPS]) - 1, "lyapunov_increase",
                                              {"V_previous": float(F[i, bk.V_BEFORE]), "V": float(F[i, bk.V_PREV])}))
-        return bool(trips.active & {"torque_limit", "torque_rate"})
 
     def _abort(self, i: int, trips: _Trips, I, F, q: NDArray[np.float64], goal: NDArray[np.float64]) -> None:
         """``Episode.abort`` after a safety trip: charged as a failure that never moved."""
@@ -258,6 +257,12 @@ class BatchRunner:
         """``Episode._end_unseated``'s charge: the start's distance cost for every remaining step."""
         F[i, bk.RETURN] -= self.spec.reward.alpha * F[i, bk.START_DIST] * (self.spec.max_steps - I[i, bk.STEPS])
 
+    @staticmethod
+    def _counts(i: int, trips: _Trips, I) -> dict[str, int]:
+        """``SafetyFilter.counts``: the trips' ticks by kind, the torque trips' from the kernel."""
+        torque = {"torque_limit": int(I[i, bk.TL_COUNT]), "torque_rate": int(I[i, bk.TR_COUNT])}
+        return dict(trips.counts) | {kind: n for kind, n in torque.items() if n}
+
     def _result(self, i: int, trips: _Trips, I, F, context: float, trace: NDArray, trace_every: int,
                 peak_contact: float, data: mujoco.MjData) -> RolloutResult:
         success = bool(I[i, bk.SUCCESS])
@@ -271,4 +276,5 @@ class BatchRunner:
         return RolloutResult(info=info, stiffness_trace=trace[i, :I[i, bk.NTRACE]].tolist(),
                              trace_period_s=trace_every * self.limits.period_s,
                              safety_events=[e.to_dict() for e in events],
-                             loop={"ticks": int(I[i, bk.STEPS]), "batched": True, "safety_counts": dict(trips.counts)})
+                             loop={"ticks": int(I[i, bk.STEPS]), "batched": True,
+                                   "safety_counts": self._counts(i, trips, I)})

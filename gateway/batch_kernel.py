@@ -19,8 +19,13 @@ Per episode ``i`` the kernel, given the state read after its last command (``q``
    the stiffness norm (thesis Fig. 4.4's trace), then the tick's reward (thesis 4.1, ``Episode.charge``).
 
 What happened this tick is ``I[i, FLAGS]`` (``EV_*`` bits); the caller turns the rare flags into
-``SafetyEvent`` s with the values of this tick's arrays, as the filter would. Scalars per episode
-live in the columns of ``I`` (integers) and ``F`` (floats) named below.
+``SafetyEvent`` s with the values of this tick's arrays, as the filter would. A torque-limit or
+torque-rate trip is flagged only on the tick it begins (``SafetyFilter._trip``: one event while it
+lasts), its ticks counted in ``I[i, TL_COUNT]``, ``I[i, TR_COUNT]``. Scalars per episode live in
+the columns of ``I`` (integers) and ``F`` (floats) named below.
+
+``joint_run`` runs a joint robot's ticks and steps (``sim_backend.batch_step.advance``) in one call
+until an episode needs its caller: an event to record or an end.
 """
 
 from __future__ import annotations
@@ -32,10 +37,12 @@ import numpy as np
 
 from rt_controller import kernels
 from safety import filter_kernel as fk
+from sim_backend.batch_step import advance
 
 # I columns
 MODE, FAULT, FAULT_TICKS, FTICK, STEPS, SUCCESS, END, HAS_PREV, NTRACE, FLAGS, CAUSE = range(11)
-N_INT = 11
+TL_ACTIVE, TR_ACTIVE, TL_COUNT, TR_COUNT = range(11, 15)  # the torque-limit and torque-rate trips
+N_INT = 15
 # F columns
 RETURN, PEAK, DIST, T0, INSERTION, START_DIST, V_PREV, LARGEST, V_BEFORE, AXIAL, AXIAL_T, SPEED = range(12)
 N_FLOAT = 12
@@ -157,6 +164,21 @@ def _filter(I, F, i, q, dq, tau, hold, p, soft_lower, soft_upper, velocity_limit
 
 
 @nb.njit(cache=True, nogil=True)
+def _track(I, i, flags):
+    """The torque-limit and torque-rate trips' bookkeeping (``SafetyFilter._trip``): each tick counted,
+    flagged only when it begins; the next tick without ends it."""
+    for bit, active, count in ((EV_TORQUE_LIMIT, TL_ACTIVE, TL_COUNT), (EV_TORQUE_RATE, TR_ACTIVE, TR_COUNT)):
+        if flags & bit:
+            I[i, count] += 1
+            if I[i, active]:
+                flags &= ~bit
+            I[i, active] = 1
+        else:
+            I[i, active] = 0
+    return flags
+
+
+@nb.njit(cache=True, nogil=True)
 def _monitor(I, F, i, V, checkable, tolerance):
     """``StabilityMonitor.update``: True on a breach (its event's values: ``F[i, V_BEFORE]`` and
     ``F[i, V_PREV]``, the previous and this value)."""
@@ -211,6 +233,7 @@ def joint_tick(running, q, dq, t, contact, S, D, Sxa, l, goal, to_goal, mass, to
         flags = _filter(I, F, i, q[i], dq[i], tau_law[i], zero, no_box, soft_lower, soft_upper, velocity_limit, no_box,
                         damping_gain, torque_limit, max_step, damping_ticks, zero, last[i], target[i], clipped[i],
                         out[i])
+        flags = _track(I, i, flags)
         tick = I[i, STEPS]
         for j in range(n):
             x[j] = q[i, j] - goal[j]
@@ -248,6 +271,7 @@ def cartesian_tick(running, q, dq, t, contact, S, D, Sxa, l, position, rotation,
         flags = _filter(I, F, i, q[i], dq[i], tau_law[i], g[i], position[i], soft_lower, soft_upper, velocity_limit,
                         workspace, damping_gain, torque_limit, max_step, damping_ticks, zero, last[i], target[i],
                         clipped[i], out[i])
+        flags = _track(I, i, flags)
         tick = I[i, STEPS]
         if tick % monitor_every == 0:
             V = 0.5 * kernels.upper_quadratic(mass_upper[i], dq[i]) + kernels.cartesian_storage(
@@ -264,3 +288,40 @@ def cartesian_tick(running, q, dq, t, contact, S, D, Sxa, l, position, rotation,
             I[i, NTRACE] += 1
         _charge(I, F, i, tau_law[i], out[i], nle[i], alpha, beta, eps)
         I[i, FLAGS] = flags
+
+
+@nb.njit(cache=True, nogil=True)
+def triage(running, I):
+    """After a tick of the episodes ``running``: those whose tick the caller turns into
+    ``SafetyEvent`` s (flags raised), those that ended, and those still running, each in
+    ``running``'s order."""
+    m = running.shape[0]
+    noted, ended, still = np.empty(m, np.int64), np.empty(m, np.int64), np.empty(m, np.int64)
+    a, b, c = 0, 0, 0
+    for idx in range(m):
+        i = running[idx]
+        if I[i, FLAGS] != 0:
+            noted[a] = i
+            a += 1
+        if I[i, END] != END_RUNNING:
+            ended[b] = i
+            b += 1
+        else:
+            still[c] = i
+            c += 1
+    return noted[:a], ended[:b], still[:c]
+
+
+@nb.njit(cache=True, nogil=True)
+def joint_run(running, I, tick, step):
+    """``joint_tick(running, *tick)`` then ``advance(c, still, *step)`` (``step``'s first item: the
+    C functions), tick after tick, until a tick leaves an episode for the caller (an event to turn
+    into ``SafetyEvent`` s, or an end) or none runs: that tick's ``triage``, its survivors not yet
+    stepped."""
+    while True:
+        joint_tick(running, *tick)
+        noted, ended, still = triage(running, I)
+        if noted.shape[0] or ended.shape[0] or still.shape[0] == 0:
+            return noted, ended, still
+        advance(step[0], still, *step[1:])
+        running = still

@@ -66,19 +66,45 @@ class EpisodeInfo:
         }
 
 
-_I4 = nb.types.Array(nb.int32, 1, "A", readonly=True)
-_F8 = nb.types.Array(nb.float64, 1, "A", readonly=True)
+ALL_CONTACTS, PEG_CONTACTS = "contacts", "peg_contacts"  # the contact sensors (``with_contact_sensors``)
+PEG_CONTACT_SLOTS = 64  # the peg sensor's slots: more than the peg's contacts in these scenes (at most 10 seen)
+PEG_CONTACT_SLOT_SIZE = 4  # per slot: the count of the peg's contacts, then the force in the contact frame
+CONTACT_SENSORS_SIZE = 1 + PEG_CONTACT_SLOTS * PEG_CONTACT_SLOT_SIZE  # their block of sensordata
 
 
-@nb.njit(nb.float64(_I4, _I4, _I4, _F8, nb.int64), cache=True, nogil=True)
-def _contact_normal_force(geom1: NDArray, geom2: NDArray, efc_address: NDArray, efc_force: NDArray, geom: int) -> float:
-    """Sum of the normal forces of the contacts of ``geom``: the first constraint row of each
-    elliptic-cone contact is its normal force (compiled: in contact this runs every step)."""
+def with_contact_sensors(spec: mujoco.MjSpec) -> mujoco.MjSpec:
+    """``spec`` with two contact sensors, one block of ``sensordata``: the count of all contacts
+    (``ncon``), then per contact of the peg's geom (``PEG_CONTACT_SLOTS`` slots) the count of the
+    peg's contacts and the force in the contact frame, whose first component is an elliptic cone's
+    normal force. MuJoCo fills them in every step, so scenes stepped in a batch carry them too."""
+    found = 1 << int(mujoco.mjtConDataField.mjCONDATA_FOUND)
+    force = 1 << int(mujoco.mjtConDataField.mjCONDATA_FORCE)
+    spec.add_sensor(name=ALL_CONTACTS, type=mujoco.mjtSensor.mjSENS_CONTACT, intprm=[found, 0, 1])
+    spec.add_sensor(name=PEG_CONTACTS, type=mujoco.mjtSensor.mjSENS_CONTACT, objtype=mujoco.mjtObj.mjOBJ_GEOM,
+                    objname=PEG_GEOM, intprm=[found | force, 0, PEG_CONTACT_SLOTS])
+    return spec
+
+
+@nb.njit(cache=True, nogil=True)
+def peg_normal_force(block: NDArray[np.float64]) -> float:
+    """Sum of the normal forces of the peg's contacts, from the contact sensors' ``block`` of
+    ``sensordata`` (compiled: in contact this runs every step)."""
+    found = int(block[1])
+    if found > PEG_CONTACT_SLOTS:
+        raise ValueError("peg_contacts: the peg has more contacts than the sensor's slots (PEG_CONTACT_SLOTS)")
     total = 0.0
-    for i in range(geom1.shape[0]):
-        if geom1[i] == geom or geom2[i] == geom:
-            total += abs(efc_force[efc_address[i]])
+    for k in range(found):
+        total += abs(block[2 + k * PEG_CONTACT_SLOT_SIZE])
     return total
+
+
+@nb.njit(cache=True, nogil=True)
+def contacts_of(block: NDArray[np.float64]) -> tuple[bool, float]:
+    """From the contact sensors' ``block``: whether anything touches (``ncon > 0``) and the peg's
+    contact normal force."""
+    if block[0] > 0:
+        return True, peg_normal_force(block)
+    return False, 0.0
 
 
 def _as_slice(index: NDArray[np.intp]) -> slice | NDArray[np.intp]:
@@ -111,7 +137,8 @@ class InsertionEnv(ABC):
         self._gravity_data = mujoco.MjData(model)  # gravity_forces' scratch: its velocities stay zero
         self._gravity_out = np.zeros(model.nv)
         self._friction_geoms = np.array([model.geom(g).id for g in CONTEXT_GEOMS])
-        self._peg_geom = model.geom(PEG_GEOM).id
+        adr = int(model.sensor(ALL_CONTACTS).adr[0])
+        self.contact_sensors = slice(adr, adr + CONTACT_SENSORS_SIZE)  # their block of sensordata
         self.context: float | None = None
         self._t0 = 0.0
         self._reset_episode()
@@ -154,8 +181,12 @@ class InsertionEnv(ABC):
         self.context = self.spec.check_context(context)
         return self._episode_begun()
 
-    def _set_friction(self, model: mujoco.MjModel, data: mujoco.MjData, context: float) -> None:
+    def set_context_friction(self, model: mujoco.MjModel, context: float) -> None:
+        """Friction coefficient ``context`` on the peg-wall contacts of ``model`` (the env's or a replica's)."""
         model.geom_friction[self._friction_geoms, 0] = context
+
+    def _set_friction(self, model: mujoco.MjModel, data: mujoco.MjData, context: float) -> None:
+        self.set_context_friction(model, context)
         mujoco.mj_forward(model, data)
 
     def begin(self, context: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -245,10 +276,7 @@ class InsertionEnv(ABC):
     def peg_contact_force(self, data: mujoco.MjData | None = None) -> float:
         """Sum of the normal forces of the peg's contacts (in ``data``, default the env's)."""
         d = self.data if data is None else data
-        if d.ncon == 0:
-            return 0.0
-        contact = d.contact
-        return _contact_normal_force(contact.geom1, contact.geom2, contact.efc_address, d.efc_force, self._peg_geom)
+        return peg_normal_force(d.sensordata[self.contact_sensors]) if d.ncon else 0.0
 
     def step(self, tau: ArrayLike, commanded: ArrayLike | None = None) -> StepResult:
         """Apply joint forces/torques ``tau`` for one step (thesis 4.1 reward on the pre-step state,
@@ -336,7 +364,7 @@ class Insertion2DEnv(InsertionEnv):
     def __init__(self, task: TaskSpec, design: Insertion2DDesign) -> None:
         self.design = design
         slot = design.slot
-        super().__init__(task, build_insertion2d_spec(design).compile(), PEG_JOINTS,
+        super().__init__(task, with_contact_sensors(build_insertion2d_spec(design)).compile(), PEG_JOINTS,
                          goal=np.zeros(2), mouth_height=slot.floor_y + slot.depth)
 
     def peg_point(self) -> NDArray[np.float64]:
@@ -351,7 +379,7 @@ class InsertionPandaEnv(InsertionEnv):
 
     def __init__(self, task: TaskSpec, design: InsertionPandaDesign) -> None:
         self.design = design
-        model = build_insertion_panda_spec(design).compile()
+        model = with_contact_sensors(build_insertion_panda_spec(design)).compile()
         self._tool_site = model.site("tool").id
         slot = design.slot
         super().__init__(task, model, design.joint_names, goal=np.asarray(design.goal_position),

@@ -51,6 +51,7 @@ def test_a_batched_episode_is_the_episode_run_alone(task, n_random):
         assert b.info["return"] == pytest.approx(a.info["return"], rel=1e-9)
         assert b.info["peak_torque"] == pytest.approx(a.info["peak_torque"], rel=1e-9)
         assert b.safety_events == a.safety_events
+        assert b.loop["safety_counts"] == a.loop["safety_counts"]
         assert b.stiffness_trace == pytest.approx(a.stiffness_trace, rel=1e-9)
         kinds["seated" if a.info["success"] else "aborted" if a.info["aborted"] else "timed out"] += 1
     assert all(kinds.values()), kinds  # the batch held every kind of ending
