@@ -181,12 +181,8 @@ class InsertionEnv(ABC):
         self.context = self.spec.check_context(context)
         return self._episode_begun()
 
-    def set_context_friction(self, model: mujoco.MjModel, context: float) -> None:
-        """Friction coefficient ``context`` on the peg-wall contacts of ``model`` (the env's or a replica's)."""
-        model.geom_friction[self._friction_geoms, 0] = context
-
     def _set_friction(self, model: mujoco.MjModel, data: mujoco.MjData, context: float) -> None:
-        self.set_context_friction(model, context)
+        model.geom_friction[self._friction_geoms, 0] = context
         mujoco.mj_forward(model, data)
 
     def begin(self, context: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
