@@ -1,69 +1,74 @@
 """Many MuJoCo scenes stepped from compiled code: MuJoCo's C API (``mj_step``, ``mj_setState``,
-``mj_getState``, ``mju_copy``) from the very library the ``mujoco`` package loaded, as ctypes
-functions that numba's nopython code calls (``numba`` passes them as arguments, so the callers
-stay cached), and ``advance``: one step of every running scene of a batch, its controls written
-and its time, joint state and sensors read back into the caller's arrays.
+``mj_getState``, ``mju_copy``) from the very library the ``mujoco`` package loaded, called from
+numba's nopython code through their addresses (``C``, passed as an argument, so the callers stay
+cached; ``c_call``), and ``advance``: one step of every running scene of a batch, its controls
+written and its time, joint state and sensors read back into the caller's arrays.
 
 Why not ``mujoco.batch.Batch``: measured on Insertion2D training (civic's batches of 10, most ticks
 with a few stragglers running), its per-call Python (id checks, about 20 us) cost as much as the
 physics of those ticks, and a call from Python per tick is what a joint robot's batch no longer
-needs (``gateway.batch_kernel.joint_run`` runs ticks and steps in one compiled call). Each scene
-is its own ``MjModel`` and ``MjData`` (``InsertionEnv.replica``), stepped by ``mj_step`` as a loop
-in Python would: the same states, bit for bit.
+needs (``gateway.batch_kernel.joint_run`` runs ticks and steps in one compiled call). Nor ctypes
+function objects as numba arguments: each call unboxes them (about 2 us each). Each scene is its
+own ``MjModel`` and ``MjData`` (``InsertionEnv.replica``), stepped by ``mj_step`` as a loop in
+Python would: the same states, bit for bit.
 """
 
 from __future__ import annotations
 
 import ctypes
 import os
-from typing import NamedTuple
 
 import mujoco
 import numba as nb
 import numpy as np
-from numpy.typing import NDArray
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 
 from sim_backend.env import CONTACT_SENSORS_SIZE, contacts_of
 
 STATE = int(mujoco.mjtState.mjSTATE_TIME) | int(mujoco.mjtState.mjSTATE_QPOS) | int(mujoco.mjtState.mjSTATE_QVEL)
 CTRL = int(mujoco.mjtState.mjSTATE_CTRL)
+STEP, SET_STATE, GET_STATE, COPY = range(4)  # C's entries
+FUNCTIONS = ("mj_step", "mj_setState", "mj_getState", "mju_copy")
 
 
 def _library() -> ctypes.CDLL:
     """The MuJoCo shared library the ``mujoco`` package ships and has loaded."""
-    here = os.path.dirname(mujoco.__file__)
-    path = os.path.join(here, f"libmujoco.so.{mujoco.__version__}")
+    path = os.path.join(os.path.dirname(mujoco.__file__), f"libmujoco.so.{mujoco.__version__}")
     if not os.path.exists(path):
         raise RuntimeError(f"batched stepping: MuJoCo's library not found at {path!r} (the mujoco package's own)")
     return ctypes.CDLL(path)
 
 
-def _function(library: ctypes.CDLL, name: str, *argtypes) -> ctypes._CFuncPtr:
-    """``name`` with pointers as ``size_t`` (numba passes addresses as integers)."""
-    function = getattr(library, name)
-    function.argtypes = list(argtypes)
-    function.restype = None
-    return function
+_LIBRARY = _library()  # loaded once and kept: the addresses below are into it
+C = np.array([ctypes.cast(getattr(_LIBRARY, name), ctypes.c_void_p).value for name in FUNCTIONS], dtype=np.uint64)
 
 
-class MuJoCoC(NamedTuple):
-    """The C functions ``advance`` calls."""
+@intrinsic
+def c_call(typingctx, address, args):
+    """``void f(args...)`` for the C function at ``address``: ``uint64`` arguments are pointers, other
+    integers C ``int`` s (MuJoCo's signatures of ``FUNCTIONS``)."""
+    if address != types.uint64 or not isinstance(args, types.BaseTuple):
+        return None
 
-    step: ctypes._CFuncPtr
-    set_state: ctypes._CFuncPtr
-    get_state: ctypes._CFuncPtr
-    copy: ctypes._CFuncPtr
+    def codegen(context, builder, signature, llargs):
+        pointer, c_int = ir.IntType(8).as_pointer(), ir.IntType(32)
+        values = []
+        for k, ty in enumerate(signature.args[1]):
+            value = builder.extract_value(llargs[1], k)
+            if ty == types.uint64:
+                values.append(builder.inttoptr(value, pointer))
+            elif isinstance(ty, types.Integer):
+                values.append(builder.trunc(value, c_int) if ty.bitwidth > 32 else builder.sext(value, c_int)
+                              if ty.bitwidth < 32 else value)
+            else:
+                raise TypeError(f"c_call: argument {k}: expected an address (uint64) or an int, got {ty}")
+        function = ir.FunctionType(ir.VoidType(), [v.type for v in values])
+        builder.call(builder.inttoptr(llargs[0], function.as_pointer()), values)
+        return context.get_dummy_value()
 
-
-def _functions() -> MuJoCoC:
-    lib, ptr = _library(), ctypes.c_size_t
-    return MuJoCoC(step=_function(lib, "mj_step", ptr, ptr),
-                   set_state=_function(lib, "mj_setState", ptr, ptr, ptr, ctypes.c_int),
-                   get_state=_function(lib, "mj_getState", ptr, ptr, ptr, ctypes.c_int),
-                   copy=_function(lib, "mju_copy", ptr, ptr, ctypes.c_int))
-
-
-C = _functions()
+    return types.void(address, args), codegen
 
 
 class Scenes:
@@ -82,22 +87,23 @@ class Scenes:
 @nb.njit(cache=True, nogil=True)
 def advance(c, running, models, datas, sensors, out, state, sensor_rows, qpos_at, qvel_at, qidx, didx, q, dq, t,
             contact, peak):
-    """One ``mj_step`` of each scene ``running`` under its command ``out[i]``, then its time, robot
-    joint positions (``qidx``) and velocities (``didx``) into ``t``, ``q``, ``dq``, whether anything
+    """One ``mj_step`` (``c``: ``C``) of each scene ``running`` under its command ``out[i]``, then its
+    time, robot joint positions (``qidx``) and velocities (``didx``) into ``t``, ``q``, ``dq``, whether anything
     touches (``contact``) and the peg's peak contact normal force (``peak``): what a loop of
     ``data.ctrl[:] = out[i]; mj_step(model, data)`` then reading ``data`` gives."""
     for idx in range(running.shape[0]):
         i = running[idx]
-        c.set_state(models[i], datas[i], out[i].ctypes.data, CTRL)
-        c.step(models[i], datas[i])
+        m, d = models[i], datas[i]
+        c_call(c[SET_STATE], (m, d, out[i].ctypes.data, CTRL))
+        c_call(c[STEP], (m, d))
         row = state[i]
-        c.get_state(models[i], datas[i], row.ctypes.data, STATE)
+        c_call(c[GET_STATE], (m, d, row.ctypes.data, STATE))
         for j in range(qidx.shape[0]):
             q[i, j] = row[qpos_at + qidx[j]]
             dq[i, j] = row[qvel_at + didx[j]]
         t[i] = row[0]
         block = sensor_rows[i]
-        c.copy(block.ctypes.data, sensors[i], CONTACT_SENSORS_SIZE)
+        c_call(c[COPY], (block.ctypes.data, sensors[i], CONTACT_SENSORS_SIZE))
         touching, force = contacts_of(block)
         contact[i] = touching
         if touching:
