@@ -12,7 +12,7 @@ refuses the others as ``handle`` does; replies in request order.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from gateway.protocol import RolloutReply, RolloutRequest
 from gateway.rollout import EpisodeRunner
@@ -20,6 +20,9 @@ from rt_controller.params import ImogicParams
 from safety import ParamsRejected, validate_params
 from safety.filter import describe
 from tasks import TaskSpec, load_task, shipped_names
+
+if TYPE_CHECKING:
+    from gateway.batch import BatchRunner
 
 
 class Gateway:
@@ -120,11 +123,18 @@ class Gateway:
         request, runner, theta, context = prepared
         return runner.run(theta, context).reply(request.request_id)
 
+    def _batch(self, task: str) -> BatchRunner:
+        """The task's ``gateway.batch.BatchRunner``, made on first use (imported then: MuJoCo's compiled
+        stepping loads only when a batch runs, and a failure to load is that batch's failure)."""
+        from gateway.batch import BatchRunner
+
+        if task not in self._batches:
+            self._batches[task] = BatchRunner(self.runner(task).spec)
+        return self._batches[task]
+
     def handle_batch(self, requests: list[RolloutRequest]) -> list[RolloutReply]:
         """``handle`` for every request, the valid ones of a task run as one batch (module
         docstring); never raises: a failed batch is an error reply to each of its requests."""
-        from gateway.batch import BatchRunner  # MuJoCo: only when a batch runs
-
         replies: list[RolloutReply | None] = [None] * len(requests)
         groups: dict[str, list[tuple[int, RolloutRequest, ImogicParams, float]]] = {}
         for i, request in enumerate(requests):
@@ -143,10 +153,7 @@ class Gateway:
             groups.setdefault(runner.task, []).append((i, checked, theta, context))
         for task, members in groups.items():
             try:
-                batch = self._batches.get(task)
-                if batch is None:
-                    batch = self._batches[task] = BatchRunner(self.runner(task).spec)
-                results = batch.run([(theta, context) for _, _, theta, context in members])
+                results = self._batch(task).run([(theta, context) for _, _, theta, context in members])
                 for (i, request, _, _), result in zip(members, results):
                     replies[i] = result.reply(request.request_id)
             except Exception as err:  # a bug or a failing scene: every request of the batch gets the reason

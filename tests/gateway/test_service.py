@@ -70,3 +70,15 @@ def test_civic_rollout_prints_one_json_object():
     bad = subprocess.run([sys.executable, "-m", "civic.cli", "rollout", "--task", "insertion2d", "--context", "9",
                           "--json"], capture_output=True, text=True)
     assert bad.returncode == 2 and "context: expected a friction coefficient" in bad.stderr
+
+
+def test_a_batch_whose_batched_stepping_cannot_load_is_an_error_reply_to_each_request(monkeypatch):
+    """``handle_batch`` never raises, not even when ``gateway.batch`` fails to import (e.g. MuJoCo's
+    library not found by ``sim_backend.batch_step``): each request of the batch gets the reason."""
+    monkeypatch.setitem(sys.modules, "gateway.batch", None)  # its import raises ImportError
+    requests = [RolloutRequest("insertion2d", 0.9, fixed_gain_params(3000.0, 1.0, 2).to_dict(), f"r{i}")
+                for i in range(2)]
+    replies = Gateway().handle_batch(requests)
+    assert [r.request_id for r in replies] == ["r0", "r1"]
+    assert all(r.error.startswith("gateway: the rollout failed: ModuleNotFoundError") and "gateway.batch" in r.error
+               for r in replies)
