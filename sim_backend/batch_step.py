@@ -16,6 +16,7 @@ Python would: the same states, bit for bit.
 from __future__ import annotations
 
 import ctypes
+import glob
 import os
 
 import mujoco
@@ -33,12 +34,23 @@ STEP, SET_STATE, GET_STATE, COPY = range(4)  # C's entries
 FUNCTIONS = ("mj_step", "mj_setState", "mj_getState", "mju_copy")
 
 
+LIBRARY_NAMES = ("libmujoco.so.{version}", "libmujoco.{version}.dylib", "mujoco.dll")  # Linux, macOS, Windows
+LIBRARY_PATTERNS = ("libmujoco.so.*", "libmujoco.*.dylib")  # a build whose version string is not its file's
+
+
 def _library() -> ctypes.CDLL:
-    """The MuJoCo shared library the ``mujoco`` package ships and has loaded."""
-    path = os.path.join(os.path.dirname(mujoco.__file__), f"libmujoco.so.{mujoco.__version__}")
-    if not os.path.exists(path):
-        raise RuntimeError(f"batched stepping: MuJoCo's library not found at {path!r} (the mujoco package's own)")
-    return ctypes.CDLL(path)
+    """The MuJoCo shared library the ``mujoco`` package ships and has loaded: in the package's folder,
+    by its platform's name of this version, else the one file of a MuJoCo library name there."""
+    folder = os.path.dirname(mujoco.__file__)
+    for name in LIBRARY_NAMES:
+        path = os.path.join(folder, name.format(version=mujoco.__version__))
+        if os.path.exists(path):
+            return ctypes.CDLL(path)
+    found = sorted({path for pattern in LIBRARY_PATTERNS for path in glob.glob(os.path.join(folder, pattern))})
+    if len(found) != 1:
+        raise RuntimeError(f"batched stepping: MuJoCo's library not found in {folder!r} (the mujoco package's own): "
+                           f"expected one of {LIBRARY_NAMES} for version {mujoco.__version__}, found {found}")
+    return ctypes.CDLL(found[0])
 
 
 _LIBRARY = _library()  # loaded once and kept: the addresses below are into it
