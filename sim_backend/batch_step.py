@@ -26,7 +26,7 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
-from sim_backend.env import CONTACT_SENSORS_SIZE, contacts_of
+from sim_backend.env import contacts_of
 
 STATE = int(mujoco.mjtState.mjSTATE_TIME) | int(mujoco.mjtState.mjSTATE_QPOS) | int(mujoco.mjtState.mjSTATE_QVEL)
 CTRL = int(mujoco.mjtState.mjSTATE_CTRL)
@@ -115,7 +115,7 @@ def advance(c, running, models, datas, sensors, out, state, sensor_rows, qpos_at
             dq[i, j] = row[qvel_at + didx[j]]
         t[i] = row[0]
         block = sensor_rows[i]
-        c_call(c[COPY], (block.ctypes.data, sensors[i], CONTACT_SENSORS_SIZE))
+        c_call(c[COPY], (block.ctypes.data, sensors[i], block.shape[0]))  # the caller's row: never past it
         touching, force = contacts_of(block)
         contact[i] = touching
         if touching:
