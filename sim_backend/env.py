@@ -85,7 +85,10 @@ def with_contact_sensors(spec: mujoco.MjSpec) -> mujoco.MjSpec:
     return spec
 
 
-@nb.njit(cache=True, nogil=True)
+_BLOCK = nb.float64[::1]  # a contact-sensor block: compiled at import, not at a loop's first contact
+
+
+@nb.njit(nb.float64(_BLOCK), cache=True, nogil=True)
 def peg_normal_force(block: NDArray[np.float64]) -> float:
     """Sum of the normal forces of the peg's contacts, from the contact sensors' ``block`` of
     ``sensordata`` (compiled: in contact this runs every step)."""
@@ -98,7 +101,7 @@ def peg_normal_force(block: NDArray[np.float64]) -> float:
     return total
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(nb.types.Tuple((nb.boolean, nb.float64))(_BLOCK), cache=True, nogil=True)
 def contacts_of(block: NDArray[np.float64]) -> tuple[bool, float]:
     """From the contact sensors' ``block``: whether anything touches (``ncon > 0``) and the peg's
     contact normal force."""

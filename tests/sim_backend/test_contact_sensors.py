@@ -48,3 +48,16 @@ def test_more_contacts_than_the_sensors_slots_is_an_error_not_a_smaller_force():
     block[0] = block[1] = PEG_CONTACT_SLOTS + 1
     with pytest.raises(ValueError, match="PEG_CONTACT_SLOTS"):
         contacts_of(block)
+
+
+def test_the_contact_readers_are_compiled_at_import_not_at_a_loops_first_contact():
+    """A lockstep driver answers each command within hal.zenoh_backend.LOCKSTEP_TIMEOUT_S (1 s): a
+    lazy compile (or cache load) at its first contact made its answer late and the backend read a
+    stale state (the gravity-mode and lockstep comparisons failed)."""
+    import subprocess
+    import sys
+
+    code = ("import sim_backend.env as e; "
+            "print(len(e.peg_normal_force.overloads), len(e.contacts_of.overloads))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["1", "1"]
