@@ -2,7 +2,8 @@
 run rolled out at each specialist's friction, against the final policies of EREPS specialists
 trained at that friction alone with the same budget (``learning_ablation.py TASK ereps 0-9 OUT
 context_min=MU context_max=MU``). ``python scripts/specialists.py --specialist 0.3=DIR
---specialist 0.9=DIR --specialist 1.5=DIR [--workers 2] RUN...`` prints, per friction, the
+--specialist 0.9=DIR --specialist 1.5=DIR [--workers 2] RUN...`` (each DIR and RUN may be
+``DIR,DIR``: the seeds of several runs pooled) prints, per friction, the
 median return over seeds of every run and of the specialists and whether the run is within 5 %
 of them (its median at least the specialists' less 5 % of their magnitude)."""
 
@@ -32,9 +33,11 @@ def specialist(text: str) -> tuple[float, str]:
     return value, run
 
 
-def seed_returns(run: str, context: float, client: InProcessClient) -> list[float]:
-    """The return of each seed's final policy mean of ``run`` at ``context``."""
-    return [float(policy_rollouts(policy, client, np.array([context]))[0].return_) for policy in seed_policies(run)]
+def seed_returns(runs: str, context: float, client: InProcessClient) -> list[float]:
+    """The return of each seed's final policy mean of ``runs`` (a run directory, or several joined
+    by commas) at ``context``."""
+    return [float(policy_rollouts(policy, client, np.array([context]))[0].return_)
+            for run in runs.split(",") for policy in seed_policies(run)]
 
 
 def main() -> None:
