@@ -149,8 +149,8 @@ class BatchRunner:
         damage_speed = math.inf if spec.damage_speed is None else float(spec.damage_speed)
         state = np.zeros((n_ep, stepped.state_size))
         sensor_rows = np.zeros((n_ep, env.contact_sensors.stop - env.contact_sensors.start))
-        step = (C, stepped.models, stepped.datas, stepped.sensors, out, state, sensor_rows, stepped.qpos_at,
-                stepped.qvel_at, env.robot_qpos, env.robot_dof, q, dq, t, contact, peak_contact)
+        step = (stepped.models, stepped.datas, stepped.sensors, out, state, sensor_rows, stepped.qpos_at,  # advance's
+                stepped.qvel_at, env.robot_qpos, env.robot_dof, q, dq, t, contact, peak_contact)  # after running
         joint = (q, dq, t, contact, S, D, Sxa, l, goal, to_goal, float(robot.model.tool.mass), spec.success_tolerance,
                  spec.max_steps, damage_speed, *common)
         running = np.arange(n_ep)
@@ -162,7 +162,7 @@ class BatchRunner:
                                   damage_speed, *common)
                 noted, ended, running = bk.triage(running, I)
             else:
-                noted, ended, running = bk.joint_run(running, I, joint, step)
+                noted, ended, running = bk.joint_run(running, I, joint, C, step)
             for i in noted:
                 self._events(int(i), trips[i], I, F, q, dq, t, tau_law, target, clipped, terms)
             for i in ended:
@@ -171,7 +171,7 @@ class BatchRunner:
                 elif I[i, bk.END] == bk.END_DAMAGED:
                     self._damaged(int(i), trips[i], I, F)
             if running.size:
-                advance(C, running, *step[1:])
+                advance(C, running, *step)
         return [self._result(i, trips[i], I, F, contexts[i], trace, trace_every, peak_contact[i], scenes[i][1])
                 for i in range(n_ep)]
 

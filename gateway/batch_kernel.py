@@ -313,15 +313,15 @@ def triage(running, I):
 
 
 @nb.njit(cache=True, nogil=True)
-def joint_run(running, I, tick, step):
-    """``joint_tick(running, *tick)`` then ``advance(c, still, *step)`` (``step``'s first item: the
-    C functions), tick after tick, until a tick leaves an episode for the caller (an event to turn
-    into ``SafetyEvent`` s, or an end) or none runs: that tick's ``triage``, its survivors not yet
+def joint_run(running, I, tick, c, step):
+    """``joint_tick(running, *tick)`` then ``advance(c, still, *step)`` (``c``: the C functions),
+    tick after tick, until a tick leaves an episode for the caller (an event to turn into
+    ``SafetyEvent`` s, or an end) or none runs: that tick's ``triage``, its survivors not yet
     stepped."""
     while True:
         joint_tick(running, *tick)
         noted, ended, still = triage(running, I)
         if noted.shape[0] or ended.shape[0] or still.shape[0] == 0:
             return noted, ended, still
-        advance(step[0], still, *step[1:])
+        advance(c, still, *step)
         running = still

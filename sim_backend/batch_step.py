@@ -72,8 +72,11 @@ def c_call(typingctx, address, args):
             if ty == types.uint64:
                 values.append(builder.inttoptr(value, pointer))
             elif isinstance(ty, types.Integer):
-                values.append(builder.trunc(value, c_int) if ty.bitwidth > 32 else builder.sext(value, c_int)
-                              if ty.bitwidth < 32 else value)
+                if ty.bitwidth > 32:
+                    value = builder.trunc(value, c_int)
+                elif ty.bitwidth < 32:
+                    value = builder.sext(value, c_int)
+                values.append(value)
             else:
                 raise TypeError(f"c_call: argument {k}: expected an address (uint64) or an int, got {ty}")
         function = ir.FunctionType(ir.VoidType(), [v.type for v in values])
