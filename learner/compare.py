@@ -5,7 +5,9 @@ final evaluation return of each, and A - B of both with 95 % bootstrap intervals
 seed of each returned the same; percentile for the median, whose values on a grid of
 ``rollouts`` tie; seeds resampled within each learner). A's return is "at least B's" when its
 interval's upper end is not below zero. A median beyond the budget is None (standard JSON, as a
-seed's ``rollouts_to_95``), and so is "at most" when neither learner's median reached 95 %."""
+seed's ``rollouts_to_95``), and so is "at most" when neither learner's median reached 95 %.
+``specialist_gap``: a generalist's median return at one friction against the specialists' there
+(issue 18, item 2), with its percentile bootstrap interval over both sets of seeds."""
 
 from __future__ import annotations
 
@@ -60,3 +62,30 @@ def compare(a: dict, b: dict, labels: tuple[str, str] = ("creps", "ereps")) -> d
                            "median_rollouts_to_95": ma - mb if np.isfinite([ma, mb]).all() else None,
                            "median_ci95": None if median_ci is None else [float(median_ci.low), float(median_ci.high)],
                            "median_at_most": bool(ma <= mb) if np.isfinite([ma, mb]).any() else None}}
+
+
+WITHIN = 0.05  # issue 18, item 2: a generalist within 5 % of the specialists' median return
+
+
+def specialist_gap(generalist: list[float], specialists: list[float]) -> dict:
+    """How much worse the generalist's median return is than the specialists' median, as a fraction
+    of the specialists' median's magnitude (positive: worse), with a 95 % percentile bootstrap interval
+    (the seeds of each resampled on their own). ``within_5_percent`` is the criterion on the medians
+    themselves; ``decided`` says whether the interval lies on one side of it (False: the seeds cannot
+    tell whether the generalist is within 5 %)."""
+    g, s = (np.asarray(x, dtype=float) for x in (generalist, specialists))
+    if min(g.size, s.size) < 2 or not (np.isfinite(g).all() and np.isfinite(s).all()):
+        raise ValueError(f"specialist_gap: expected at least 2 finite returns of each, got {g.size} of the generalist "
+                         f"and {s.size} of the specialists")
+    if np.median(s) == 0.0:
+        raise ValueError("specialist_gap: the specialists' median return is 0; a gap in % of it is undefined")
+
+    def gap(x, y, axis=-1):
+        reference = np.median(y, axis=axis)
+        return (reference - np.median(x, axis=axis)) / np.abs(reference)
+
+    interval = bootstrap((g, s), gap, n_resamples=RESAMPLES, confidence_level=0.95, method="percentile",
+                         random_state=0).confidence_interval
+    low, high = float(interval.low), float(interval.high)
+    return {"gap": float(gap(g, s)), "gap_ci95": [low, high], "within_5_percent": bool(gap(g, s) <= WITHIN),
+            "decided": bool(high <= WITHIN or low > WITHIN)}

@@ -5,7 +5,9 @@ context_min=MU context_max=MU``). ``python scripts/specialists.py --specialist 0
 --specialist 0.9=DIR --specialist 1.5=DIR [--workers 2] RUN...`` (each DIR and RUN may be
 ``DIR,DIR``: the seeds of several runs pooled) prints, per friction, the
 median return over seeds of every run and of the specialists and whether the run is within 5 %
-of them (its median at least the specialists' less 5 % of their magnitude)."""
+of them (its median at least the specialists' less 5 % of their magnitude), with the gap's 95 %
+bootstrap interval over the seeds and whether that interval decides the criterion
+(``learner.compare.specialist_gap``)."""
 
 import argparse
 import json
@@ -16,10 +18,8 @@ import numpy as np
 
 from civic.options import integer
 from learner.clients import InProcessClient
+from learner.compare import specialist_gap
 from learner.policy import policy_rollouts, seed_policies
-
-WITHIN = 0.05
-
 
 def specialist(text: str) -> tuple[float, str]:
     """``MU=DIR`` as (friction, run directory)."""
@@ -48,7 +48,6 @@ def main() -> None:
     args = parser.parse_args()
     client = InProcessClient(args.workers)
     try:
-        rows = []
         for mu, run in args.specialist:
             best = seed_returns(run, mu, client)
             row = {"context": mu, "specialists": run, "specialist_median": float(np.median(best)),
@@ -56,10 +55,7 @@ def main() -> None:
             for generalist in args.runs:
                 returns = seed_returns(generalist, mu, client)
                 median = float(np.median(returns))
-                row["runs"][generalist] = {"median": median, "returns": returns,
-                                           "gap": (row["specialist_median"] - median) / abs(row["specialist_median"]),
-                                           "within_5_percent": median >= row["specialist_median"] - WITHIN * abs(row["specialist_median"])}
-            rows.append(row)
+                row["runs"][generalist] = {"median": median, "returns": returns, **specialist_gap(returns, best)}
             print(json.dumps(row))
     finally:
         client.close()

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from learner.compare import compare
+from learner.compare import compare, specialist_gap
 
 
 def _strict(text: str):
@@ -41,3 +41,24 @@ def test_seeds_that_all_returned_the_same_still_give_an_interval():
     saved = _strict(json.dumps(result))
     assert saved["difference"]["ci95"] == [pytest.approx(10.0), pytest.approx(10.0)]
     assert saved["difference"]["return_at_least"] is True
+
+
+def test_a_specialist_gap_is_decided_only_when_its_interval_lies_on_one_side_of_5_percent():
+    """Seeds that agree decide the criterion; heavy-tailed seeds whose medians differ by less than their
+    spread leave it undecided, whichever side the medians fall on."""
+    close = specialist_gap([-10.1, -10.2, -10.0, -10.1, -10.2], [-10.0, -10.1, -10.0, -10.2, -10.1])
+    assert close["within_5_percent"] and close["decided"] and close["gap_ci95"][1] <= 0.05
+    worse = specialist_gap([-20.0, -21.0, -19.0, -20.5, -19.5], [-10.0, -10.1, -10.0, -10.2, -10.1])
+    assert worse["gap"] == pytest.approx(0.98, abs=0.02) and not worse["within_5_percent"] and worse["decided"]
+    spread = specialist_gap([-9.0, -30.0, -12.0, -60.0, -15.0, -11.0], [-14.0, -10.0, -40.0, -9.0, -25.0, -12.0])
+    assert spread["gap_ci95"][0] < 0.05 < spread["gap_ci95"][1] and not spread["decided"]
+    assert _strict(json.dumps(spread)) == spread
+
+
+def test_a_specialist_gap_refuses_what_it_cannot_measure():
+    with pytest.raises(ValueError, match="at least 2 finite returns"):
+        specialist_gap([-1.0], [-1.0, -2.0])
+    with pytest.raises(ValueError, match="at least 2 finite returns"):
+        specialist_gap([-1.0, float("nan")], [-1.0, -2.0])
+    with pytest.raises(ValueError, match="median return is 0"):
+        specialist_gap([-1.0, -2.0], [0.0, 0.0, 1.0])
