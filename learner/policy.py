@@ -205,7 +205,16 @@ def seed_policies(run: str | Path) -> list[Policy]:
 def policy_rollouts(policy: Policy, client: RolloutClient, frictions: Sequence[float],
                     fed: Sequence[float] | None = None) -> list[RolloutReply]:
     """Roll out ``policy``'s mean for the context ``fed[i]`` (default: the friction itself) where
-    the friction truly is ``frictions[i]``, one episode each, through ``client``."""
+    the friction truly is ``frictions[i]``, one episode each, through ``client``. A friction (true
+    or fed) outside the policy's task's range is a ValueError before any rollout, and so is a
+    rollout the gateway refused (its reply has no return)."""
     fed = frictions if fed is None else fed
-    return client.run([RolloutRequest(task=policy.spec.name, context=float(mu), params=theta.to_dict())
-                       for mu, theta in zip(frictions, policy.controllers_at(fed), strict=True)])
+    spec = policy.spec
+    for mu in (*frictions, *fed):
+        spec.check_context(float(mu))
+    replies = client.run([RolloutRequest(task=spec.name, context=float(mu), params=theta.to_dict())
+                          for mu, theta in zip(frictions, policy.controllers_at(fed), strict=True)])
+    for reply in replies:
+        if reply.return_ is None:
+            raise ValueError(f"rollout: refused, {reply.error}")
+    return replies

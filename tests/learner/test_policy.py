@@ -115,3 +115,40 @@ def test_a_file_that_is_not_utf8_json_is_refused_naming_it(tmp_path):
     path.write_bytes(b"\x89PNG\r\n")
     with pytest.raises(ValueError, match=r"return.png: expected a JSON policy file, 'utf-8' codec"):
         load_policy(path)
+
+
+class _Refusing:
+    """A client whose gateway refuses every request, as a busy or e-stopped one does."""
+
+    def __init__(self) -> None:
+        self.requests: list = []
+
+    def run(self, requests):
+        from gateway.protocol import RolloutReply
+
+        self.requests += requests
+        return [RolloutReply(request_id=r.request_id, error="rollout: e-stopped") for r in requests]
+
+    def close(self) -> None:
+        pass
+
+
+@pytest.mark.parametrize("contexts, fed", [([-7.0], None), ([float("nan")], None), ([0.9], [5.0])])
+def test_policy_rollouts_refuse_a_friction_outside_the_task_before_any_rollout(contexts, fed):
+    """A friction (true or fed) outside the policy's task's range is a ValueError naming the context
+    and the range, and nothing is sent (no reply without a return reaching a caller's float())."""
+    from learner.policy import policy_rollouts
+
+    client = _Refusing()
+    policy = policy_of(CONFIG, make_learner(CONFIG))
+    with pytest.raises(ValueError, match=r"context: expected a friction coefficient in \[0\.3, 1\.5\], got"):
+        policy_rollouts(policy, client, contexts, fed)
+    assert client.requests == []
+
+
+def test_policy_rollouts_refused_by_the_gateway_are_a_value_error_naming_its_reason():
+    from learner.policy import policy_rollouts
+
+    policy = policy_of(CONFIG, make_learner(CONFIG))
+    with pytest.raises(ValueError, match="rollout: e-stopped"):
+        policy_rollouts(policy, _Refusing(), [0.9])
