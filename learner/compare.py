@@ -11,6 +11,7 @@ seed's ``rollouts_to_95``), and so is "at most" when neither learner's median re
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
@@ -33,10 +34,29 @@ def learner_row(summary: dict) -> dict:
             "final_success_mean": float(np.mean(summary["final_eval_success"]))}
 
 
+def _returns(summary: dict, label: str) -> np.ndarray:
+    """``summary``'s final returns: finite numbers, with one of each other figure per seed; a
+    ValueError naming ``label`` and the field otherwise."""
+    returns = summary.get("final_eval_return")
+    if not (isinstance(returns, list) and all(isinstance(r, (int, float)) and not isinstance(r, bool)
+                                              and math.isfinite(r) for r in returns)):
+        raise ValueError(f"compare: {label}.final_eval_return: expected finite returns, got {returns!r:.80}")
+    for key in ("rollouts_to_95", "final_eval_success"):
+        value = summary.get(key)
+        if not isinstance(value, list) or len(value) != len(returns):
+            raise ValueError(f"compare: {label}.{key}: expected one per seed ({len(returns)}), got "
+                             f"{len(value) if isinstance(value, list) else repr(value)[:40]}")
+    return np.asarray(returns, dtype=float)
+
+
 def compare(a: dict, b: dict, labels: tuple[str, str] = ("creps", "ereps")) -> dict:
-    """``a`` against ``b`` (two summaries): each one's row and the differences with their intervals."""
-    ra, rb = (np.asarray(s["final_eval_return"], dtype=float) for s in (a, b))
+    """``a`` against ``b`` (two summaries): each one's row and the differences with their intervals.
+    The labels name the rows, so they must differ from each other and from ``difference``."""
     la, lb = labels
+    if la == lb or "difference" in labels or "" in labels:
+        raise ValueError(f"compare: labels: expected two distinct non-empty labels other than 'difference', "
+                         f"got {la!r:.40} and {lb!r:.40}")
+    ra, rb = _returns(a, la), _returns(b, lb)
     if min(ra.size, rb.size) < 2:
         raise ValueError(f"compare: expected at least 2 seeds of each learner for an interval, got {ra.size} of "
                          f"{la} and {rb.size} of {lb}")

@@ -62,3 +62,26 @@ def test_a_specialist_gap_refuses_what_it_cannot_measure():
         specialist_gap([-1.0, float("nan")], [-1.0, -2.0])
     with pytest.raises(ValueError, match="median return is 0"):
         specialist_gap([-1.0, -2.0], [0.0, 0.0, 1.0])
+
+
+@pytest.mark.parametrize("returns, message", [
+    ([float("nan"), -11.0], r"compare: creps\.final_eval_return: expected finite returns, got \[nan, -11\.0\]"),
+    ([float("inf"), -11.0], r"compare: creps\.final_eval_return: expected finite returns, got \[inf, -11\.0\]"),
+    (["x", -11.0], r"compare: creps\.final_eval_return: expected finite returns, got \['x', -11\.0\]"),
+])
+def test_non_finite_returns_are_refused_naming_the_learner_not_written_as_nan(returns, message):
+    with pytest.raises(ValueError, match=message):
+        compare(_summary(returns, [None, None]), _summary([-20.0, -21.0], [30, 40]))
+
+
+def test_a_summary_whose_lists_disagree_on_the_seeds_is_refused():
+    with pytest.raises(ValueError, match=r"compare: ereps\.rollouts_to_95: expected one per seed \(2\), got 1"):
+        compare(_summary([-10.0, -11.0], [None, None]), _summary([-20.0, -21.0], [30]))
+
+
+@pytest.mark.parametrize("labels", [("a", "a"), ("difference", "b"), ("", "b")])
+def test_labels_that_would_overwrite_a_row_are_refused(labels):
+    """Two learners under one label (or one named like the difference's row) would print one row only."""
+    with pytest.raises(ValueError, match=r"compare: labels: expected two distinct non-empty labels other than "
+                                         r"'difference', got"):
+        compare(_summary([-10.0, -11.0], [None, None]), _summary([-20.0, -21.0], [30, 40]), labels)
