@@ -92,11 +92,12 @@ def specialist_gap(generalist: list[float], specialists: list[float]) -> dict:
     of the specialists' median's magnitude (positive: worse), with a 95 % percentile bootstrap interval
     (the seeds of each resampled on their own). ``within_5_percent`` is the criterion on the medians
     themselves; ``decided`` says whether the interval lies on one side of it (False: the seeds cannot
-    tell whether the generalist is within 5 %)."""
+    tell whether the generalist is within 5 %). Specialists whose median is 0, or is 0 in so many
+    resamples that an end of the interval is unbounded, are a ValueError."""
     g, s = (np.asarray(x, dtype=float) for x in (generalist, specialists))
     if min(g.size, s.size) < 2 or not (np.isfinite(g).all() and np.isfinite(s).all()):
         raise ValueError(f"specialist_gap: expected at least 2 finite returns of each, got {g.size} of the generalist "
-                         f"and {s.size} of the specialists")
+                         f"{g.tolist()!s:.80} and {s.size} of the specialists {s.tolist()!s:.80}")
     if np.median(s) == 0.0:
         raise ValueError("specialist_gap: the specialists' median return is 0; a gap in % of it is undefined")
 
@@ -104,8 +105,13 @@ def specialist_gap(generalist: list[float], specialists: list[float]) -> dict:
         reference = np.median(y, axis=axis)
         return (reference - np.median(x, axis=axis)) / np.abs(reference)
 
-    interval = bootstrap((g, s), gap, n_resamples=RESAMPLES, confidence_level=0.95, method="percentile",
-                         random_state=0).confidence_interval
+    with np.errstate(divide="ignore", invalid="ignore"):  # a resample whose specialists' median is 0
+        interval = bootstrap((g, s), gap, n_resamples=RESAMPLES, confidence_level=0.95, method="percentile",
+                             random_state=0).confidence_interval
     low, high = float(interval.low), float(interval.high)
+    if not math.isfinite(low) or not math.isfinite(high):
+        raise ValueError(f"specialist_gap: the specialists' returns {s.tolist()!s:.80} have a median of 0 in too many "
+                         f"resamples for a 95 % interval of the gap in % of it; expected returns whose medians keep "
+                         f"off 0")
     return {"gap": float(gap(g, s)), "gap_ci95": [low, high], "within_5_percent": bool(gap(g, s) <= WITHIN),
             "decided": bool(high <= WITHIN or low > WITHIN)}

@@ -85,3 +85,16 @@ def test_labels_that_would_overwrite_a_row_are_refused(labels):
     with pytest.raises(ValueError, match=r"compare: labels: expected two distinct non-empty labels other than "
                                          r"'difference', got"):
         compare(_summary([-10.0, -11.0], [None, None]), _summary([-20.0, -21.0], [30, 40]), labels)
+
+
+def test_a_specialist_gap_whose_interval_is_unbounded_is_refused_not_written_as_infinity():
+    """Specialists' returns whose resampled median is 0 often enough (here 0, 0, -1, -2: median -0.5)
+    leave the gap in % of it unbounded: a ValueError naming the returns, not an Infinity in the JSON."""
+    with pytest.raises(ValueError, match=r"specialist_gap: the specialists' returns \[0\.0, 0\.0, -1\.0, -2\.0\] have "
+                                         r"a median of 0 in too many resamples"):
+        specialist_gap([-1.0, -2.0, -1.5, -1.0], [0.0, 0.0, -1.0, -2.0])
+
+
+def test_a_specialist_gap_of_non_finite_returns_names_them():
+    with pytest.raises(ValueError, match=r"got 2 of the generalist \[nan, -1\.0\] and 2 of the specialists"):
+        specialist_gap([float("nan"), -1.0], [-1.0, -2.0])
