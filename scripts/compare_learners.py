@@ -23,6 +23,9 @@ def pooled(directories: str) -> dict:
         if not part["seeds"]:
             sys.exit(f"{Path(__file__).name}: error: {directory} holds no finished seed")
         for key in KEYS:
+            if not isinstance(part.get(key), list):
+                raise ValueError(f"run: {Path(directory) / 'summary.json'}: {key}: expected a list (one per seed), "
+                                 f"got {part.get(key)!r:.40}")
             summary[key] += part[key]
     return summary
 

@@ -4,29 +4,34 @@ evaluation reached 95 % (and training rollouts to it, per seed), final evaluatio
 seed, final return (mean, sd over seeds) and the update's policy KL (median, max over every
 update of every seed)."""
 
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from learner.files import read_json_object
+
+FIELDS = ("seeds", "kl_step", "final_eval_success", "final_eval_return", "rollouts_to_95")
+
 
 def finished(directory: Path) -> dict:
-    """The run's summary, or (a run stopped part-way) the histories of its finished seeds."""
+    """The run's summary, or (a run stopped part-way) the histories of its finished seeds; a file
+    that is not what a ``civic train`` run writes is a ValueError naming it."""
     if (directory / "summary.json").is_file():
-        return json.loads((directory / "summary.json").read_text())
+        return read_json_object(directory / "summary.json", "run")
     seeds = []
-    for path in sorted(directory.glob("seed_*/checkpoint.json"), key=lambda p: int(p.parent.name[5:])):
-        checkpoint = json.loads(path.read_text())
-        if checkpoint["iteration"] == checkpoint["config"]["iterations"] + 1:
-            seeds.append(checkpoint)
-    history = [c["history"] for c in seeds]
-    rollouts = seeds[0]["config"]["rollouts"] if seeds else 10
-    return {"seeds": [c["config"]["seed"] for c in seeds], "kl_step": [h["kl_step"] for h in history],
-            "final_eval_success": [h["eval_success"][-1] for h in history],
-            "final_eval_return": [h["eval_return"][-1] for h in history],
-            "rollouts_to_95": [next((i * rollouts for i, x in enumerate(h["eval_success"]) if x >= 0.95), None)
-                               for h in history]}
+    paths = (p for p in directory.glob("seed_*/checkpoint.json") if p.parent.name[5:].isdigit() and p.parent.name.isascii())
+    for path in sorted(paths, key=lambda p: int(p.parent.name[5:])):
+        checkpoint = read_json_object(path, "run")
+        try:
+            config, h = checkpoint["config"], checkpoint["history"]
+            if checkpoint["iteration"] == config["iterations"] + 1:
+                seeds.append((config["seed"], h["kl_step"], h["eval_success"][-1], h["eval_return"][-1],
+                              next((i * config["rollouts"] for i, x in enumerate(h["eval_success"]) if x >= 0.95), None)))
+        except (KeyError, TypeError, IndexError) as err:
+            raise ValueError(f"run: {path}: expected a civic train checkpoint (iteration, config and history), "
+                             f"{type(err).__name__}: {err!s:.60}") from None
+    return {key: [seed[i] for seed in seeds] for i, key in enumerate(FIELDS)}
 
 
 def main() -> None:
@@ -52,4 +57,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except ValueError as err:
+        sys.exit(f"{Path(__file__).name}: error: {err}")
