@@ -47,6 +47,7 @@ entry moves by 1/2), one ``attractor_scale`` of the attractor, one e-fold of ``l
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from numbers import Real
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -249,9 +250,10 @@ def family_for(task: str | TaskSpec, variant: str = "full", k0: float | None = N
     if max(scales.approach_axes) >= dim:
         raise ValueError(f"{spec.path}: search.approach_axes: expected axes of the {dim}-D goal frame, "
                          f"got {list(scales.approach_axes)}")
-    k0 = ref.k0_ref if k0 is None else float(k0)
-    if not 0 < k0 < limits.stiffness_max:
-        raise ValueError(f"k0: expected a stiffness in (0, {limits.stiffness_max:g}) N/m, got {k0!r}")
+    k0 = ref.k0_ref if k0 is None else k0
+    if isinstance(k0, bool) or not isinstance(k0, Real) or not 0 < k0 < limits.stiffness_max:  # "500", true: no
+        raise ValueError(f"k0: expected a stiffness in (0, {limits.stiffness_max:g}) N/m, got {k0!r:.40}")
+    k0 = float(k0)
     space = ParamSpace(dim, 1, stiffness_ref=(ref.k0_ref, ref.s1_ref),
                        damping_ref=(2.0 * np.sqrt(ref.mass * ref.k0_ref), scales.d1), length_ref=ref.l1_ref,
                        attractor_scale=scales.attractor_scale)

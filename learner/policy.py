@@ -65,6 +65,10 @@ class Policy:
                 raise ValueError(f"{where}.{name}: missing")
         if not isinstance(data["task"], str):
             raise ValueError(f"{where}.task: expected a task name, got {data['task']!r:.40}")
+        try:
+            load_task(data["task"])
+        except (OSError, ValueError) as err:  # its message starts with "task: " or with the task file's path
+            raise ValueError(f"{where}.task: {str(err).removeprefix('task: ')}") from None
         if not isinstance(data.get("source", {}), dict):
             raise ValueError(f"{where}.source: expected an object (where the policy came from), got {data['source']!r:.40}")
         algo, fields = data["algo"], data["family"]

@@ -452,7 +452,12 @@ def checked_array(value: object, field: str, shape: tuple[int | None, ...]) -> N
 def checked_covariance(value: object, field: str, d: int) -> NDArray[np.float64]:
     """``value`` as a finite symmetric positive-definite (d, d) matrix (``checked_array``'s errors)."""
     cov = checked_array(value, field, (d, d))
-    if not np.allclose(cov, cov.T) or np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() <= 0:
+    try:  # entries near the float limit overflow the sum to inf, where eigvalsh does not converge
+        with np.errstate(over="ignore"):
+            positive = np.allclose(cov, cov.T) and np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() > 0
+    except np.linalg.LinAlgError:
+        positive = False
+    if not positive:
         raise ValueError(f"{field}: expected a symmetric positive-definite ({d}, {d}) matrix, got {value!r:.60}")
     return cov
 

@@ -152,3 +152,26 @@ def test_policy_rollouts_refused_by_the_gateway_are_a_value_error_naming_its_rea
     policy = policy_of(CONFIG, make_learner(CONFIG))
     with pytest.raises(ValueError, match="rollout: e-stopped"):
         policy_rollouts(policy, _Refusing(), [0.9])
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda d: d["family"].update(k0=True), r"policy.json.family.k0: expected a stiffness in \(0, 50000\) N/m, got True"),
+    (lambda d: d["family"].update(k0="500"), r"policy.json.family.k0: expected a stiffness in \(0, 50000\) N/m, got '500'"),
+    (lambda d: d["family"].update(k0="abc"), r"policy.json.family.k0: expected a stiffness in \(0, 50000\) N/m, got 'abc'"),
+    (lambda d: d.update(task="nope.toml") or d["family"].update(task="nope.toml"),
+     r"policy.json.task: no file nope.toml"),
+    (lambda d: d.update(task="/dev/null/x") or d["family"].update(task="/dev/null/x"),
+     r"policy.json.task: no file /dev/null/x"),
+    (lambda d: d.update(task="nope") or d["family"].update(task="nope"),
+     r"policy.json.task: expected one of \['fragile2d', 'insertion2d', 'insertion_panda'\] or a task file's path"),
+    (lambda d: d.update(cov=np.diag([1e308] * 15).tolist()),
+     r"policy.json.cov: expected a symmetric positive-definite \(15, 15\) matrix"),
+])
+def test_a_policy_with_a_boolean_or_text_k0_an_unloadable_task_or_an_overflowing_cov_names_the_field(
+        tmp_path, change, message):
+    """``k0: true`` was read as 1 N/m and ``"500"`` as 500; a task file that is missing named no policy
+    (a FileNotFoundError) and a huge covariance said only "Eigenvalues did not converge"."""
+    path = _write_policy(tmp_path / "policy.json", change)
+    with pytest.raises(ValueError, match=message) as err:
+        load_policy(path)
+    assert str(path) in str(err.value)
