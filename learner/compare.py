@@ -11,6 +11,7 @@ seed's ``rollouts_to_95``), and so is "at most" when neither learner's median re
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
@@ -33,10 +34,29 @@ def learner_row(summary: dict) -> dict:
             "final_success_mean": float(np.mean(summary["final_eval_success"]))}
 
 
+def _returns(summary: dict, label: str) -> np.ndarray:
+    """``summary``'s final returns: finite numbers, with one of each other figure per seed; a
+    ValueError naming ``label`` and the field otherwise."""
+    returns = summary.get("final_eval_return")
+    if not (isinstance(returns, list) and all(isinstance(r, (int, float)) and not isinstance(r, bool)
+                                              and math.isfinite(r) for r in returns)):
+        raise ValueError(f"compare: {label}.final_eval_return: expected finite returns, got {returns!r:.80}")
+    for key in ("rollouts_to_95", "final_eval_success"):
+        value = summary.get(key)
+        if not isinstance(value, list) or len(value) != len(returns):
+            raise ValueError(f"compare: {label}.{key}: expected one per seed ({len(returns)}), got "
+                             f"{len(value) if isinstance(value, list) else repr(value)[:40]}")
+    return np.asarray(returns, dtype=float)
+
+
 def compare(a: dict, b: dict, labels: tuple[str, str] = ("creps", "ereps")) -> dict:
-    """``a`` against ``b`` (two summaries): each one's row and the differences with their intervals."""
-    ra, rb = (np.asarray(s["final_eval_return"], dtype=float) for s in (a, b))
+    """``a`` against ``b`` (two summaries): each one's row and the differences with their intervals.
+    The labels name the rows, so they must differ from each other and from ``difference``."""
     la, lb = labels
+    if la == lb or "difference" in labels or "" in labels:
+        raise ValueError(f"compare: labels: expected two distinct non-empty labels other than 'difference', "
+                         f"got {la!r:.40} and {lb!r:.40}")
+    ra, rb = _returns(a, la), _returns(b, lb)
     if min(ra.size, rb.size) < 2:
         raise ValueError(f"compare: expected at least 2 seeds of each learner for an interval, got {ra.size} of "
                          f"{la} and {rb.size} of {lb}")
@@ -72,11 +92,12 @@ def specialist_gap(generalist: list[float], specialists: list[float]) -> dict:
     of the specialists' median's magnitude (positive: worse), with a 95 % percentile bootstrap interval
     (the seeds of each resampled on their own). ``within_5_percent`` is the criterion on the medians
     themselves; ``decided`` says whether the interval lies on one side of it (False: the seeds cannot
-    tell whether the generalist is within 5 %)."""
+    tell whether the generalist is within 5 %). Specialists whose median is 0, or is 0 in so many
+    resamples that an end of the interval is unbounded, are a ValueError."""
     g, s = (np.asarray(x, dtype=float) for x in (generalist, specialists))
     if min(g.size, s.size) < 2 or not (np.isfinite(g).all() and np.isfinite(s).all()):
         raise ValueError(f"specialist_gap: expected at least 2 finite returns of each, got {g.size} of the generalist "
-                         f"and {s.size} of the specialists")
+                         f"{g.tolist()!s:.80} and {s.size} of the specialists {s.tolist()!s:.80}")
     if np.median(s) == 0.0:
         raise ValueError("specialist_gap: the specialists' median return is 0; a gap in % of it is undefined")
 
@@ -84,8 +105,13 @@ def specialist_gap(generalist: list[float], specialists: list[float]) -> dict:
         reference = np.median(y, axis=axis)
         return (reference - np.median(x, axis=axis)) / np.abs(reference)
 
-    interval = bootstrap((g, s), gap, n_resamples=RESAMPLES, confidence_level=0.95, method="percentile",
-                         random_state=0).confidence_interval
+    with np.errstate(divide="ignore", invalid="ignore"):  # a resample whose specialists' median is 0
+        interval = bootstrap((g, s), gap, n_resamples=RESAMPLES, confidence_level=0.95, method="percentile",
+                             random_state=0).confidence_interval
     low, high = float(interval.low), float(interval.high)
+    if not math.isfinite(low) or not math.isfinite(high):
+        raise ValueError(f"specialist_gap: the specialists' returns {s.tolist()!s:.80} have a median of 0 in too many "
+                         f"resamples for a 95 % interval of the gap in % of it; expected returns whose medians keep "
+                         f"off 0")
     return {"gap": float(gap(g, s)), "gap_ci95": [low, high], "within_5_percent": bool(gap(g, s) <= WITHIN),
             "decided": bool(high <= WITHIN or low > WITHIN)}
