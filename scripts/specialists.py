@@ -19,7 +19,9 @@ import numpy as np
 from civic.options import integer
 from learner.clients import InProcessClient
 from learner.compare import specialist_gap
+from learner.files import read_json_object
 from learner.policy import policy_rollouts, seed_policies
+from tasks import load_task
 
 def specialist(text: str) -> tuple[float, str]:
     """``MU=DIR`` as (friction, run directory)."""
@@ -31,6 +33,36 @@ def specialist(text: str) -> tuple[float, str]:
     if not sep or value is None or not run:
         raise argparse.ArgumentTypeError(f"expected FRICTION=RUN_DIR, got {text!r}")
     return value, run
+
+
+def trained_on(run: str) -> tuple[str, float, float]:
+    """The task name and the training friction range ``[context_min, context_max]`` of ``run`` (a
+    ``civic train`` or ``run_experiment`` directory), from its ``experiment.json``."""
+    experiment = read_json_object(Path(run) / "experiment.json", "run")
+    protocol = experiment.get("protocol")
+    try:
+        return load_task(experiment["task"]).name, float(protocol["context_min"]), float(protocol["context_max"])
+    except (KeyError, TypeError) as err:
+        raise ValueError(f"run: {run}/experiment.json: expected its task and protocol.context_min/max, "
+                         f"{type(err).__name__}: {err!s:.60}") from None
+
+
+def check_runs(specialists: list[tuple[float, str]], generalists: list[str]) -> None:
+    """Every specialist run trained at its friction alone, and every run on one task; a ValueError
+    naming the run otherwise."""
+    tasks = {}
+    for mu, runs in specialists:
+        for run in runs.split(","):
+            task, low, high = trained_on(run)
+            if not low == high == mu:
+                raise ValueError(f"--specialist {mu}={runs}: {run} was trained on frictions [{low}, {high}], "
+                                 f"expected {mu} alone")
+            tasks[run] = task
+    for runs in generalists:
+        for run in runs.split(","):
+            tasks[run] = trained_on(run)[0]
+    if len(set(tasks.values())) > 1:
+        raise ValueError(f"runs: expected one task, got {', '.join(f'{run}: {task}' for run, task in tasks.items())}")
 
 
 def seed_returns(runs: str, context: float, client: InProcessClient) -> list[float]:
@@ -46,6 +78,7 @@ def main() -> None:
     parser.add_argument("--specialist", type=specialist, action="append", required=True)
     parser.add_argument("--workers", type=integer(1, 64), default=2)
     args = parser.parse_args()
+    check_runs(args.specialist, args.runs)
     client = InProcessClient(args.workers)
     try:
         for mu, run in args.specialist:
