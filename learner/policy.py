@@ -24,10 +24,13 @@ from learner.files import read_json_object
 from learner.parameterization import ImpedanceFamily, family_for
 from learner.reps import CREPS, EREPS, checked_array, checked_covariance
 from learner.trainer import ALGOS, TrainConfig, Trainer, make_learner, with_earlier_fields
+from robots import load_robot
+from safety import ParamsRejected, validate_params
 from tasks import TaskSpec, load_task
 
 KIND = "civic.policy"
 SCHEMA = 1
+CHECKED_FRICTIONS = 25  # frictions over the task's range at which a loaded policy's mean must pass the safety layer
 
 
 @dataclass(frozen=True)
@@ -99,10 +102,20 @@ class Policy:
         elif W.shape[0] != 1:
             raise ValueError(f"{where}.W: expected one row (EREPS: the bias only), got shape {W.shape}")
         cov = checked_covariance(data["cov"], f"{where}.cov", family.size)
-        return cls(task=data["task"], algo=algo, W=tuple(map(tuple, W.tolist())), cov=tuple(map(tuple, cov.tolist())),
-                   centers=None if centers is None else tuple(centers.tolist()),
-                   width=None if centers is None else float(width), family=dict(fields),
-                   source=dict(data.get("source", {})))
+        policy = cls(task=data["task"], algo=algo, W=tuple(map(tuple, W.tolist())), cov=tuple(map(tuple, cov.tolist())),
+                     centers=None if centers is None else tuple(centers.tolist()),
+                     width=None if centers is None else float(width), family=dict(fields),
+                     source=dict(data.get("source", {})))
+        frictions = np.linspace(*policy.spec.context.range, CHECKED_FRICTIONS)
+        limits = load_robot(policy.spec.robot).limits
+        try:
+            with np.errstate(over="ignore", invalid="ignore"):  # an overflowing mean is the error below, not a warning
+                for theta in policy.controllers_at(frictions):
+                    validate_params(theta, limits, family.dim)
+        except (ParamsRejected, ValueError, FloatingPointError, np.linalg.LinAlgError) as err:
+            raise ValueError(f"{where}.W: expected a mean that is a controller the safety layer accepts at every "
+                             f"friction of {list(policy.spec.context.range)}, got {W.tolist()!s:.60} ({err!s:.80})") from None
+        return policy
 
     @property
     def spec(self) -> TaskSpec:

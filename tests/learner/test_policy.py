@@ -175,3 +175,16 @@ def test_a_policy_with_a_boolean_or_text_k0_an_unloadable_task_or_an_overflowing
     with pytest.raises(ValueError, match=message) as err:
         load_policy(path)
     assert str(path) in str(err.value)
+
+
+@pytest.mark.parametrize("entry", [1e308, -1e308, 800.0])
+def test_a_policy_whose_mean_overflows_is_refused_at_load_naming_w(tmp_path, entry, recwarn):
+    """A finite ``W`` whose mean is no controller the safety layer accepts (its gains' exponentials
+    overflow, or vanish to a stiffness that is not positive definite) loaded fine and failed only at the
+    rollout, with a message that named no file and a RuntimeWarning."""
+    path = _write_policy(tmp_path / "policy.json", lambda d: d["W"][0].__setitem__(0, entry))
+    with pytest.raises(ValueError, match=r"policy.json.W: expected a mean that is a controller the safety layer "
+                                         r"accepts at every friction of \[0.3, 1.5\]") as err:
+        load_policy(path)
+    assert str(path) in str(err.value)
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
