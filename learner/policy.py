@@ -30,6 +30,8 @@ from tasks import TaskSpec, load_task
 
 KIND = "civic.policy"
 SCHEMA = 1
+MAX_STD = 100.0  # the widest search a policy file may hold: SAMPLE_REACH x MAX_STD stays below exp's overflow at 709
+SAMPLE_REACH = 7
 CHECKED_FRICTIONS = 25  # frictions over the task's range at which a loaded policy's mean must pass the safety layer
 
 
@@ -102,6 +104,10 @@ class Policy:
         elif W.shape[0] != 1:
             raise ValueError(f"{where}.W: expected one row (EREPS: the bias only), got shape {W.shape}")
         cov = checked_covariance(data["cov"], f"{where}.cov", family.size)
+        widest = float(np.sqrt(np.linalg.eigvalsh(cov).max()))
+        if widest > MAX_STD:
+            raise ValueError(f"{where}.cov: expected standard deviations of at most {MAX_STD:g} (a sample "
+                             f"{SAMPLE_REACH} of them out must stay within the exponentials' range), got {widest:.3g}")
         policy = cls(task=data["task"], algo=algo, W=tuple(map(tuple, W.tolist())), cov=tuple(map(tuple, cov.tolist())),
                      centers=None if centers is None else tuple(centers.tolist()),
                      width=None if centers is None else float(width), family=dict(fields),

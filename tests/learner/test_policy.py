@@ -188,3 +188,13 @@ def test_a_policy_whose_mean_overflows_is_refused_at_load_naming_w(tmp_path, ent
         load_policy(path)
     assert str(path) in str(err.value)
     assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
+
+
+def test_a_policy_whose_search_is_wider_than_its_samples_can_be_is_refused_at_load_naming_cov(tmp_path):
+    """A finite positive-definite covariance of 1e300 loaded, and a session sampling from it drew
+    parameter vectors of 1e150 whose gains overflow."""
+    path = _write_policy(tmp_path / "policy.json", lambda d: d.update(cov=np.diag([1e300] * 15).tolist()))
+    with pytest.raises(ValueError, match=r"policy.json.cov: expected standard deviations of at most 100 .*got 1e\+150"):
+        load_policy(path)
+    wide_but_sane = _write_policy(tmp_path / "wide.json", lambda d: d.update(cov=np.diag([99.0**2] * 15).tolist()))
+    assert load_policy(wide_but_sane).cov[0][0] == pytest.approx(99.0**2)
