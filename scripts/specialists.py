@@ -20,8 +20,8 @@ from civic.options import integer
 from learner.clients import InProcessClient
 from learner.compare import specialist_gap
 from learner.files import read_json_object
-from learner.policy import policy_rollouts, seed_policies
-from tasks import load_task
+from learner.policy import Policy, policy_rollouts, seed_policies
+from tasks import TaskSpec, load_task
 
 def specialist(text: str) -> tuple[float, str]:
     """``MU=DIR`` as (friction, run directory)."""
@@ -35,41 +35,51 @@ def specialist(text: str) -> tuple[float, str]:
     return value, run
 
 
-def trained_on(run: str) -> tuple[str, float, float]:
-    """The task name and the training friction range ``[context_min, context_max]`` of ``run`` (a
+def trained_on(run: str) -> tuple[TaskSpec, float, float]:
+    """The task and the training friction range ``[context_min, context_max]`` of ``run`` (a
     ``civic train`` or ``run_experiment`` directory), from its ``experiment.json``."""
     experiment = read_json_object(Path(run) / "experiment.json", "run")
     protocol = experiment.get("protocol")
     try:
-        return load_task(experiment["task"]).name, float(protocol["context_min"]), float(protocol["context_max"])
-    except (KeyError, TypeError) as err:
+        task, low, high = experiment["task"], float(protocol["context_min"]), float(protocol["context_max"])
+    except (KeyError, TypeError, ValueError) as err:
         raise ValueError(f"run: {run}/experiment.json: expected its task and protocol.context_min/max, "
                          f"{type(err).__name__}: {err!s:.60}") from None
+    try:
+        return load_task(task), low, high
+    except (OSError, ValueError) as err:  # a task file moved or deleted since the run
+        raise ValueError(f"run: {run}/experiment.json: {str(err).removeprefix('task: ')}") from None
 
 
-def check_runs(specialists: list[tuple[float, str]], generalists: list[str]) -> None:
-    """Every specialist run trained at its friction alone, and every run on one task; a ValueError
-    naming the run otherwise."""
+def check_runs(specialists: list[tuple[float, str]], generalists: list[str]) -> TaskSpec:
+    """Every specialist run trained at its friction alone, every other run trained on a range that
+    holds each specialist's friction, and every run on one task (one name and one file's contents);
+    that task, or a ValueError naming the run."""
     tasks = {}
     for mu, runs in specialists:
         for run in runs.split(","):
-            task, low, high = trained_on(run)
+            spec, low, high = trained_on(run)
             if not low == high == mu:
                 raise ValueError(f"--specialist {mu}={runs}: {run} was trained on frictions [{low}, {high}], "
                                  f"expected {mu} alone")
-            tasks[run] = task
+            tasks[run] = spec
     for runs in generalists:
         for run in runs.split(","):
-            tasks[run] = trained_on(run)[0]
-    if len(set(tasks.values())) > 1:
-        raise ValueError(f"runs: expected one task, got {', '.join(f'{run}: {task}' for run, task in tasks.items())}")
+            tasks[run], low, high = trained_on(run)
+            outside = [mu for mu, _ in specialists if not low <= mu <= high]
+            if outside:
+                raise ValueError(f"{run}: trained on frictions [{low}, {high}], expected a range holding every "
+                                 f"specialist's friction, not {outside[0]}")
+    if len({(spec.name, spec.digest) for spec in tasks.values()}) > 1:
+        names = len({spec.name for spec in tasks.values()}) > 1
+        raise ValueError(f"runs: expected one task, got " + ", ".join(
+            f"{run}: {spec.name}" + ("" if names else f" ({spec.path})") for run, spec in tasks.items()))
+    return next(iter(tasks.values()))
 
 
-def seed_returns(runs: str, context: float, client: InProcessClient) -> list[float]:
-    """The return of each seed's final policy mean of ``runs`` (a run directory, or several joined
-    by commas) at ``context``."""
-    return [float(policy_rollouts(policy, client, np.array([context]))[0].return_)
-            for run in runs.split(",") for policy in seed_policies(run)]
+def seed_returns(policies: list[Policy], context: float, client: InProcessClient) -> list[float]:
+    """The return of each of ``policies``' means at ``context``."""
+    return [float(policy_rollouts(policy, client, np.array([context]))[0].return_) for policy in policies]
 
 
 def main() -> None:
@@ -78,15 +88,17 @@ def main() -> None:
     parser.add_argument("--specialist", type=specialist, action="append", required=True)
     parser.add_argument("--workers", type=integer(1, 64), default=2)
     args = parser.parse_args()
-    check_runs(args.specialist, args.runs)
-    client = InProcessClient(args.workers)
+    spec = check_runs(args.specialist, args.runs)
+    policies = {runs: [policy for run in runs.split(",") for policy in seed_policies(run)]  # all read before any rollout
+                for runs in (*(run for _, run in args.specialist), *args.runs)}
+    client = InProcessClient(args.workers, tasks=(spec,))  # a task file's variant too
     try:
         for mu, run in args.specialist:
-            best = seed_returns(run, mu, client)
+            best = seed_returns(policies[run], mu, client)
             row = {"context": mu, "specialists": run, "specialist_median": float(np.median(best)),
                    "specialist_returns": best, "runs": {}}
             for generalist in args.runs:
-                returns = seed_returns(generalist, mu, client)
+                returns = seed_returns(policies[generalist], mu, client)
                 median = float(np.median(returns))
                 row["runs"][generalist] = {"median": median, "returns": returns, **specialist_gap(returns, best)}
             print(json.dumps(row))

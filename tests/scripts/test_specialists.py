@@ -39,3 +39,75 @@ def test_a_specialist_trained_elsewhere_or_a_run_on_another_task_is_refused_nami
                             f"{other_task}: fragile2d\n"), mixed.stderr
     missing = _specialists("--specialist", f"0.3={tmp_path / 'none'}", generalist)
     assert missing.returncode != 0 and "experiment.json" in missing.stderr and "Traceback" not in missing.stderr
+
+
+def _variant(tmp_path: Path, name: str) -> Path:
+    """A copy of the shipped insertion2d task file under ``name`` (its robot the shipped one)."""
+    text = (ROOT / "tasks" / "insertion2d.toml").read_text()
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text.replace('name = "insertion2d"', f'name = "{name}"', 1))
+    return path
+
+
+def _seeded_run(path: Path, task: str, low: float, high: float, seeds: int = 2) -> str:
+    """A run directory whose seeds hold the shipped quickstart-like policy (the initial mean), of ``task``."""
+    from learner.policy import policy_of
+    from learner.trainer import TrainConfig, make_learner
+
+    run = _run_dir(path, task, low, high)
+    for seed in range(seeds):
+        config = TrainConfig(task=task, algo="ereps", seed=seed, context_min=low, context_max=high)
+        (path / f"seed_{seed}").mkdir()
+        (path / f"seed_{seed}" / "policy.json").write_text(json.dumps(policy_of(config, make_learner(config)).to_dict()))
+    return run
+
+
+def test_a_run_whose_task_file_is_gone_is_refused_naming_the_run(tmp_path):
+    gone = _run_dir(tmp_path / "gone", str(tmp_path / "deleted.toml"), 0.3, 1.5)
+    at_09 = _run_dir(tmp_path / "spec09", "insertion2d", 0.9, 0.9)
+    result = _specialists("--specialist", f"0.9={at_09}", gone)
+    assert result.returncode != 0 and "Traceback" not in result.stderr, result.stderr
+    assert result.stderr == f"specialists.py: error: run: {gone}/experiment.json: no file {tmp_path / 'deleted.toml'}\n"
+
+
+def test_a_generalist_not_trained_at_a_specialists_friction_is_refused(tmp_path):
+    at_09 = _run_dir(tmp_path / "spec09", "insertion2d", 0.9, 0.9)
+    narrow = _run_dir(tmp_path / "narrow", "insertion2d", 0.3, 0.6)
+    result = _specialists("--specialist", f"0.9={at_09}", narrow)
+    assert result.returncode != 0 and result.stdout == ""
+    assert result.stderr == (f"specialists.py: error: {narrow}: trained on frictions [0.3, 0.6], expected a range "
+                             f"holding every specialist's friction, not 0.9\n"), result.stderr
+
+
+def test_one_task_is_one_file_content_a_path_to_the_shipped_file_is_its_name(tmp_path):
+    at_09 = _run_dir(tmp_path / "spec09", "insertion2d", 0.9, 0.9)
+    by_path = _run_dir(tmp_path / "bypath", str(ROOT / "tasks" / "insertion2d.toml"), 0.3, 1.5)
+    same_name = tmp_path / "insertion2d.toml"  # a copy edited but not renamed: another task of the same name
+    same_name.write_text((ROOT / "tasks" / "insertion2d.toml").read_text().replace("alpha = 1.0", "alpha = 2.0"))
+    edited = _run_dir(tmp_path / "edited", str(same_name), 0.3, 1.5)
+    accepted = _specialists("--specialist", f"0.9={at_09}", by_path)
+    assert "expected one task" not in accepted.stderr and "holds no seed_<n>" in accepted.stderr, accepted.stderr
+    refused = _specialists("--specialist", f"0.9={at_09}", edited)
+    assert refused.stderr == (f"specialists.py: error: runs: expected one task, got {at_09}: insertion2d "
+                              f"({ROOT / 'tasks' / 'insertion2d.toml'}), {edited}: insertion2d ({same_name})\n"), \
+        refused.stderr
+
+
+def test_every_run_s_policies_are_read_before_any_rollout(tmp_path):
+    at_03 = _seeded_run(tmp_path / "spec03", "insertion2d", 0.3, 0.3)
+    at_09 = _run_dir(tmp_path / "spec09", "insertion2d", 0.9, 0.9)  # no seeds
+    generalist = _seeded_run(tmp_path / "gen", "insertion2d", 0.3, 1.5)
+    result = _specialists("--workers", "1", "--specialist", f"0.3={at_03}", "--specialist", f"0.9={at_09}", generalist)
+    assert result.returncode != 0 and result.stdout == "", result.stdout  # not the row at 0.3, then the error
+    assert result.stderr == (f"specialists.py: error: run: {at_09} holds no seed_<n> directory (expected a civic "
+                             f"train run directory)\n"), result.stderr
+
+
+def test_runs_of_a_task_file_variant_are_rolled_out_on_that_task(tmp_path):
+    task = str(_variant(tmp_path, "my_slot"))
+    at_09 = _seeded_run(tmp_path / "spec09", task, 0.9, 0.9)
+    generalist = _seeded_run(tmp_path / "gen", task, 0.3, 1.5)
+    result = _specialists("--workers", "1", "--specialist", f"0.9={at_09}", generalist)
+    assert result.returncode == 0, result.stderr
+    row = json.loads(result.stdout)
+    assert row["context"] == 0.9 and len(row["specialist_returns"]) == 2 and len(row["runs"][generalist]["returns"]) == 2
