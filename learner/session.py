@@ -83,8 +83,12 @@ class SessionConfig:
     init: Policy | None = None
 
     def __post_init__(self) -> None:
-        if self.init is not None and self.init.task != self.train.task:
-            raise ValueError(f"init: a policy of task {self.init.task!r}, expected {self.train.task!r}")
+        if self.init is None:
+            return
+        ours, theirs = self.train.spec, self.init.spec  # one task: one name, one file's contents (a name or a path)
+        if (theirs.name, theirs.digest) != (ours.name, ours.digest):
+            raise ValueError(f"init: a policy of task {theirs.name!r} ({theirs.path}), expected {ours.name!r} "
+                             f"({ours.path})")
 
     def to_dict(self) -> dict:
         return {"train": asdict(self.train), "catalogue": self.catalogue.to_dict(),

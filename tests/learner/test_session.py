@@ -147,3 +147,29 @@ def test_a_rollout_that_faults_the_robot_is_recovered_by_the_operator_and_not_le
     assert any(r["type"] == "recovered" for r in records)
     assert [r["label"] for r in records if r["type"] == "outcome" and r["rollout"] == faulted] == ["discard"]
     assert summary["iterations_done"] == 1 and robot.gateway.status()["state"] != "fault"
+
+
+def test_an_init_policy_of_the_same_task_given_by_path_or_by_name_is_accepted(tmp_path):
+    """``civic train --task tasks/insertion2d.toml`` stores the file's path; ``civic session --task
+    insertion2d --init`` of that policy is the same task (and the other way round). An edited copy
+    of one name, or another task, is refused naming both files."""
+    from learner.policy import policy_of
+    from learner.trainer import make_learner
+
+    shipped = load_task("insertion2d").path
+    catalogue = load_catalogue(EXAMPLES / "parts_ranked.toml", FRICTION)
+
+    def policy(task: str):
+        config = TrainConfig(task=task, algo="creps", seed=0)
+        return policy_of(config, make_learner(config))
+
+    by_path, by_name = policy(str(shipped)), policy("insertion2d")
+    assert SessionConfig(TrainConfig(task="insertion2d", algo="creps", seed=0), catalogue, by_path).init is by_path
+    assert SessionConfig(TrainConfig(task=str(shipped), algo="creps", seed=0), catalogue, by_name).init is by_name
+    edited = tmp_path / "insertion2d.toml"
+    edited.write_text(shipped.read_text().replace("alpha = 1.0", "alpha = 2.0"))
+    with pytest.raises(ValueError, match=rf"^init: a policy of task 'insertion2d' \({edited}\), expected "
+                                         rf"'insertion2d' \({shipped}\)$"):
+        SessionConfig(TrainConfig(task="insertion2d", algo="creps", seed=0), catalogue, policy(str(edited)))
+    with pytest.raises(ValueError, match=r"^init: a policy of task 'fragile2d' "):
+        SessionConfig(TrainConfig(task="insertion2d", algo="creps", seed=0), catalogue, policy("fragile2d"))
