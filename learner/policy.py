@@ -209,7 +209,8 @@ def _checkpoint_policy(path: Path) -> Policy:
         learner.load_state_dict(state.get("learner"))
     except (TypeError, ValueError) as err:
         raise ValueError(f"init: {path}: learner.{err!s:.160}") from None
-    return policy_of(config, learner, {"run": str(path.parent), "iteration": state.get("iteration")})
+    policy = policy_of(config, learner, {"run": str(path.parent), "iteration": state.get("iteration")})
+    return Policy.from_dict(policy.to_dict(), f"init: {path}: learner")  # the checks a policy file gets
 
 
 def seed_policies(run: str | Path) -> list[Policy]:

@@ -100,6 +100,18 @@ def test_a_seed_directory_with_an_edited_checkpoint_is_refused_naming_the_file(t
         load_policy(tmp_path)
 
 
+def test_a_checkpoint_is_held_to_a_policy_file_s_bounds(tmp_path):
+    """A seed directory with only its checkpoint is refused where its policy.json would be: a
+    search wider than MAX_STD (sampling it overflows the family's exponentials)."""
+    learner = make_learner(CONFIG)
+    state = {"config": {**CONFIG.__dict__}, "iteration": 1, "learner": learner.state_dict()}
+    state["learner"]["cov"] = (1e6 * np.eye(len(state["learner"]["cov"]))).tolist()
+    (tmp_path / "checkpoint.json").write_text(json.dumps(state))
+    with pytest.raises(ValueError, match=r"^init: .*checkpoint.json: learner.cov: expected standard deviations of "
+                                         r"at most 100 .* got 1e\+03$"):
+        load_policy(tmp_path)
+
+
 def test_a_runs_seed_policies_or_an_error_naming_what_is_missing(tmp_path):
     from learner.policy import seed_policies
 
