@@ -226,6 +226,19 @@ def seed_policies(run: str | Path) -> list[Policy]:
         raise ValueError(str(err)) from None
 
 
+def tasks_of(policies: Sequence[Policy]) -> tuple[TaskSpec, ...]:
+    """The tasks ``policies`` roll out on, one per name, for a client that serves them (a task file's
+    variant included); two different task files of one name are a ValueError naming both."""
+    tasks: dict[str, TaskSpec] = {}
+    for policy in policies:
+        spec = policy.spec
+        known = tasks.setdefault(spec.name, spec)
+        if known.digest != spec.digest:
+            raise ValueError(f"task: two different task files named {spec.name!r}: {known.path} and {spec.path}; "
+                             f"expected one file per task name")
+    return tuple(tasks.values())
+
+
 def policy_rollouts(policy: Policy, client: RolloutClient, frictions: Sequence[float],
                     fed: Sequence[float] | None = None) -> list[RolloutReply]:
     """Roll out ``policy``'s mean for the context ``fed[i]`` (default: the friction itself) where

@@ -13,7 +13,7 @@ import numpy as np
 
 from civic.options import frictions, from_checker, integer
 from learner.clients import InProcessClient
-from learner.policy import policy_rollouts, seed_policies
+from learner.policy import policy_rollouts, seed_policies, tasks_of
 
 
 def main() -> None:
@@ -23,12 +23,13 @@ def main() -> None:
     parser.add_argument("--workers", type=integer(1, 64), default=2)
     args = parser.parse_args()
     grid = args.contexts
-    client = InProcessClient(args.workers)
+    policies = {run: seed_policies(run) for run in args.runs}  # all read before any rollout
+    client = InProcessClient(args.workers, tasks=tasks_of([p for seeds in policies.values() for p in seeds]))
     try:
         for run in args.runs:
             returns, seated = [], []
             true, fed = np.repeat(grid, len(grid)), np.tile(grid, len(grid))  # row: the true friction
-            for policy in seed_policies(run):
+            for policy in policies[run]:
                 replies = policy_rollouts(policy, client, true, fed)
                 returns.append(np.reshape([r.return_ for r in replies], (len(grid), len(grid))))
                 seated.append(np.reshape([r.success for r in replies], (len(grid), len(grid))))

@@ -12,7 +12,7 @@ import numpy as np
 
 from civic.options import integer
 from learner.clients import InProcessClient
-from learner.policy import policy_rollouts, seed_policies
+from learner.policy import policy_rollouts, seed_policies, tasks_of
 
 def main() -> None:
     parser = argparse.ArgumentParser()
@@ -20,11 +20,12 @@ def main() -> None:
     parser.add_argument("--contexts", type=integer(1, 10_000), default=25)
     parser.add_argument("--workers", type=integer(1, 64), default=2)
     args = parser.parse_args()
-    client = InProcessClient(args.workers)
+    policies = {run: seed_policies(run) for run in args.runs}  # all read before any rollout
+    client = InProcessClient(args.workers, tasks=tasks_of([p for seeds in policies.values() for p in seeds]))
     try:
         for run in args.runs:
             rows = []
-            for policy in seed_policies(run):
+            for policy in policies[run]:
                 grid = np.linspace(*policy.spec.context.range, args.contexts)
                 replies = policy_rollouts(policy, client, grid)
                 failed_at = [round(float(c), 3) for c, r in zip(grid, replies) if not r.success]
