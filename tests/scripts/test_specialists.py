@@ -23,20 +23,24 @@ def _specialists(*args: str) -> subprocess.CompletedProcess:
                           text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=120)
 
 
-def test_a_specialist_trained_elsewhere_or_a_run_on_another_task_is_refused_naming_it(tmp_path):
+def test_a_specialist_trained_elsewhere_a_generalist_trained_elsewhere_or_a_run_on_another_task_is_refused(tmp_path):
     at_03 = _run_dir(tmp_path / "spec03", "insertion2d", 0.3, 0.3)
+    at_09 = _run_dir(tmp_path / "spec09", "insertion2d", 0.9, 0.9)
     generalist = _run_dir(tmp_path / "gen", "insertion2d", 0.3, 1.5)
+    narrow = _run_dir(tmp_path / "narrow", "insertion2d", 0.3, 0.6)
     other_task = _run_dir(tmp_path / "frag", "fragile2d", 0.3, 1.5)
-    wrong_friction = _specialists("--specialist", f"0.9={at_03}", generalist)
-    assert wrong_friction.returncode != 0 and wrong_friction.stdout == ""
-    assert wrong_friction.stderr == (f"specialists.py: error: --specialist 0.9={at_03}: {at_03} was trained on frictions "
-                                     f"[0.3, 0.3], expected 0.9 alone\n"), wrong_friction.stderr
-    generalist_as_specialist = _specialists("--specialist", f"0.3={generalist}", generalist)
-    assert "was trained on frictions [0.3, 1.5], expected 0.3 alone" in generalist_as_specialist.stderr
-    mixed = _specialists("--specialist", f"0.3={at_03}", other_task)
-    assert mixed.returncode != 0 and mixed.stdout == ""
-    assert mixed.stderr == (f"specialists.py: error: runs: expected one task, got {at_03}: insertion2d, "
-                            f"{other_task}: fragile2d\n"), mixed.stderr
+    refusals = {
+        (f"0.9={at_03}", generalist): f"--specialist 0.9={at_03}: {at_03} was trained on frictions [0.3, 0.3], "
+                                      f"expected 0.9 alone",
+        (f"0.3={generalist}", generalist): f"--specialist 0.3={generalist}: {generalist} was trained on frictions "
+                                           f"[0.3, 1.5], expected 0.3 alone",
+        (f"0.9={at_09}", narrow): f"{narrow}: trained on frictions [0.3, 0.6], expected a range holding every "
+                                  f"specialist's friction, not 0.9",
+        (f"0.3={at_03}", other_task): f"runs: expected one task, got {at_03}: insertion2d, {other_task}: fragile2d",
+    }
+    for (specialist, run), message in refusals.items():
+        result = _specialists("--specialist", specialist, run)
+        assert (result.returncode != 0, result.stdout, result.stderr) == (True, "", f"specialists.py: error: {message}\n")
     missing = _specialists("--specialist", f"0.3={tmp_path / 'none'}", generalist)
     assert missing.returncode != 0 and "experiment.json" in missing.stderr and "Traceback" not in missing.stderr
 
@@ -68,15 +72,6 @@ def test_a_run_whose_task_file_is_gone_is_refused_naming_the_run(tmp_path):
     result = _specialists("--specialist", f"0.9={at_09}", gone)
     assert result.returncode != 0 and "Traceback" not in result.stderr, result.stderr
     assert result.stderr == f"specialists.py: error: run: {gone}/experiment.json: no file {tmp_path / 'deleted.toml'}\n"
-
-
-def test_a_generalist_not_trained_at_a_specialists_friction_is_refused(tmp_path):
-    at_09 = _run_dir(tmp_path / "spec09", "insertion2d", 0.9, 0.9)
-    narrow = _run_dir(tmp_path / "narrow", "insertion2d", 0.3, 0.6)
-    result = _specialists("--specialist", f"0.9={at_09}", narrow)
-    assert result.returncode != 0 and result.stdout == ""
-    assert result.stderr == (f"specialists.py: error: {narrow}: trained on frictions [0.3, 0.6], expected a range "
-                             f"holding every specialist's friction, not 0.9\n"), result.stderr
 
 
 def test_one_task_is_one_file_content_a_path_to_the_shipped_file_is_its_name(tmp_path):
