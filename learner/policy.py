@@ -71,7 +71,7 @@ class Policy:
         if not isinstance(data["task"], str):
             raise ValueError(f"{where}.task: expected a task name, got {data['task']!r:.40}")
         try:
-            load_task(data["task"])
+            spec = load_task(data["task"])
         except (OSError, ValueError) as err:  # its message starts with "task: " or with the task file's path
             raise ValueError(f"{where}.task: {str(err).removeprefix('task: ')}") from None
         if not isinstance(data.get("source", {}), dict):
@@ -112,15 +112,15 @@ class Policy:
                      centers=None if centers is None else tuple(centers.tolist()),
                      width=None if centers is None else float(width), family=dict(fields),
                      source=dict(data.get("source", {})))
-        frictions = np.linspace(*policy.spec.context.range, CHECKED_FRICTIONS)
-        limits = load_robot(policy.spec.robot).limits
+        frictions = np.linspace(*spec.context.range, CHECKED_FRICTIONS)
+        limits = load_robot(spec.robot).limits
         try:
             with np.errstate(over="ignore", invalid="ignore"):  # an overflowing mean is the error below, not a warning
                 for theta in policy.controllers_at(frictions):
                     validate_params(theta, limits, family.dim)
         except (ParamsRejected, ValueError, FloatingPointError, np.linalg.LinAlgError) as err:
             raise ValueError(f"{where}.W: expected a mean that is a controller the safety layer accepts at every "
-                             f"friction of {list(policy.spec.context.range)}, got {W.tolist()!s:.60} ({err!s:.80})") from None
+                             f"friction of {list(spec.context.range)}, got {W.tolist()!s:.60} ({err!s:.80})") from None
         return policy
 
     @property
@@ -233,7 +233,7 @@ def tasks_of(policies: Sequence[Policy]) -> tuple[TaskSpec, ...]:
     for policy in policies:
         spec = policy.spec
         known = tasks.setdefault(spec.name, spec)
-        if known.digest != spec.digest:
+        if known.identity != spec.identity:
             raise ValueError(f"task: two different task files named {spec.name!r}: {known.path} and {spec.path}; "
                              f"expected one file per task name")
     return tuple(tasks.values())

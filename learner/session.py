@@ -85,8 +85,8 @@ class SessionConfig:
     def __post_init__(self) -> None:
         if self.init is None:
             return
-        ours, theirs = self.train.spec, self.init.spec  # one task: one name, one file's contents (a name or a path)
-        if (theirs.name, theirs.digest) != (ours.name, ours.digest):
+        ours, theirs = self.train.spec, self.init.spec
+        if theirs.identity != ours.identity:
             raise ValueError(f"init: a policy of task {theirs.name!r} ({theirs.path}), expected {ours.name!r} "
                              f"({ours.path})")
 

@@ -70,7 +70,7 @@ def check_runs(specialists: list[tuple[float, str]], generalists: list[str]) -> 
             if outside:
                 raise ValueError(f"{run}: trained on frictions [{low}, {high}], expected a range holding every "
                                  f"specialist's friction, not {outside[0]}")
-    if len({(spec.name, spec.digest) for spec in tasks.values()}) > 1:
+    if len({spec.identity for spec in tasks.values()}) > 1:
         names = len({spec.name for spec in tasks.values()}) > 1
         raise ValueError(f"runs: expected one task, got " + ", ".join(
             f"{run}: {spec.name}" + ("" if names else f" ({spec.path})") for run, spec in tasks.items()))

@@ -150,6 +150,12 @@ class TaskSpec:
         own measurement)."""
         return f"{DAMAGED} the part reached its seat at {speed:.4f} m/s, above its {self.damage_speed:g} m/s"
 
+    @property
+    def identity(self) -> tuple[str, str]:
+        """What makes two loaded tasks one: the name and the file's contents (a task named or given by
+        its file's path is the same task; an edited copy that kept the name is not)."""
+        return self.name, self.digest
+
     def check_context(self, value: Any) -> float:
         """``value`` as a context of this task (``ContextSpec.check``)."""
         return self.context.check(value)
