@@ -335,7 +335,13 @@ class SimZenohBackend(ZenohBackend):
 
     def reset(self, context: float) -> None:
         """Set friction ``context`` and put the driver's scene at the task's start; the next read is
-        the first state after the reset."""
+        the first state after the reset. A lockstep driver first answers the last command written
+        (its command thread may not have stepped with it yet), so that command moves the scene it was
+        meant for, never the reset one."""
+        if self.lockstep and self._written and self._robot_alive.alive() is not False:
+            answer = self._take(self._state_timeout())
+            self._last = answer or self._last
+            self._written = False
         seq = int(self._query({"op": "reset", "context": float(context)})["seq"])
         deadline = time.monotonic() + self.settings.configure_timeout_s
         while self._last is None or self._last.seq < seq:

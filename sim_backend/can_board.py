@@ -22,7 +22,9 @@ after the step, the state the motor measures when it answers. ``advance(steps)``
 with no commands at all (the firmware watchdog's test). ``silence(joint)`` takes a motor off
 the bus (it neither hears nor answers; its watchdog runs on), now or, with ``after_steps``, once
 that many more physics steps have run (a fault at a known tick); ``restore(joint)`` puts it back.
-``delay_reply(joint)`` makes a motor answer one command a round late.
+``delay_reply(joint)`` makes a motor answer one command a round late. ``stall(seconds)`` keeps
+the board's threads off the frames for a while (a simulator thread the OS has not scheduled, as
+on a loaded machine): frames wait on the bus, none is lost.
 
 The mechanism between motor and joint: ``q = zero_angle + direction * theta / gear_ratio``,
 ``tau_joint = direction * gear_ratio * tau_motor``, ``theta`` the motor's output angle relative
@@ -33,6 +35,7 @@ from __future__ import annotations
 
 import ctypes
 import threading
+import time
 from dataclasses import dataclass, field
 
 import can
@@ -196,6 +199,7 @@ class MotorBoard:
         self.steps = 0
         self.frames_seen = 0
         self._silence_at: dict[int, int] = {}
+        self._stalled_until = 0.0
         self._lock = threading.RLock()
         self._seen = threading.Condition(self._lock)
         self._buses: dict[str, can.BusABC] = {}
@@ -257,6 +261,10 @@ class MotorBoard:
         """Joint ``joint``'s motor sends its next command reply a round late (when its next frame arrives)."""
         with self._lock:
             self.by_joint[joint].late = True
+
+    def stall(self, seconds: float) -> None:
+        """Take no frame for ``seconds`` from now (they wait on the bus)."""
+        self._stalled_until = time.monotonic() + seconds
 
     def restore(self, joint: int) -> None:
         """Put joint ``joint``'s motor back on the bus."""
@@ -333,6 +341,8 @@ class MotorBoard:
             return self._seen.wait_for(lambda: self.frames_seen >= frames, timeout_s)
 
     def _on_frame(self, msg: can.Message) -> None:
+        if (wait := self._stalled_until - time.monotonic()) > 0:
+            time.sleep(wait)
         with self._seen:
             try:
                 self._handle(msg)

@@ -33,7 +33,9 @@ class SimulatedCanBackend(CanBackend):
     fresh samples times the period, and the host waits for the board to have handled every frame
     it sent (``MotorBoard.wait_seen``) before taking the replies: whatever has not answered then
     never will, so a silent motor costs no timeout and a stalled simulator thread (a loaded
-    machine) no stale sample. The reply timeout of the robot file is for a real bus."""
+    machine) no stale sample. The reply timeout of the robot file is for a real bus. ``reset`` and
+    ``set_context`` wait the same way first, so a command still in flight (the last one of a homing,
+    the board's thread not yet scheduled) steps the scene it was meant for, never the next one."""
 
     lockstep = True
 
@@ -45,17 +47,23 @@ class SimulatedCanBackend(CanBackend):
     def reset(self, context: float) -> None:
         """Friction ``context``, the task's start pose; while active the motors are polled (a
         frame they all answer) so the next read is the new scene."""
+        self._board_settled()
         self.board.reset(context)
         if self.state is Lifecycle.ACTIVE:
             self._special_round(ENTER_MOTOR_MODE, self._patient_s)
 
-    def _collect(self, which: NDArray[np.bool_], timeout_s: float) -> NDArray[np.bool_]:
+    def _board_settled(self) -> None:
+        """Wait until the board has handled every frame sent (each reply it will send is on the bus)."""
         if not self.board.wait_seen(self._frames_sent, BOARD_STALL_S):
             raise TimeoutError(f"{self.info.name}: the simulated board did not take its frames within {BOARD_STALL_S} s")
+
+    def _collect(self, which: NDArray[np.bool_], timeout_s: float) -> NDArray[np.bool_]:
+        self._board_settled()
         return super()._collect(which, 0.0)
 
     def set_context(self, context: float) -> None:
         """Friction ``context`` from now on, the robot where it is (an episode after homing)."""
+        self._board_settled()
         self.board.set_context(context)
 
     def close(self) -> None:

@@ -105,6 +105,29 @@ def test_state_is_the_scene_quantised_and_torque_reaches_the_motors(backend):
     assert steps["torque_step_nm"][0] == pytest.approx(288 / 4095) and steps["torque_step_nm"][6] == pytest.approx(72 / 4095)
 
 
+def test_a_command_in_flight_steps_the_scene_it_was_meant_for_not_the_next(backend):
+    """A loaded machine's stall of the board's thread: the last command of an episode (or a homing)
+    is still on the bus when the next reset or friction change comes. It steps the scene it was
+    meant for; the next episode starts at the task's start pose, at rest, its commands zero (the
+    flaky CAN gateway test: a homing's last torque stepped the reset scene, one time in thirty)."""
+    b = active(backend)
+    start = b.read()
+    board = backend.board
+    push = board.env.bias_forces() + np.array([20.0, -30.0, 10.0, 25.0, -5.0, 4.0, 3.0])
+    board.stall(0.3)
+    b.write(push)
+    b.reset(0.9)
+    again = b.read()
+    np.testing.assert_array_equal(again.q, start.q)
+    np.testing.assert_array_equal(again.dq, start.dq)
+    assert [board.by_joint[j].t_ff for j in range(7)] == [0.0] * 7
+    steps = board.steps
+    board.stall(0.3)
+    b.write(push)
+    b.set_context(1.5)
+    assert board.steps == steps + 1  # the command in flight ran before the friction changed
+
+
 def test_commands_are_torque_only_and_the_safe_stop_is_firmware_damping(backend):
     b = active(backend)
     rec = Recorder(["can0", "can1", "can2"])

@@ -2,6 +2,7 @@
 hand-written rmw_zenoh "robot" publisher for what a driver never sends (shuffled joints, repeated,
 out-of-order, foreign and malformed samples)."""
 
+import json
 import threading
 import time
 
@@ -13,7 +14,7 @@ from hal.mujoco_backend import from_robot as mujoco_from_robot
 from hal.rmw_zenoh import EFFORT_COMMAND, JOINT_STATE, Attachment, RosNode, poll
 from hal.zenoh_session import free_endpoint
 from sim_robots.ros2_driver import spawn_driver
-from hal.zenoh_backend import SimZenohBackend, ZenohBackend, from_robot
+from hal.zenoh_backend import SimZenohBackend, ZenohBackend, from_robot, sim_key
 from hal.zenoh_session import open_session
 from robots import load_robot
 from rt_controller.controllers import JointImogicController, fixed_gain_params
@@ -259,6 +260,32 @@ def test_free_running_driver_stops_the_arm_when_commands_stop():
             checked += 1
     assert checked >= limits.damping_ticks // 2
     assert np.all(effort[periods >= stop] == 0.0)
+
+
+def test_a_command_in_flight_moves_the_scene_it_was_meant_for_not_the_reset_one(lockstep_driver):
+    """The driver's command thread stalled (a loaded machine) while the last command of an episode
+    is on its way and the next reset is asked: that command steps the old scene, and the first state
+    after the reset is the task's start at rest (before: a velocity of 0.68 rad/s, 5 of 30 resets
+    beside three busy processes)."""
+    endpoint, _ = lockstep_driver
+    zb = from_robot(ROBOT, TASK, connect=[endpoint])
+    try:
+        zb.configure()
+        zb.activate()
+        zb.reset(0.9)
+        start = zb.read()
+        [reply] = list(zb.session.get(sim_key("panda"), payload=json.dumps({"schema": 1, "op": "stall", "seconds": 0.3}),
+                                      timeout=5.0))
+        assert json.loads(reply.ok.payload.to_string()) == {"schema": 1, "stalled_s": 0.3}
+        zb.write(np.array([20.0, -30.0, 10.0, 25.0, -5.0, 4.0, 3.0]))
+        zb.reset(0.9)
+        again = zb.read()
+        np.testing.assert_array_equal(again.q, start.q)
+        np.testing.assert_array_equal(again.dq, start.dq)
+        zb.write(np.zeros(7))
+        assert zb.read().seq == again.seq + 1  # one command, one state: nothing left over
+    finally:
+        zb.close()
 
 
 def test_configure_finds_a_restarted_driver():

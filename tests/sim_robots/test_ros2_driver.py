@@ -21,6 +21,11 @@ HOSTILE = {
     "list_op": b'{"schema": 1, "op": ["reset"]}',
     "nan_context": b'{"schema": 1, "op": "reset", "context": NaN}',
     "empty": b"",
+    "stall_nan": b'{"schema": 1, "op": "stall", "seconds": NaN}',
+    "stall_forever": b'{"schema": 1, "op": "stall", "seconds": 1e9}',
+    "stall_negative": b'{"schema": 1, "op": "stall", "seconds": -1}',
+    "stall_true": b'{"schema": 1, "op": "stall", "seconds": true}',
+    "stall_text": b'{"schema": 1, "op": "stall", "seconds": "0.1"}',
 }
 
 
