@@ -47,6 +47,16 @@ new ``mu_bar`` leaves (ridge or leave-one-out shrinkage as above), its step
 The features being centred over the step's contexts, the policy's KL over them is the sum of the
 two steps' (the cross term averages to zero), so ``KL_step <= epsilon + context_epsilon``. From a
 context-free policy the first step's ``mu_bar`` and ``Sigma`` are EREPS's on the same batch.
+With ``context_alpha`` (a test level), ``D`` stays where it is until the data show a context
+effect: each update tests the kept samples' whitened deviations from the old policy's means
+``Sigma_old^-1/2 (theta_i - W_old^T psi(s_i))``, weighted by the contextual dual's weights, against
+their centred features, by permutation. The statistic is the weighted sum of squares the features
+explain (a weighted least-squares fit with an intercept), the p-value the share of
+``PERMUTATIONS`` shuffles of the contexts over the samples (a fixed stream: the update stays a
+function of its batch) that explain at least as much. The first p-value at or below
+``context_alpha`` opens the context step for good (``context_open``): a context effect once shown
+is learned at the context step's pace from then on, while a task whose batches never show one
+keeps EREPS's update exactly (the shared step is EREPS's to the last bit).
 
 Sample reuse (``reuse`` = earlier batches kept) weighs every kept sample by mixture importance
 sampling (the balance heuristic; Peters's ``mixtureIS``): ``q_i ~ pi_now(theta_i | s_i) /
@@ -70,6 +80,7 @@ ETA_MIN = 1e-8
 SHRINKAGE_GRID = np.logspace(-4.0, 4.0, 33)  # candidate ridges on the context weights (leave-one-out CV)
 SHRINKAGES = ("fixed", "loocv")
 CONTEXT_FITS = ("joint", "residual")
+PERMUTATIONS = 199  # context shuffles of the context_alpha test (p-values in steps of 1/200)
 
 
 @dataclass(frozen=True)
@@ -163,7 +174,7 @@ class CREPS:
                  min_std: ArrayLike | None = None, bound_step: bool = True,
                  kl_contexts: ArrayLike | None = None, context_ridge: float = 0.0,
                  context_shrinkage: str = "fixed", dual_context: bool = True, context_fit: str = "joint",
-                 context_epsilon: float | None = None) -> None:
+                 context_epsilon: float | None = None, context_alpha: float | None = None) -> None:
         mean0 = np.asarray(mean0, dtype=float)
         cov0 = np.asarray(cov0, dtype=float)
         d = mean0.shape[0]
@@ -194,6 +205,12 @@ class CREPS:
         self.context_epsilon = self.epsilon if context_epsilon is None else float(context_epsilon)
         if not self.context_epsilon > 0:
             raise ValueError(f"context_epsilon: expected a positive KL bound, got {context_epsilon!r}")
+        if context_alpha is not None and not (context_fit == "residual" and 0.0 < context_alpha < 1.0):
+            raise ValueError(f"context_alpha: expected a test level in (0, 1) with context_fit 'residual', got "
+                             f"{context_alpha!r} with {context_fit!r}")
+        self.context_alpha = None if context_alpha is None else float(context_alpha)
+        self.last_context_p = None  # the last update's context test p-value (context_alpha)
+        self.context_open = context_alpha is None  # the context weights step (context_alpha: once shown)
         self.last_context_ridge = self.context_ridge  # the ridge the last update used
         self.bound_step = bool(bound_step)
         self.kl_psi = None if kl_contexts is None else np.atleast_2d(features(np.asarray(kl_contexts, dtype=float)))
@@ -320,7 +337,7 @@ class CREPS:
         old_D = old_W[1:]
         old_shared = old_W[:1] + phi_bar @ old_D
         centred = phi - phi_bar
-        ones = psi[:, :1]
+        ones = np.ascontiguousarray(psi[:, :1])  # as EREPS's features: the same products to the last bit
         shared_theta = theta - centred @ old_D  # each sample as drawn around the old context-free mean
 
         def shared_kl(kappa: float) -> tuple[float, NDArray, NDArray]:
@@ -341,7 +358,10 @@ class CREPS:
             moved = np.linalg.solve(L, (at_centred @ (D - old_D)).T)
             return float(weight @ (0.5 * np.sum(moved**2, axis=0))), D
 
-        D = self._least_pull(deviation_kl, self.context_epsilon)[2][0]
+        if not self.context_open:
+            self.last_context_p = context_test_p(centred, np.linalg.solve(L, (theta - psi @ old_W).T).T, contextual.p)
+            self.context_open = self.last_context_p <= self.context_alpha
+        D = self._least_pull(deviation_kl, self.context_epsilon)[2][0] if self.context_open else old_D
         new_W = np.vstack((shared - phi_bar @ D, D))
         kl_step = float(weight @ gaussian_kl(at @ new_W, cov, at @ old_W, old_cov))
         self.W, self.cov = new_W, cov
@@ -392,6 +412,7 @@ class CREPS:
         """Everything an exact resume needs (JSON-ready)."""
         return {"W": self.W.tolist(), "cov": self.cov.tolist(), "x0": None if self._x0 is None else self._x0.tolist(),
                 "x0_shared": None if self._x0_shared is None else self._x0_shared.tolist(),
+                "context_open": self.context_open,
                 "history": [[h.tolist() for h in entry] for entry in self._history]}
 
     def load_state_dict(self, state: dict) -> None:
@@ -424,9 +445,29 @@ class CREPS:
                             checked_array(entry[2], f"history[{i}].returns", (n,)),
                             checked_array(entry[3], f"history[{i}].W", (m, d)),
                             checked_covariance(entry[4], f"history[{i}].cov", d)))
-        self.W, self.cov, self._x0, self._x0_shared = W, cov, x0, x0_shared
+        context_open = state.get("context_open", True)  # absent before context_alpha: the step was always open
+        if not isinstance(context_open, bool):
+            raise ValueError(f"context_open: expected true or false, got {context_open!r:.40}")
+        context_open = context_open or self.context_alpha is None  # no test: always open
+        self.W, self.cov, self._x0, self._x0_shared, self.context_open = W, cov, x0, x0_shared, context_open
         self._history.clear()
         self._history.extend(batches)
+
+
+def context_test_p(features: NDArray, deviations: NDArray, weights: NDArray) -> float:
+    """The permutation p-value of ``context_alpha`` (module docstring): ``features`` (n, k),
+    ``deviations`` (n, d), ``weights`` (n,) summing to one."""
+    n = len(weights)
+    rng = np.random.default_rng(0)
+    order = np.vstack([np.arange(n)] + [rng.permutation(n) for _ in range(PERMUTATIONS)])
+    X = features[order]  # (1 + PERMUTATIONS, n, k): the contexts' own order first
+    X = X - np.einsum("i,bik->bk", weights, X)[:, None, :]
+    y = deviations - weights @ deviations
+    A = np.einsum("bik,i,bil->bkl", X, weights, X)
+    A += (1e-9 * np.trace(A, axis1=1, axis2=2) + 1e-12)[:, None, None] * np.eye(X.shape[2])
+    b = np.einsum("bik,i,id->bkd", X, weights, y)
+    explained = np.einsum("bkd,bkd->b", np.linalg.solve(A, b), b)
+    return float((1 + np.sum(explained[1:] >= explained[0])) / (1 + PERMUTATIONS))
 
 
 def checked_array(value: object, field: str, shape: tuple[int | None, ...]) -> NDArray[np.float64]:

@@ -68,8 +68,9 @@ class TrainConfig:
     "residual" (None: ``CREPS_CONTEXT_FIT`` for CREPS, "joint" for EREPS) gives CREPS's context-free
     part EREPS's step and fits the context weights to what it leaves, their own step bounded by
     ``context_epsilon`` (None: ``CREPS_CONTEXT_EPSILON``), "joint" fits both in one step
-    (``learner.reps``); ``k0_ref`` (N/m), if given, is the
-    initial mean's stiffness near the goal (a cold start is a small one); ``context_min`` and
+    (``learner.reps``); ``context_alpha`` (residual fit only) holds the context weights until a
+    permutation test of the kept samples at that level has shown a context effect (``learner.reps``);
+    ``k0_ref`` (N/m), if given, is the initial mean's stiffness near the goal (a cold start is a small one); ``context_min`` and
     ``context_max`` bound the frictions that training and evaluation draw from (and CREPS's step
     grid spans), within the task's context range (None: its ends): equal, a policy for one part.
     CREPS's features always span the task's range, so a policy from a narrower range is a policy
@@ -97,6 +98,7 @@ class TrainConfig:
     dual_context: bool = True
     context_fit: str | None = None
     context_epsilon: float | None = None
+    context_alpha: float | None = None
     k0_ref: float | None = None
     context_min: float | None = None
     context_max: float | None = None
@@ -151,6 +153,11 @@ class TrainConfig:
         if self.algo == "creps" and self.context_fit == "joint" and self.context_epsilon is not None:
             raise ValueError(f"context_epsilon: bounds the context weights' own step of context_fit 'residual' only; "
                              f"expected none with context_fit 'joint', got {self.context_epsilon!r}")
+        if self.context_alpha is not None and not (isinstance(self.context_alpha, (int, float))
+                                                   and not isinstance(self.context_alpha, bool)
+                                                   and 0.0 < self.context_alpha < 1.0 and self.context_fit == "residual"):
+            raise ValueError(f"context_alpha: expected a test level in (0, 1) for CREPS's context_fit 'residual' or none, "
+                             f"got {self.context_alpha!r} ({self.algo}, context_fit {self.context_fit!r})")
         if self.algo == "ereps" and self.context_shrinkage != "fixed":
             raise ValueError(f"context_shrinkage: EREPS has no context features to shrink; expected 'fixed' or none "
                              f"given, got {self.context_shrinkage!r}")
@@ -181,7 +188,7 @@ class TrainConfig:
 # initial 0.7, the floor before the field; kl_grid 0 the step bound over the samples' contexts).
 EARLIER_FIELDS = {"min_std": 0.0007, "kl_grid": 0, "context_ridge": 0.0, "context_min": 0.3, "context_max": 1.5,
                   "context_shrinkage": "fixed", "dual_context": True, "context_fit": "joint",
-                  "context_epsilon": None}
+                  "context_epsilon": None, "context_alpha": None}
 
 
 def with_earlier_fields(config: dict) -> dict:
@@ -214,7 +221,7 @@ def update_options(config: TrainConfig, size: int) -> dict:
         grid = np.linspace(config.context_min, config.context_max, config.kl_grid) if config.kl_grid else None
         options.update(kl_contexts=grid, context_ridge=config.context_ridge, context_shrinkage=config.context_shrinkage,
                        dual_context=config.dual_context, context_fit=config.context_fit,
-                       context_epsilon=config.context_epsilon)
+                       context_epsilon=config.context_epsilon, context_alpha=config.context_alpha)
     return options
 
 

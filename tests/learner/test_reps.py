@@ -258,3 +258,81 @@ def test_the_residual_fit_with_the_episodic_dual_is_refused():
                                          r"contextual dual; expected true with it, got False"):
         CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2), context_fit="residual", dual_context=False)
     CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2), context_fit="joint", dual_context=False)
+
+
+def test_the_context_test_holds_its_level_and_finds_a_planted_effect():
+    """``context_test_p``: deviations that do not depend on the context are rejected at about the
+    test's level; deviations that follow the features are found."""
+    from learner.reps import context_test_p
+
+    rng = np.random.default_rng(1)
+    features = RBF.spanning(0.3, 1.5, 2)
+    null, planted = [], []
+    for _ in range(300):
+        s = rng.uniform(0.3, 1.5, 40)
+        X = features(s)[:, 1:] - features(s)[:, 1:].mean(axis=0)
+        w = rng.dirichlet(np.full(40, 0.5))
+        noise = rng.standard_normal((40, 15))
+        null.append(context_test_p(X, noise, w))
+        planted.append(context_test_p(X, noise + 6.0 * X[:, :1], w))
+    assert 0.02 <= np.mean(np.array(null) <= 0.05) <= 0.09
+    assert np.mean(np.array(planted) <= 0.05) >= 0.9
+
+
+def test_the_context_test_keeps_context_weights_still_where_the_optimum_ignores_the_context():
+    """``context_alpha``: on a task whose optimum is the same at every context the context weights
+    stay (nearly) where they start, where the untested residual fit lets them drift; on the synthetic
+    task whose optimum moves with the context the test opens the context step early and the fit
+    recovers the mapping (re-testing every batch instead, it did not: a batch rarely shows the
+    effect once the mapping is half learned)."""
+    grid = np.linspace(0.3, 1.5, 50)
+
+    def run(alpha, target, seed=0):
+        rng = np.random.default_rng(seed)
+        learner = CREPS(np.zeros(3), np.eye(3), RBF.spanning(0.3, 1.5, 3), reuse=3, prior_strength=3.0,
+                        kl_contexts=grid, context_fit="residual", context_alpha=alpha)
+        for _ in range(25):
+            s = rng.uniform(0.3, 1.5, 10)
+            theta = learner.sample(s, rng)
+            learner.update(s, theta, -np.sum((theta - target(s)) ** 2, axis=1) + 3.0 * s)
+        return learner
+
+    flat = lambda s: np.tile([0.4, -0.2, 0.5], (len(s), 1))  # noqa: E731
+    spread = lambda lr: float(np.abs(lr.mean(grid) - lr.mean(grid).mean(axis=0)).max())  # noqa: E731
+    tested = [spread(run(0.01, flat, seed)) for seed in range(8)]
+    untested = [spread(run(None, flat, seed)) for seed in range(8)]
+    assert np.median(tested) < 0.5 * np.median(untested), (tested, untested)
+    blind_floor = float(np.sqrt(np.mean((optimum(grid) - optimum(grid).mean(axis=0)) ** 2)))
+    found = run(0.01, optimum)
+    assert found.context_open
+    assert float(np.sqrt(np.mean((found.mean(grid) - optimum(grid)) ** 2))) < 0.5 * blind_floor
+
+
+def test_a_context_test_level_outside_zero_one_or_without_the_residual_fit_is_refused():
+    for alpha, fit in ((0.0, "residual"), (1.0, "residual"), (float("nan"), "residual"), (0.05, "joint")):
+        with pytest.raises(ValueError, match="context_alpha: expected a test level in"):
+            CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2), context_fit=fit, context_alpha=alpha)
+
+
+def test_the_opened_context_step_survives_a_resume():
+    """``context_open`` is part of the state: a learner restored after its test opened the context
+    step updates exactly as the one that went on."""
+    grid = np.linspace(0.3, 1.5, 25)
+    rng = np.random.default_rng(2)
+    make = lambda: CREPS(np.zeros(3), np.eye(3), RBF.spanning(0.3, 1.5, 3), reuse=3, kl_contexts=grid,  # noqa: E731
+                         context_fit="residual", context_alpha=0.05)
+    learner = make()
+    while not learner.context_open:
+        s = rng.uniform(0.3, 1.5, 10)
+        theta = learner.sample(s, rng)
+        learner.update(s, theta, -np.sum((theta - optimum(s)) ** 2, axis=1))
+    restored = make()
+    restored.load_state_dict(learner.state_dict())
+    assert restored.context_open
+    s = rng.uniform(0.3, 1.5, 10)
+    theta = learner.sample(s, rng)
+    for lr in (learner, restored):
+        lr.update(s, theta, -np.sum((theta - optimum(s)) ** 2, axis=1))
+    np.testing.assert_array_equal(restored.W, learner.W)
+    with pytest.raises(ValueError, match="context_open: expected true or false, got 'yes'"):
+        make().load_state_dict({**learner.state_dict(), "context_open": "yes"})

@@ -200,6 +200,12 @@ def test_seeds_are_ascii_ranges_and_comma_lists():
                                             "none given, got 0.5"),
     (dict(context_fit="joint", context_epsilon=0.5), "context_epsilon: bounds the context weights' own step of context_fit 'residual' "
                                 "only; expected none with context_fit 'joint', got 0.5"),
+    (dict(context_alpha=1.0), "context_alpha: expected a test level in (0, 1) for CREPS's context_fit 'residual' or "
+                              "none, got 1.0 (creps, context_fit 'residual')"),
+    (dict(context_alpha=float("nan")), "context_alpha: expected a test level in (0, 1)"),
+    (dict(context_alpha=True), "context_alpha: expected a test level in (0, 1)"),
+    (dict(context_alpha=0.01, context_fit="joint"), "got 0.01 (creps, context_fit 'joint')"),
+    (dict(context_alpha=0.01, algo="ereps"), "got 0.01 (ereps, context_fit 'joint')"),
 ])
 def test_training_options_are_checked_before_any_rollout(overrides, message):
     with pytest.raises(ValueError) as err:
