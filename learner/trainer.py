@@ -43,6 +43,7 @@ ALGOS = ("creps", "ereps")
 CREPS_CONTEXT_RIDGE = 0.1  # the default ridge on CREPS's context features (docs/RESULTS.md: the ablation)
 CREPS_CONTEXT_FIT = "residual"  # CREPS's default update of its context weights (docs/RESULTS.md section 7)
 CREPS_CONTEXT_EPSILON = 0.01  # the default KL bound of the residual fit's context step (docs/RESULTS.md section 7)
+CREPS_CONTEXT_ALPHA = 0.01  # the default level of the residual fit's context test (docs/RESULTS.md section 7)
 KL_GRID_MAX = 10_000  # contexts the step bound may be measured over (TrainConfig.kl_grid)
 HISTORY_KEYS = ("eval_success", "eval_return", "train_return", "train_success", "kl", "kl_step", "kappa", "ess")
 _CHECKPOINT_KEYS = {"config": dict, "iteration": int, "learner": dict, "rng": dict, "history": dict,
@@ -68,8 +69,10 @@ class TrainConfig:
     "residual" (None: ``CREPS_CONTEXT_FIT`` for CREPS, "joint" for EREPS) gives CREPS's context-free
     part EREPS's step and fits the context weights to what it leaves, their own step bounded by
     ``context_epsilon`` (None: ``CREPS_CONTEXT_EPSILON``), "joint" fits both in one step
-    (``learner.reps``); ``context_alpha`` (residual fit only) holds the context weights until a
-    permutation test of the kept samples at that level has shown a context effect (``learner.reps``);
+    (``learner.reps``); ``context_alpha`` below 1 (residual fit only; None: ``CREPS_CONTEXT_ALPHA`` for
+    its default, 1 otherwise) holds the context weights until a permutation test of the kept samples
+    at that level has shown a context effect, 1 opens their step from the first update, as before the
+    test existed (``learner.reps``);
     ``k0_ref`` (N/m), if given, is the initial mean's stiffness near the goal (a cold start is a small one); ``context_min`` and
     ``context_max`` bound the frictions that training and evaluation draw from (and CREPS's step
     grid spans), within the task's context range (None: its ends): equal, a policy for one part.
@@ -153,11 +156,13 @@ class TrainConfig:
         if self.algo == "creps" and self.context_fit == "joint" and self.context_epsilon is not None:
             raise ValueError(f"context_epsilon: bounds the context weights' own step of context_fit 'residual' only; "
                              f"expected none with context_fit 'joint', got {self.context_epsilon!r}")
-        if self.context_alpha is not None and not (isinstance(self.context_alpha, (int, float))
-                                                   and not isinstance(self.context_alpha, bool)
-                                                   and 0.0 < self.context_alpha < 1.0 and self.context_fit == "residual"):
-            raise ValueError(f"context_alpha: expected a test level in (0, 1) for CREPS's context_fit 'residual' or none, "
-                             f"got {self.context_alpha!r} ({self.algo}, context_fit {self.context_fit!r})")
+        if self.context_alpha is None:
+            residual = self.algo == "creps" and self.context_fit == "residual"
+            object.__setattr__(self, "context_alpha", CREPS_CONTEXT_ALPHA if residual else 1.0)
+        if not (isinstance(self.context_alpha, (int, float)) and not isinstance(self.context_alpha, bool)
+                and (self.context_alpha == 1.0 or (0.0 < self.context_alpha < 1.0 and self.context_fit == "residual"))):
+            raise ValueError(f"context_alpha: expected 1 (no test) or a test level in (0, 1) for CREPS's context_fit "
+                             f"'residual', got {self.context_alpha!r} ({self.algo}, context_fit {self.context_fit!r})")
         if self.algo == "ereps" and self.context_shrinkage != "fixed":
             raise ValueError(f"context_shrinkage: EREPS has no context features to shrink; expected 'fixed' or none "
                              f"given, got {self.context_shrinkage!r}")
@@ -188,7 +193,7 @@ class TrainConfig:
 # initial 0.7, the floor before the field; kl_grid 0 the step bound over the samples' contexts).
 EARLIER_FIELDS = {"min_std": 0.0007, "kl_grid": 0, "context_ridge": 0.0, "context_min": 0.3, "context_max": 1.5,
                   "context_shrinkage": "fixed", "dual_context": True, "context_fit": "joint",
-                  "context_epsilon": None, "context_alpha": None}
+                  "context_epsilon": None, "context_alpha": 1.0}
 
 
 def with_earlier_fields(config: dict) -> dict:
@@ -221,7 +226,8 @@ def update_options(config: TrainConfig, size: int) -> dict:
         grid = np.linspace(config.context_min, config.context_max, config.kl_grid) if config.kl_grid else None
         options.update(kl_contexts=grid, context_ridge=config.context_ridge, context_shrinkage=config.context_shrinkage,
                        dual_context=config.dual_context, context_fit=config.context_fit,
-                       context_epsilon=config.context_epsilon, context_alpha=config.context_alpha)
+                       context_epsilon=config.context_epsilon,
+                       context_alpha=None if config.context_alpha == 1.0 else config.context_alpha)
     return options
 
 

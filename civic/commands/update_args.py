@@ -1,6 +1,7 @@
 """The flags that set the learner's update, shared by ``civic train`` and ``civic session``:
 ``--epsilon``, ``--reuse``, ``--prior-strength``, ``--[no-]bound-step``, ``--family``,
-``--context-ridge``, ``--context-shrinkage``, ``--context-fit``, ``--context-epsilon``. A flag not given is left to ``learner.trainer.TrainConfig``'s default (the
+``--context-ridge``, ``--context-shrinkage``, ``--context-fit``, ``--context-epsilon``,
+``--context-alpha``. A flag not given is left to ``learner.trainer.TrainConfig``'s default (the
 parser is built without importing the learner, which imports the simulator)."""
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from typing import Any
 from civic.options import integer, number
 
 UPDATE_FIELDS = ("epsilon", "reuse", "prior_strength", "bound_step", "family", "context_ridge", "context_shrinkage",
-                 "context_fit", "context_epsilon")
+                 "context_fit", "context_epsilon", "context_alpha")
 SHRINKAGES = ("fixed", "loocv")  # learner.reps.SHRINKAGES
 CONTEXT_FITS = ("joint", "residual")  # learner.reps.CONTEXT_FITS
 FAMILIES = ("full", "reduced", "reduced_free_damping")
@@ -42,6 +43,10 @@ def add_update_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--context-epsilon", type=number(0.0, open_low=True), default=unset,
                         help="CREPS with --context-fit residual: the KL bound of the context weights' own step "
                              "(default 0.01)")
+    parser.add_argument("--context-alpha", type=number(0.0, 1.0, open_low=True), default=unset,
+                        help="CREPS with --context-fit residual: hold the context weights until a permutation test "
+                             "of the kept samples shows a context effect at this level (default 0.01; 1: no test, "
+                             "their step open from the first update)")
 
 
 def update_arguments(args: argparse.Namespace) -> dict[str, Any]:

@@ -20,7 +20,7 @@ from dataclasses import asdict
 
 from learner.experiment import claim_run_dir, parse_seeds, run_experiment
 from gateway.files import atomic_path
-from learner.trainer import TrainConfig, Trainer, with_earlier_fields
+from learner.trainer import TrainConfig, Trainer, make_learner, with_earlier_fields
 
 CONFIG = TrainConfig(task="insertion2d", algo="creps", seed=2, iterations=3, rollouts=2, eval_contexts=1)
 
@@ -200,10 +200,12 @@ def test_seeds_are_ascii_ranges_and_comma_lists():
                                             "none given, got 0.5"),
     (dict(context_fit="joint", context_epsilon=0.5), "context_epsilon: bounds the context weights' own step of context_fit 'residual' "
                                 "only; expected none with context_fit 'joint', got 0.5"),
-    (dict(context_alpha=1.0), "context_alpha: expected a test level in (0, 1) for CREPS's context_fit 'residual' or "
-                              "none, got 1.0 (creps, context_fit 'residual')"),
-    (dict(context_alpha=float("nan")), "context_alpha: expected a test level in (0, 1)"),
-    (dict(context_alpha=True), "context_alpha: expected a test level in (0, 1)"),
+    (dict(context_alpha=1.5), "context_alpha: expected 1 (no test) or a test level in (0, 1) for CREPS's context_fit "
+                              "'residual', got 1.5 (creps, context_fit 'residual')"),
+    (dict(context_alpha=0.0), "context_alpha: expected 1 (no test) or a test level in (0, 1)"),
+    (dict(context_alpha=float("nan")), "context_alpha: expected 1 (no test) or a test level in (0, 1)"),
+    (dict(context_alpha=True), "context_alpha: expected 1 (no test) or a test level in (0, 1)"),
+    (dict(context_alpha="0.01"), "context_alpha: expected 1 (no test) or a test level in (0, 1)"),
     (dict(context_alpha=0.01, context_fit="joint"), "got 0.01 (creps, context_fit 'joint')"),
     (dict(context_alpha=0.01, algo="ereps"), "got 0.01 (ereps, context_fit 'joint')"),
 ])
@@ -222,6 +224,20 @@ def test_the_context_fit_defaults_per_algorithm():
     assert TrainConfig("insertion2d", "creps", 0, context_fit="joint").context_epsilon is None
     ereps = TrainConfig("insertion2d", "ereps", 0)
     assert (ereps.context_fit, ereps.context_epsilon) == ("joint", None)
+
+
+def test_the_context_test_is_creps_default_and_runs_stored_before_it_ran_without_it():
+    """No ``context_alpha`` given: CREPS's residual fit tests at 0.01; the joint fit and EREPS have no
+    test (1). A config stored before the field existed is read as what it ran: no test (1), so a
+    resume of such a run keeps its update; the learner built from 1 has its context step open."""
+    assert TrainConfig("insertion2d", "creps", 0).context_alpha == 0.01
+    assert TrainConfig("insertion2d", "creps", 0, context_fit="joint").context_alpha == 1.0
+    assert TrainConfig("insertion2d", "ereps", 0).context_alpha == 1.0
+    earlier = {k: v for k, v in asdict(TrainConfig("insertion2d", "creps", 0)).items() if k != "context_alpha"}
+    config = TrainConfig(**with_earlier_fields(earlier))
+    assert config.context_alpha == 1.0
+    assert make_learner(config).context_open
+    assert not make_learner(TrainConfig("insertion2d", "creps", 0)).context_open
 
 
 def test_the_context_ridge_defaults_per_algorithm_and_stored_ereps_configs_still_load():
