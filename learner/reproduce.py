@@ -98,7 +98,9 @@ def profile_runs(spec: TaskSpec, trainers: list[Trainer], client: RolloutClient)
 def claims(runs: dict, profiles: dict) -> dict:
     """The thesis's claims, measured: CREPS at 100 % (and >= 95 %) on every seed, EREPS below,
     stiffness higher in free space than near the goal, lower stiffness near the goal for lower
-    friction (Spearman rank correlation of context and ``||S^0||`` per seed), learned faster."""
+    friction (Spearman rank correlation of context and ``||S^0||`` per seed; None for a seed whose
+    ``||S^0||`` is the same at every context, and the mean over the seeds that have one), learned
+    faster."""
     out: dict = {}
     for task in runs:
         creps, ereps = runs[task].get("creps"), runs[task].get("ereps")
@@ -118,7 +120,8 @@ def claims(runs: dict, profiles: dict) -> dict:
             rhos, free_vs_goal, faster = [], [], []
             for seed in prof["learned"]:
                 k_goal = [float(np.max(seed["contexts"][str(mu)]["k0_eig"])) for mu in contexts]
-                rhos.append(float(spearmanr(contexts, k_goal).statistic))
+                varies = max(k_goal) > min(k_goal)  # a context-free policy (CREPS's test never opened) has no rank
+                rhos.append(float(spearmanr(contexts, k_goal).statistic) if varies else None)
                 for mu in contexts:
                     trace = seed["contexts"][str(mu)]["trace"]
                     if trace:
@@ -132,7 +135,8 @@ def claims(runs: dict, profiles: dict) -> dict:
                 if times["learned"][str(mu)] is not None and times["fixed"][str(mu)] is not None:
                     faster.append(times["learned"][str(mu)] < times["fixed"][str(mu)])
             entry["spearman_context_vs_goal_stiffness"] = rhos
-            entry["spearman_mean"] = float(np.nanmean(rhos))
+            ranked = [rho for rho in rhos if rho is not None]
+            entry["spearman_mean"] = float(np.mean(ranked)) if ranked else None
             entry["free_space_stiffer_fraction"] = float(np.mean(free_vs_goal)) if free_vs_goal else None
             entry["insertion_time_s"] = times
             learned_mean = [v for v in times["learned"].values() if v is not None]

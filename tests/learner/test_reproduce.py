@@ -24,7 +24,7 @@ def reproduced(tmp_path_factory):
 
 def test_reproduce_writes_figures_and_results(reproduced):
     tmp_path, results = reproduced
-    saved = json.loads((tmp_path / "results.json").read_text())
+    saved = json.loads((tmp_path / "results.json").read_text(), parse_constant=pytest.fail)  # strict JSON: no NaN
     assert saved["claims"] == json.loads(json.dumps(results["claims"]))
     for name in ("fig4_2_insertion2d.png", "fig4_4_insertion2d.png", "fig4_5.png"):
         assert (tmp_path / name).stat().st_size > 1000
@@ -33,7 +33,8 @@ def test_reproduce_writes_figures_and_results(reproduced):
     assert saved["protocol"]["cold_start_k0"]["insertion2d"] < 1000.0 and saved["protocol"]["k0_ref"] == 3000.0
     claims = saved["claims"]["insertion2d"]
     assert set(claims["insertion_time_s"]["fixed"]) == {str(mu) for mu in FIGURE_CONTEXTS}
-    assert len(claims["spearman_context_vs_goal_stiffness"]) == 1
+    (rho,) = claims["spearman_context_vs_goal_stiffness"]  # None: the stiffness is the same at every context
+    assert (rho is None and claims["spearman_mean"] is None) or (-1 <= rho <= 1 and claims["spearman_mean"] == rho)
     assert set(saved["profiles"]["insertion2d"]["learned"][0]["contexts"]) == {str(mu) for mu in FIGURE_CONTEXTS}
 
 
