@@ -49,11 +49,14 @@ two steps' (the cross term averages to zero), so ``KL_step <= epsilon + context_
 context-free policy the first step's ``mu_bar`` and ``Sigma`` are EREPS's on the same batch.
 With ``context_alpha`` (a test level), ``D`` stays where it is until the data show a context
 effect: each update tests the kept samples' whitened deviations from the old policy's means
-``Sigma_old^-1/2 (theta_i - W_old^T psi(s_i))``, weighted by the contextual dual's weights, against
-their centred features, by permutation. The statistic is the weighted sum of squares the features
-explain (a weighted least-squares fit with an intercept), the p-value the share of
-``PERMUTATIONS`` shuffles of the contexts over the samples (a fixed stream: the update stays a
-function of its batch) that explain at least as much. The first p-value at or below
+``Sigma_old^-1/2 (theta_i - W_old^T psi(s_i))``, weighted by the episodic dual's weights, against
+their centred features, by permutation (not by the contextual dual's weights: that dual balances
+them over the features, ``sum_i p_i phi_i = phi_hat``, so they depend on the contexts and
+shuffling the contexts under them is no null; a first update's p-values where nothing depends on
+the context had a mean of 0.23, a quarter to a third at or below 0.05). The statistic is the
+weighted sum of squares the features explain (a weighted least-squares fit with an intercept),
+the p-value the share of ``PERMUTATIONS`` shuffles of the contexts over the samples (a fixed
+stream: the update stays a function of its batch) that explain at least as much. The first p-value at or below
 ``context_alpha`` opens the context step for good (``context_open``): a context effect once shown
 is learned at the context step's pace from then on, while a task whose batches never show one
 keeps EREPS's update exactly (the shared step is EREPS's to the last bit).
@@ -359,7 +362,8 @@ class CREPS:
             return float(weight @ (0.5 * np.sum(moved**2, axis=0))), D
 
         if not self.context_open:
-            self.last_context_p = context_test_p(centred, np.linalg.solve(L, (theta - psi @ old_W).T).T, contextual.p)
+            # the episodic dual's weights: the contextual dual's match the features' mean (they depend on the contexts)
+            self.last_context_p = context_test_p(centred, np.linalg.solve(L, (theta - psi @ old_W).T).T, episodic.p)
             self.context_open = self.last_context_p <= self.context_alpha
         D = self._least_pull(deviation_kl, self.context_epsilon)[2][0] if self.context_open else old_D
         new_W = np.vstack((shared - phi_bar @ D, D))

@@ -336,3 +336,24 @@ def test_the_opened_context_step_survives_a_resume():
     np.testing.assert_array_equal(restored.W, learner.W)
     with pytest.raises(ValueError, match="context_open: expected true or false, got 'yes'"):
         make().load_state_dict({**learner.state_dict(), "context_open": "yes"})
+
+
+def test_the_context_test_of_an_update_holds_its_level_where_the_returns_ignore_the_context():
+    """``context_alpha`` in the update: where neither the optimum nor the returns depend on the
+    context, a first update's p-values are about uniform. Weighted by the contextual dual's
+    weights they were not (mean 0.23, a third at or below 0.05): that dual balances its weights
+    over the features (``sum_i p_i phi_i = phi_hat``), so the weights depend on the contexts and
+    shuffling the contexts under them is no null."""
+    grid = np.linspace(0.3, 1.5, 25)
+    target = np.array([0.4, -0.2, 0.5])
+    p_values = []
+    for seed in range(60):
+        rng = np.random.default_rng(seed)
+        learner = CREPS(np.zeros(3), np.eye(3), RBF.spanning(0.3, 1.5, 3), reuse=3, kl_contexts=grid,
+                        context_ridge=0.1, context_fit="residual", context_epsilon=0.01, context_alpha=0.01)
+        s = rng.uniform(0.3, 1.5, 10)
+        theta = learner.sample(s, rng)
+        learner.update(s, theta, -np.sum((theta - target) ** 2, axis=1))
+        p_values.append(learner.last_context_p)
+    p_values = np.array(p_values)
+    assert np.mean(p_values <= 0.05) <= 0.12 and np.mean(p_values) >= 0.38, (np.mean(p_values <= 0.05), np.mean(p_values))
