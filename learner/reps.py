@@ -70,6 +70,7 @@ sample near a narrowed policy cannot take all the weight.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -460,8 +461,13 @@ class CREPS:
 
 def context_test_p(features: NDArray, deviations: NDArray, weights: NDArray) -> float:
     """The permutation p-value of ``context_alpha`` (module docstring): ``features`` (n, k),
-    ``deviations`` (n, d), ``weights`` (n,) summing to one."""
+    ``deviations`` (n, d), ``weights`` (n,) summing to one. The deviations are taken in units of
+    their largest (the p-value is scale free: squared, 1e200 would overflow and 1e-200 vanish), and
+    a statistic that is not a number is as extreme as any shuffle's (p 1: no evidence)."""
     n = len(weights)
+    largest = float(np.max(np.abs(deviations), initial=0.0))
+    if math.isfinite(largest) and largest > 0:
+        deviations = deviations / largest
     rng = np.random.default_rng(0)
     order = np.vstack([np.arange(n)] + [rng.permutation(n) for _ in range(PERMUTATIONS)])
     X = features[order]  # (1 + PERMUTATIONS, n, k): the contexts' own order first
@@ -471,7 +477,7 @@ def context_test_p(features: NDArray, deviations: NDArray, weights: NDArray) -> 
     A += (1e-9 * np.trace(A, axis1=1, axis2=2) + 1e-12)[:, None, None] * np.eye(X.shape[2])
     b = np.einsum("bik,i,id->bkd", X, weights, y)
     explained = np.einsum("bkd,bkd->b", np.linalg.solve(A, b), b)
-    return float((1 + np.sum(explained[1:] >= explained[0])) / (1 + PERMUTATIONS))
+    return float((1 + np.sum(~(explained[1:] < explained[0]))) / (1 + PERMUTATIONS))  # nan: not below
 
 
 def checked_array(value: object, field: str, shape: tuple[int | None, ...]) -> NDArray[np.float64]:

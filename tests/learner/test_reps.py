@@ -357,3 +357,24 @@ def test_the_context_test_of_an_update_holds_its_level_where_the_returns_ignore_
         p_values.append(learner.last_context_p)
     p_values = np.array(p_values)
     assert np.mean(p_values <= 0.05) <= 0.12 and np.mean(p_values) >= 0.38, (np.mean(p_values <= 0.05), np.mean(p_values))
+
+
+def test_the_context_test_p_value_is_scale_free_and_no_number_is_no_evidence():
+    """``context_test_p`` depends on the deviations only up to their scale (the statistic is a sum
+    of squares: squared, 1e200 overflowed to nan and 1e-200 underflowed to 0), and a statistic
+    that is not a number shows no context effect (p 1; nan compared false with every shuffle, so
+    nan deviations had the least p-value there is, 1/200)."""
+    from learner.reps import PERMUTATIONS, context_test_p
+
+    rng = np.random.default_rng(3)
+    s = rng.uniform(0.3, 1.5, 30)
+    X = RBF.spanning(0.3, 1.5, 3)(s)[:, 1:]
+    w = rng.dirichlet(np.ones(30))
+    Y = rng.standard_normal((30, 4)) + 2.0 * X[:, :1]
+    p = context_test_p(X, Y, w)
+    assert p < 0.05
+    for scale in (1e-200, 1e200):
+        assert context_test_p(X, scale * Y, w) == p
+    assert context_test_p(X, np.full((30, 4), np.nan), w) == 1.0
+    assert context_test_p(X, np.zeros((30, 4)), w) == 1.0
+    assert 1.0 / (1 + PERMUTATIONS) <= context_test_p(X, rng.standard_normal((30, 4)), w) <= 1.0
