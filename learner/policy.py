@@ -144,12 +144,13 @@ class Policy:
 
     def learner(self, **options) -> CREPS:
         """A fresh learner whose search distribution is this policy's (no reused batches), with
-        the update's ``options`` (``learner.trainer.update_options``; EREPS takes no context grid
-        or ridge)."""
+        the update's ``options`` (``learner.trainer.update_options``; EREPS takes no context grid,
+        ridge, fit or test: a CREPS session's options start it too)."""
         W, cov = np.asarray(self.W), np.asarray(self.cov)
         if self.centers is None:
             options = {k: v for k, v in options.items() if k not in ("kl_contexts", "context_ridge", "context_shrinkage",
-                                                                         "dual_context", "context_fit", "context_epsilon")}
+                                                                         "dual_context", "context_fit", "context_epsilon",
+                                                                         "context_alpha")}
             learner: CREPS = EREPS(W[0], cov, **options)
         else:
             learner = CREPS(W[0], cov, RBF(self.centers, self.width), **options)
