@@ -450,6 +450,9 @@ class CREPS:
                             checked_array(entry[2], f"history[{i}].returns", (n,)),
                             checked_array(entry[3], f"history[{i}].W", (m, d)),
                             checked_covariance(entry[4], f"history[{i}].cov", d)))
+        if "context_open" not in state and self.context_alpha is not None:  # a tested learner always writes it
+            raise ValueError(f"context_open: missing (expected true or false: whether the context test at "
+                             f"{self.context_alpha:g} has opened the context step)")
         context_open = state.get("context_open", True)  # absent before context_alpha: the step was always open
         if not isinstance(context_open, bool):
             raise ValueError(f"context_open: expected true or false, got {context_open!r:.40}")

@@ -378,3 +378,19 @@ def test_the_context_test_p_value_is_scale_free_and_no_number_is_no_evidence():
     assert context_test_p(X, np.full((30, 4), np.nan), w) == 1.0
     assert context_test_p(X, np.zeros((30, 4)), w) == 1.0
     assert 1.0 / (1 + PERMUTATIONS) <= context_test_p(X, rng.standard_normal((30, 4)), w) <= 1.0
+
+
+def test_a_state_without_context_open_is_refused_by_a_learner_that_tests():
+    """A learner with ``context_alpha`` always writes ``context_open``; a state without it is not
+    one of its own (it was read as open: a resume that silently skipped the test), while a learner
+    without a test still reads the states written before the field."""
+    make = lambda alpha: CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2),  # noqa: E731
+                               context_fit="residual", context_alpha=alpha)
+    state = make(0.01).state_dict()
+    del state["context_open"]
+    with pytest.raises(ValueError, match=r"^context_open: missing \(expected true or false: whether the context "
+                                         r"test at 0.01 has opened the context step\)$"):
+        make(0.01).load_state_dict(state)
+    untested = make(None)
+    untested.load_state_dict(state)
+    assert untested.context_open
