@@ -212,6 +212,10 @@ class CREPS:
         if context_alpha is not None and not (context_fit == "residual" and 0.0 < context_alpha < 1.0):
             raise ValueError(f"context_alpha: expected a test level in (0, 1) with context_fit 'residual', got "
                              f"{context_alpha!r} with {context_fit!r}")
+        if context_alpha is not None and context_alpha < 1.0 / (1 + PERMUTATIONS):
+            raise ValueError(f"context_alpha: expected a test level of at least {1.0 / (1 + PERMUTATIONS):g} (the least "
+                             f"p-value of the test's {PERMUTATIONS} permutations: a lower level never opens the context "
+                             f"step), got {context_alpha!r}")
         self.context_alpha = None if context_alpha is None else float(context_alpha)
         self.last_context_p = None  # the last update's context test p-value (context_alpha)
         self.context_open = context_alpha is None  # the context weights step (context_alpha: once shown)

@@ -45,7 +45,8 @@ def add_update_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default 0.01)")
     parser.add_argument("--context-alpha", type=number(0.0, 1.0, open_low=True), default=unset,
                         help="CREPS with --context-fit residual: hold the context weights until a permutation test "
-                             "of the kept samples shows a context effect at this level (default 0.01; 1: no test, "
+                             "of the kept samples shows a context effect at this level (at least 0.005, its least "
+                             "p-value; default 0.01; 1: no test, "
                              "their step open from the first update)")
 
 

@@ -394,3 +394,16 @@ def test_a_state_without_context_open_is_refused_by_a_learner_that_tests():
     untested = make(None)
     untested.load_state_dict(state)
     assert untested.context_open
+
+
+def test_a_context_test_level_below_the_least_p_value_is_refused():
+    """The test's p-values are multiples of 1/200 (199 permutations and the batch's own order): at
+    a level below 1/200 no batch ever opens the context step, CREPS silently EREPS; refused."""
+    from learner.reps import PERMUTATIONS
+
+    least = 1.0 / (1 + PERMUTATIONS)
+    for alpha in (5e-324, 0.001, 0.004999):
+        with pytest.raises(ValueError, match=r"context_alpha: expected a test level of at least 0\.005 \(the least "
+                                             r"p-value of the test's 199 permutations"):
+            CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2), context_fit="residual", context_alpha=alpha)
+    CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2), context_fit="residual", context_alpha=least)

@@ -206,6 +206,9 @@ def test_seeds_are_ascii_ranges_and_comma_lists():
     (dict(context_alpha=float("nan")), "context_alpha: expected 1 (no test) or a test level in (0, 1)"),
     (dict(context_alpha=True), "context_alpha: expected 1 (no test) or a test level in (0, 1)"),
     (dict(context_alpha="0.01"), "context_alpha: expected 1 (no test) or a test level in (0, 1)"),
+    (dict(context_alpha=0.001), "context_alpha: expected a test level of at least 0.005 (the least p-value of the "
+                                "test's 199 permutations: a lower level never opens the context step) or 1 (no test), "
+                                "got 0.001"),
     (dict(context_alpha=0.01, context_fit="joint"), "got 0.01 (creps, context_fit 'joint')"),
     (dict(context_alpha=0.01, algo="ereps"), "got 0.01 (ereps, context_fit 'joint')"),
 ])
