@@ -337,9 +337,17 @@ class SimZenohBackend(ZenohBackend):
         """Set friction ``context`` and put the driver's scene at the task's start; the next read is
         the first state after the reset. A lockstep driver first answers the last command written
         (its command thread may not have stepped with it yet), so that command moves the scene it was
-        meant for, never the reset one."""
-        if self.lockstep and self._written and self._robot_alive.alive() is not False:
-            answer = self._take(self._state_timeout())
+        meant for, never the reset one: waited for up to ``configure_timeout_s`` as the reset is (a
+        stall may outlast a read's ``LOCKSTEP_TIMEOUT_S``), a TimeoutError then, not at all once the
+        driver's publisher token has vanished (it died)."""
+        if self.lockstep and self._written:
+            timeout = self.settings.configure_timeout_s
+            deadline, answer = time.monotonic() + timeout, None
+            while answer is None and self._robot_alive.alive() is not False and time.monotonic() < deadline:
+                answer = self._take(min(self._state_timeout(), max(0.0, deadline - time.monotonic())))
+            if answer is None and self._robot_alive.alive() is not False:
+                raise TimeoutError(f"sim driver: no state answering the last command within {timeout} s before the "
+                                   f"reset (a lockstep driver answers every command; that one would step the reset scene)")
             self._last = answer or self._last
             self._written = False
         seq = int(self._query({"op": "reset", "context": float(context)})["seq"])

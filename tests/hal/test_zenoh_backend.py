@@ -288,6 +288,31 @@ def test_a_command_in_flight_moves_the_scene_it_was_meant_for_not_the_reset_one(
         zb.close()
 
 
+def test_a_command_stalled_beyond_a_reads_wait_still_moves_the_scene_it_was_meant_for(lockstep_driver):
+    """A stall longer than a read waits (``LOCKSTEP_TIMEOUT_S``, 1 s) but within the driver's
+    ``MAX_STALL_S``: reset waits for the last command's answer as long as it waits for the reset
+    (``configure_timeout_s``); it gave up after 1 s and reset the scene, which the stalled command
+    then stepped (the first state after the reset moving, the next command's state one late)."""
+    endpoint, _ = lockstep_driver
+    zb = from_robot(ROBOT, TASK, connect=[endpoint])
+    try:
+        zb.configure()
+        zb.activate()
+        zb.reset(0.9)
+        start = zb.read()
+        list(zb.session.get(sim_key("panda"), payload=json.dumps({"schema": 1, "op": "stall", "seconds": 1.5}),
+                            timeout=5.0))
+        zb.write(np.array([20.0, -30.0, 10.0, 25.0, -5.0, 4.0, 3.0]))
+        zb.reset(0.9)
+        again = zb.read()
+        np.testing.assert_array_equal(again.q, start.q)
+        np.testing.assert_array_equal(again.dq, start.dq)
+        zb.write(np.zeros(7))
+        assert zb.read().seq == again.seq + 1
+    finally:
+        zb.close()
+
+
 def test_configure_finds_a_restarted_driver():
     endpoint = free_endpoint()
     with spawn_driver("panda", TASK, lockstep=True, endpoint=endpoint) as (_, process):
