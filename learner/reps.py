@@ -49,11 +49,14 @@ two steps' (the cross term averages to zero), so ``KL_step <= epsilon + context_
 context-free policy the first step's ``mu_bar`` and ``Sigma`` are EREPS's on the same batch.
 With ``context_alpha`` (a test level), ``D`` stays where it is until the data show a context
 effect: each update tests the kept samples' whitened deviations from the old policy's means
-``Sigma_old^-1/2 (theta_i - W_old^T psi(s_i))``, weighted by the contextual dual's weights, against
-their centred features, by permutation. The statistic is the weighted sum of squares the features
-explain (a weighted least-squares fit with an intercept), the p-value the share of
-``PERMUTATIONS`` shuffles of the contexts over the samples (a fixed stream: the update stays a
-function of its batch) that explain at least as much. The first p-value at or below
+``Sigma_old^-1/2 (theta_i - W_old^T psi(s_i))``, weighted by the episodic dual's weights, against
+their centred features, by permutation (not by the contextual dual's weights: that dual balances
+them over the features, ``sum_i p_i phi_i = phi_hat``, so they depend on the contexts and
+shuffling the contexts under them is no null; a first update's p-values where nothing depends on
+the context had a mean of 0.23, a quarter to a third at or below 0.05). The statistic is the
+weighted sum of squares the features explain (a weighted least-squares fit with an intercept),
+the p-value the share of ``PERMUTATIONS`` shuffles of the contexts over the samples (a fixed
+stream: the update stays a function of its batch) that explain at least as much. The first p-value at or below
 ``context_alpha`` opens the context step for good (``context_open``): a context effect once shown
 is learned at the context step's pace from then on, while a task whose batches never show one
 keeps EREPS's update exactly (the shared step is EREPS's to the last bit).
@@ -67,6 +70,7 @@ sample near a narrowed policy cannot take all the weight.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -208,6 +212,10 @@ class CREPS:
         if context_alpha is not None and not (context_fit == "residual" and 0.0 < context_alpha < 1.0):
             raise ValueError(f"context_alpha: expected a test level in (0, 1) with context_fit 'residual', got "
                              f"{context_alpha!r} with {context_fit!r}")
+        if context_alpha is not None and context_alpha < 1.0 / (1 + PERMUTATIONS):
+            raise ValueError(f"context_alpha: expected a test level of at least {1.0 / (1 + PERMUTATIONS):g} (the least "
+                             f"p-value of the test's {PERMUTATIONS} permutations: a lower level never opens the context "
+                             f"step), got {context_alpha!r}")
         self.context_alpha = None if context_alpha is None else float(context_alpha)
         self.last_context_p = None  # the last update's context test p-value (context_alpha)
         self.context_open = context_alpha is None  # the context weights step (context_alpha: once shown)
@@ -359,7 +367,8 @@ class CREPS:
             return float(weight @ (0.5 * np.sum(moved**2, axis=0))), D
 
         if not self.context_open:
-            self.last_context_p = context_test_p(centred, np.linalg.solve(L, (theta - psi @ old_W).T).T, contextual.p)
+            # the episodic dual's weights: the contextual dual's match the features' mean (they depend on the contexts)
+            self.last_context_p = context_test_p(centred, np.linalg.solve(L, (theta - psi @ old_W).T).T, episodic.p)
             self.context_open = self.last_context_p <= self.context_alpha
         D = self._least_pull(deviation_kl, self.context_epsilon)[2][0] if self.context_open else old_D
         new_W = np.vstack((shared - phi_bar @ D, D))
@@ -445,6 +454,9 @@ class CREPS:
                             checked_array(entry[2], f"history[{i}].returns", (n,)),
                             checked_array(entry[3], f"history[{i}].W", (m, d)),
                             checked_covariance(entry[4], f"history[{i}].cov", d)))
+        if "context_open" not in state and self.context_alpha is not None:  # a tested learner always writes it
+            raise ValueError(f"context_open: missing (expected true or false: whether the context test at "
+                             f"{self.context_alpha:g} has opened the context step)")
         context_open = state.get("context_open", True)  # absent before context_alpha: the step was always open
         if not isinstance(context_open, bool):
             raise ValueError(f"context_open: expected true or false, got {context_open!r:.40}")
@@ -456,8 +468,13 @@ class CREPS:
 
 def context_test_p(features: NDArray, deviations: NDArray, weights: NDArray) -> float:
     """The permutation p-value of ``context_alpha`` (module docstring): ``features`` (n, k),
-    ``deviations`` (n, d), ``weights`` (n,) summing to one."""
+    ``deviations`` (n, d), ``weights`` (n,) summing to one. The deviations are taken in units of
+    their largest (the p-value is scale free: squared, 1e200 would overflow and 1e-200 vanish), and
+    a statistic that is not a number is as extreme as any shuffle's (p 1: no evidence)."""
     n = len(weights)
+    largest = float(np.max(np.abs(deviations), initial=0.0))
+    if math.isfinite(largest) and largest > 0:
+        deviations = deviations / largest
     rng = np.random.default_rng(0)
     order = np.vstack([np.arange(n)] + [rng.permutation(n) for _ in range(PERMUTATIONS)])
     X = features[order]  # (1 + PERMUTATIONS, n, k): the contexts' own order first
@@ -467,7 +484,7 @@ def context_test_p(features: NDArray, deviations: NDArray, weights: NDArray) -> 
     A += (1e-9 * np.trace(A, axis1=1, axis2=2) + 1e-12)[:, None, None] * np.eye(X.shape[2])
     b = np.einsum("bik,i,id->bkd", X, weights, y)
     explained = np.einsum("bkd,bkd->b", np.linalg.solve(A, b), b)
-    return float((1 + np.sum(explained[1:] >= explained[0])) / (1 + PERMUTATIONS))
+    return float((1 + np.sum(~(explained[1:] < explained[0]))) / (1 + PERMUTATIONS))  # nan: not below
 
 
 def checked_array(value: object, field: str, shape: tuple[int | None, ...]) -> NDArray[np.float64]:

@@ -336,3 +336,74 @@ def test_the_opened_context_step_survives_a_resume():
     np.testing.assert_array_equal(restored.W, learner.W)
     with pytest.raises(ValueError, match="context_open: expected true or false, got 'yes'"):
         make().load_state_dict({**learner.state_dict(), "context_open": "yes"})
+
+
+def test_the_context_test_of_an_update_holds_its_level_where_the_returns_ignore_the_context():
+    """``context_alpha`` in the update: where neither the optimum nor the returns depend on the
+    context, a first update's p-values are about uniform. Weighted by the contextual dual's
+    weights they were not (mean 0.23, a third at or below 0.05): that dual balances its weights
+    over the features (``sum_i p_i phi_i = phi_hat``), so the weights depend on the contexts and
+    shuffling the contexts under them is no null."""
+    grid = np.linspace(0.3, 1.5, 25)
+    target = np.array([0.4, -0.2, 0.5])
+    p_values = []
+    for seed in range(60):
+        rng = np.random.default_rng(seed)
+        learner = CREPS(np.zeros(3), np.eye(3), RBF.spanning(0.3, 1.5, 3), reuse=3, kl_contexts=grid,
+                        context_ridge=0.1, context_fit="residual", context_epsilon=0.01, context_alpha=0.01)
+        s = rng.uniform(0.3, 1.5, 10)
+        theta = learner.sample(s, rng)
+        learner.update(s, theta, -np.sum((theta - target) ** 2, axis=1))
+        p_values.append(learner.last_context_p)
+    p_values = np.array(p_values)
+    assert np.mean(p_values <= 0.05) <= 0.12 and np.mean(p_values) >= 0.38, (np.mean(p_values <= 0.05), np.mean(p_values))
+
+
+def test_the_context_test_p_value_is_scale_free_and_no_number_is_no_evidence():
+    """``context_test_p`` depends on the deviations only up to their scale (the statistic is a sum
+    of squares: squared, 1e200 overflowed to nan and 1e-200 underflowed to 0), and a statistic
+    that is not a number shows no context effect (p 1; nan compared false with every shuffle, so
+    nan deviations had the least p-value there is, 1/200)."""
+    from learner.reps import PERMUTATIONS, context_test_p
+
+    rng = np.random.default_rng(3)
+    s = rng.uniform(0.3, 1.5, 30)
+    X = RBF.spanning(0.3, 1.5, 3)(s)[:, 1:]
+    w = rng.dirichlet(np.ones(30))
+    Y = rng.standard_normal((30, 4)) + 2.0 * X[:, :1]
+    p = context_test_p(X, Y, w)
+    assert p < 0.05
+    for scale in (1e-200, 1e200):
+        assert context_test_p(X, scale * Y, w) == p
+    assert context_test_p(X, np.full((30, 4), np.nan), w) == 1.0
+    assert context_test_p(X, np.zeros((30, 4)), w) == 1.0
+    assert 1.0 / (1 + PERMUTATIONS) <= context_test_p(X, rng.standard_normal((30, 4)), w) <= 1.0
+
+
+def test_a_state_without_context_open_is_refused_by_a_learner_that_tests():
+    """A learner with ``context_alpha`` always writes ``context_open``; a state without it is not
+    one of its own (it was read as open: a resume that silently skipped the test), while a learner
+    without a test still reads the states written before the field."""
+    make = lambda alpha: CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2),  # noqa: E731
+                               context_fit="residual", context_alpha=alpha)
+    state = make(0.01).state_dict()
+    del state["context_open"]
+    with pytest.raises(ValueError, match=r"^context_open: missing \(expected true or false: whether the context "
+                                         r"test at 0.01 has opened the context step\)$"):
+        make(0.01).load_state_dict(state)
+    untested = make(None)
+    untested.load_state_dict(state)
+    assert untested.context_open
+
+
+def test_a_context_test_level_below_the_least_p_value_is_refused():
+    """The test's p-values are multiples of 1/200 (199 permutations and the batch's own order): at
+    a level below 1/200 no batch ever opens the context step, CREPS silently EREPS; refused."""
+    from learner.reps import PERMUTATIONS
+
+    least = 1.0 / (1 + PERMUTATIONS)
+    for alpha in (5e-324, 0.001, 0.004999):
+        with pytest.raises(ValueError, match=r"context_alpha: expected a test level of at least 0\.005 \(the least "
+                                             r"p-value of the test's 199 permutations"):
+            CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2), context_fit="residual", context_alpha=alpha)
+    CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2), context_fit="residual", context_alpha=least)
