@@ -34,6 +34,7 @@ to its zero.
 from __future__ import annotations
 
 import ctypes
+import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -263,7 +264,10 @@ class MotorBoard:
             self.by_joint[joint].late = True
 
     def stall(self, seconds: float) -> None:
-        """Take no frame for ``seconds`` from now (they wait on the bus)."""
+        """Take no frame for ``seconds`` from now (they wait on the bus); a ValueError for a
+        duration that is not a finite number of seconds of at least 0."""
+        if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not 0 <= seconds < math.inf:
+            raise ValueError(f"seconds: expected a finite number of seconds of at least 0, got {seconds!r:.40}")
         self._stalled_until = time.monotonic() + seconds
 
     def restore(self, joint: int) -> None:

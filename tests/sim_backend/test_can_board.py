@@ -71,3 +71,12 @@ def test_the_feed_forward_filter_can_be_turned_off_to_measure_it(rig):
     assert board.by_joint[0].torque == pytest.approx(2388 * 36 / 4095 - 18, abs=1e-5)  # all of t_ff in the first step
     with pytest.raises(ValueError, match=r"coefficient: expected a filter coefficient in \[0, 1\), got 1.0"):
         board.set_ff_filter(1.0)
+
+
+@pytest.mark.parametrize("seconds", [float("inf"), float("nan"), -0.1, True, "1", None])
+def test_a_stall_that_is_not_a_finite_duration_is_refused_and_the_board_keeps_answering(rig, seconds):
+    board, host = rig
+    with pytest.raises(ValueError, match=r"seconds: expected a finite number of seconds of at least 0, got"):
+        board.stall(seconds)
+    (reply,) = exchange(host, [(1, ENTER)])
+    assert reply is not None and reply.data[0] == 1
