@@ -262,11 +262,15 @@ def test_free_running_driver_stops_the_arm_when_commands_stop():
     assert np.all(effort[periods >= stop] == 0.0)
 
 
-def test_a_command_in_flight_moves_the_scene_it_was_meant_for_not_the_reset_one(lockstep_driver):
+@pytest.mark.parametrize("stall_s", [0.3, 1.5])
+def test_a_command_in_flight_moves_the_scene_it_was_meant_for_not_the_reset_one(lockstep_driver, stall_s):
     """The driver's command thread stalled (a loaded machine) while the last command of an episode
     is on its way and the next reset is asked: that command steps the old scene, and the first state
     after the reset is the task's start at rest (before: a velocity of 0.68 rad/s, 5 of 30 resets
-    beside three busy processes)."""
+    beside three busy processes). A stall longer than a read waits (``LOCKSTEP_TIMEOUT_S``, 1 s) but
+    within the driver's ``MAX_STALL_S`` too: reset waits for the last command's answer as long as it
+    waits for the reset (``configure_timeout_s``; it gave up after 1 s, and the stalled command then
+    stepped the reset scene)."""
     endpoint, _ = lockstep_driver
     zb = from_robot(ROBOT, TASK, connect=[endpoint])
     try:
@@ -274,9 +278,9 @@ def test_a_command_in_flight_moves_the_scene_it_was_meant_for_not_the_reset_one(
         zb.activate()
         zb.reset(0.9)
         start = zb.read()
-        [reply] = list(zb.session.get(sim_key("panda"), payload=json.dumps({"schema": 1, "op": "stall", "seconds": 0.3}),
-                                      timeout=5.0))
-        assert json.loads(reply.ok.payload.to_string()) == {"schema": 1, "stalled_s": 0.3}
+        [reply] = list(zb.session.get(sim_key("panda"),
+                                      payload=json.dumps({"schema": 1, "op": "stall", "seconds": stall_s}), timeout=5.0))
+        assert json.loads(reply.ok.payload.to_string()) == {"schema": 1, "stalled_s": stall_s}
         zb.write(np.array([20.0, -30.0, 10.0, 25.0, -5.0, 4.0, 3.0]))
         zb.reset(0.9)
         again = zb.read()
@@ -284,31 +288,6 @@ def test_a_command_in_flight_moves_the_scene_it_was_meant_for_not_the_reset_one(
         np.testing.assert_array_equal(again.dq, start.dq)
         zb.write(np.zeros(7))
         assert zb.read().seq == again.seq + 1  # one command, one state: nothing left over
-    finally:
-        zb.close()
-
-
-def test_a_command_stalled_beyond_a_reads_wait_still_moves_the_scene_it_was_meant_for(lockstep_driver):
-    """A stall longer than a read waits (``LOCKSTEP_TIMEOUT_S``, 1 s) but within the driver's
-    ``MAX_STALL_S``: reset waits for the last command's answer as long as it waits for the reset
-    (``configure_timeout_s``); it gave up after 1 s and reset the scene, which the stalled command
-    then stepped (the first state after the reset moving, the next command's state one late)."""
-    endpoint, _ = lockstep_driver
-    zb = from_robot(ROBOT, TASK, connect=[endpoint])
-    try:
-        zb.configure()
-        zb.activate()
-        zb.reset(0.9)
-        start = zb.read()
-        list(zb.session.get(sim_key("panda"), payload=json.dumps({"schema": 1, "op": "stall", "seconds": 1.5}),
-                            timeout=5.0))
-        zb.write(np.array([20.0, -30.0, 10.0, 25.0, -5.0, 4.0, 3.0]))
-        zb.reset(0.9)
-        again = zb.read()
-        np.testing.assert_array_equal(again.q, start.q)
-        np.testing.assert_array_equal(again.dq, start.dq)
-        zb.write(np.zeros(7))
-        assert zb.read().seq == again.seq + 1
     finally:
         zb.close()
 
