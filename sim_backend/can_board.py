@@ -34,7 +34,6 @@ to its zero.
 from __future__ import annotations
 
 import ctypes
-import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -46,6 +45,7 @@ from sim_backend.env import InsertionEnv
 
 PWM_HZ = 40_000
 CAN_TIMEOUT = 1000  # PWM ticks (fsm.c), 25 ms
+MAX_STALL_S = 10.0  # MotorBoard.stall: a loaded machine's unscheduled thread, as the sim driver's stall op
 REST, MOTOR = "rest", "motor"
 
 
@@ -265,10 +265,11 @@ class MotorBoard:
 
     def stall(self, seconds: float) -> None:
         """Take no frame for ``seconds`` from now (they wait on the bus); a ValueError for a
-        duration that is not a finite number of seconds of at least 0."""
-        if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not 0 <= seconds < math.inf:
-            raise ValueError(f"seconds: expected a finite number of seconds of at least 0, got {seconds!r:.40}")
-        self._stalled_until = time.monotonic() + seconds
+        duration that is not a number of seconds in [0, ``MAX_STALL_S``] (a finite one beyond
+        about 9.2e9 s overflowed ``time.sleep`` inside the bus thread, which then answered no frame)."""
+        if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not 0 <= seconds <= MAX_STALL_S:
+            raise ValueError(f"seconds: expected a number of seconds in [0, {MAX_STALL_S}], got {seconds!r:.40}")
+        self._stalled_until = time.monotonic() + float(seconds)
 
     def restore(self, joint: int) -> None:
         """Put joint ``joint``'s motor back on the bus."""

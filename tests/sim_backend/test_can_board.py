@@ -76,7 +76,27 @@ def test_the_feed_forward_filter_can_be_turned_off_to_measure_it(rig):
 @pytest.mark.parametrize("seconds", [float("inf"), float("nan"), -0.1, True, "1", None])
 def test_a_stall_that_is_not_a_finite_duration_is_refused_and_the_board_keeps_answering(rig, seconds):
     board, host = rig
-    with pytest.raises(ValueError, match=r"seconds: expected a finite number of seconds of at least 0, got"):
+    with pytest.raises(ValueError, match=r"seconds: expected a number of seconds in \[0, 10.0\], got"):
         board.stall(seconds)
     (reply,) = exchange(host, [(1, ENTER)])
     assert reply is not None and reply.data[0] == 1
+
+
+@pytest.mark.parametrize("seconds", [1e10, 1e308, 10**400])
+def test_a_stall_longer_than_the_bus_thread_can_sleep_is_refused_and_the_board_keeps_answering(rig, seconds):
+    """Finite is not enough: time.sleep overflows from about 9.2e9 s (its nanoseconds beyond int64),
+    and raised inside the bus thread, so the board never answered again; an int beyond a float
+    overflowed in stall itself (OverflowError, not the ValueError)."""
+    board, host = rig
+    with pytest.raises(ValueError, match=r"seconds: expected a number of seconds in \[0, 10.0\], got"):
+        board.stall(seconds)
+    (reply,) = exchange(host, [(1, ENTER)])
+    assert reply is not None and reply.data[0] == 1
+
+
+def test_a_stall_within_the_bound_delays_the_reply(rig):
+    board, host = rig
+    board.stall(0.3)
+    (reply,) = exchange(host, [(1, ENTER)], timeout=0.1)
+    assert reply is None
+    assert host.recv(2.0) is not None
