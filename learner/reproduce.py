@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import spearmanr
 
-from gateway.protocol import RolloutRequest
+from gateway.protocol import RolloutRequest, to_standard
 from learner.clients import InProcessClient, RolloutClient
 from learner.compare import compare
 from learner.experiment import manifest_differences, manifest_of, read_manifest, run_experiment, summarize
@@ -120,7 +120,7 @@ def claims(runs: dict, profiles: dict) -> dict:
             rhos, free_vs_goal, faster = [], [], []
             for seed in prof["learned"]:
                 k_goal = [float(np.max(seed["contexts"][str(mu)]["k0_eig"])) for mu in contexts]
-                varies = max(k_goal) > min(k_goal)  # a context-free policy (CREPS's test never opened) has no rank
+                varies = np.ptp(k_goal) > 0  # a context-free policy (CREPS's test never opened) has no rank
                 rhos.append(float(spearmanr(contexts, k_goal).statistic) if varies else None)
                 for mu in contexts:
                     trace = seed["contexts"][str(mu)]["trace"]
@@ -248,5 +248,5 @@ def reproduce(out: str | Path, quick: bool = False, workers: int | None = None, 
     times = {name: results["claims"][name]["insertion_time_s"] for name in profiles}
     if times:
         plot_insertion_times(times, out / "fig4_5.png", "time to seat: learned (mean over seeds) vs hand-tuned fixed")
-    write_atomic(out / "results.json", json.dumps(results))
+    write_atomic(out / "results.json", json.dumps(to_standard(results), allow_nan=False))  # standard JSON: no NaN
     return results
