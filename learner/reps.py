@@ -85,6 +85,7 @@ SHRINKAGE_GRID = np.logspace(-4.0, 4.0, 33)  # candidate ridges on the context w
 SHRINKAGES = ("fixed", "loocv")
 CONTEXT_FITS = ("joint", "residual")
 PERMUTATIONS = 199  # context shuffles of the context_alpha test (p-values in steps of 1/200)
+LEAST_CONTEXT_ALPHA = 1.0 / (1 + PERMUTATIONS)  # the least p-value the test gives: a lower level never opens
 
 
 @dataclass(frozen=True)
@@ -212,8 +213,8 @@ class CREPS:
         if context_alpha is not None and not (context_fit == "residual" and 0.0 < context_alpha < 1.0):
             raise ValueError(f"context_alpha: expected a test level in (0, 1) with context_fit 'residual', got "
                              f"{context_alpha!r} with {context_fit!r}")
-        if context_alpha is not None and context_alpha < 1.0 / (1 + PERMUTATIONS):
-            raise ValueError(f"context_alpha: expected a test level of at least {1.0 / (1 + PERMUTATIONS):g} (the least "
+        if context_alpha is not None and context_alpha < LEAST_CONTEXT_ALPHA:
+            raise ValueError(f"context_alpha: expected a test level of at least {LEAST_CONTEXT_ALPHA:g} (the least "
                              f"p-value of the test's {PERMUTATIONS} permutations: a lower level never opens the context "
                              f"step), got {context_alpha!r}")
         self.context_alpha = None if context_alpha is None else float(context_alpha)

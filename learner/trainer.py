@@ -34,7 +34,7 @@ from gateway.protocol import RolloutReply, RolloutRequest, new_run_id
 from learner.clients import RolloutClient
 from learner.features import RBF
 from learner.parameterization import VARIANTS, ImpedanceFamily, family_for
-from learner.reps import CONTEXT_FITS, CREPS, EREPS, PERMUTATIONS, SHRINKAGES
+from learner.reps import CONTEXT_FITS, CREPS, EREPS, LEAST_CONTEXT_ALPHA, PERMUTATIONS, SHRINKAGES
 from robots import load_robot
 from safety import ParamsRejected, validate_params
 from tasks import TaskSpec, load_task
@@ -163,8 +163,8 @@ class TrainConfig:
                 and (self.context_alpha == 1.0 or (0.0 < self.context_alpha < 1.0 and self.context_fit == "residual"))):
             raise ValueError(f"context_alpha: expected 1 (no test) or a test level in (0, 1) for CREPS's context_fit "
                              f"'residual', got {self.context_alpha!r} ({self.algo}, context_fit {self.context_fit!r})")
-        if self.context_alpha < 1.0 / (1 + PERMUTATIONS):
-            raise ValueError(f"context_alpha: expected a test level of at least {1.0 / (1 + PERMUTATIONS):g} (the least "
+        if self.context_alpha < LEAST_CONTEXT_ALPHA:
+            raise ValueError(f"context_alpha: expected a test level of at least {LEAST_CONTEXT_ALPHA:g} (the least "
                              f"p-value of the test's {PERMUTATIONS} permutations: a lower level never opens the context "
                              f"step) or 1 (no test), got {self.context_alpha!r}")
         if self.algo == "ereps" and self.context_shrinkage != "fixed":

@@ -35,17 +35,16 @@ from __future__ import annotations
 
 import ctypes
 import threading
-import time
 from dataclasses import dataclass, field
 
 import can
 import numpy as np
 
 from sim_backend.env import InsertionEnv
+from sim_backend.stall import Stall
 
 PWM_HZ = 40_000
 CAN_TIMEOUT = 1000  # PWM ticks (fsm.c), 25 ms
-MAX_STALL_S = 10.0  # MotorBoard.stall: a loaded machine's unscheduled thread, as the sim driver's stall op
 REST, MOTOR = "rest", "motor"
 
 
@@ -200,7 +199,7 @@ class MotorBoard:
         self.steps = 0
         self.frames_seen = 0
         self._silence_at: dict[int, int] = {}
-        self._stalled_until = 0.0
+        self._stall = Stall()
         self._lock = threading.RLock()
         self._seen = threading.Condition(self._lock)
         self._buses: dict[str, can.BusABC] = {}
@@ -265,11 +264,8 @@ class MotorBoard:
 
     def stall(self, seconds: float) -> None:
         """Take no frame for ``seconds`` from now (they wait on the bus); a ValueError for a
-        duration that is not a number of seconds in [0, ``MAX_STALL_S``] (a finite one beyond
-        about 9.2e9 s overflowed ``time.sleep`` inside the bus thread, which then answered no frame)."""
-        if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not 0 <= seconds <= MAX_STALL_S:
-            raise ValueError(f"seconds: expected a number of seconds in [0, {MAX_STALL_S}], got {seconds!r:.40}")
-        self._stalled_until = time.monotonic() + float(seconds)
+        duration that is not a number of seconds in [0, ``sim_backend.stall.MAX_STALL_S``]."""
+        self._stall.start(seconds)
 
     def restore(self, joint: int) -> None:
         """Put joint ``joint``'s motor back on the bus."""
@@ -346,8 +342,7 @@ class MotorBoard:
             return self._seen.wait_for(lambda: self.frames_seen >= frames, timeout_s)
 
     def _on_frame(self, msg: can.Message) -> None:
-        if (wait := self._stalled_until - time.monotonic()) > 0:
-            time.sleep(wait)
+        self._stall.serve()
         with self._seen:
             try:
                 self._handle(msg)

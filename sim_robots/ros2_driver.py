@@ -27,7 +27,7 @@ A separate, sim-only queryable ``civic/<robot>/sim`` (JSON, ``"schema": 1``) ans
 "info"}``, ``{"op": "state"}`` (publish the current state now; a lockstep driver otherwise only
 publishes after a step), ``{"op": "reset", "context": MU}`` (set the friction, put the scene at
 the task's start) and ``{"op": "stall", "seconds": S}`` (the command thread takes no command for S
-seconds, at most ``MAX_STALL_S``: a simulator thread the OS has not scheduled, as on a loaded
+seconds, at most ``sim_backend.stall.MAX_STALL_S``: a simulator thread the OS has not scheduled, as on a loaded
 machine; commands wait in the subscriber's queue); the replies carry the sequence number of the
 state published. No ROS robot has it: on a real one the operator mounts a part.
 """
@@ -50,6 +50,7 @@ import zenoh
 from numpy.typing import NDArray
 
 import sim_backend
+from sim_backend.stall import Stall
 from hal.rmw_zenoh import EFFORT_COMMAND, JOINT_STATE, Attachment, RosNode, poll
 from hal.zenoh_backend import settings_for, sim_key
 from hal.zenoh_session import free_endpoint, open_session
@@ -60,7 +61,6 @@ if TYPE_CHECKING:
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"  # where rmw_zenoh nodes expect their router
 START_CONTEXT = 1.0
-MAX_STALL_S = 10.0
 
 
 class SimDriver:
@@ -106,7 +106,7 @@ class SimDriver:
         self._braked = True
         self._missing = 0
         self._tau = np.zeros(len(names))
-        self._stalled_until = 0.0
+        self._stall = Stall()
         self.problems: list[str] = []
 
     # -- physics and publication (under the lock) ------------------------------------------------
@@ -178,8 +178,7 @@ class SimDriver:
             tau = self._decode_command(sample) if sample is not None else None
             if tau is None:
                 continue
-            if (stall := self._stalled_until - time.monotonic()) > 0:
-                time.sleep(stall)
+            self._stall.serve()
             with self._lock:
                 self._braked = False
                 self._step(self._apply(tau))
@@ -187,8 +186,7 @@ class SimDriver:
     def _run_clocked(self) -> None:
         deadline = time.monotonic()
         while not self._stop.is_set():
-            if (stall := self._stalled_until - time.monotonic()) > 0:
-                time.sleep(stall)
+            self._stall.serve()
             sample = self._commands.try_recv()
             tau = self._decode_command(sample) if sample is not None else None
             with self._lock:
@@ -252,11 +250,7 @@ class SimDriver:
                     self._tau = np.zeros_like(self._tau)
                     return {"schema": 1, "seq": self._publish(), "context": context}
             if op == "stall":
-                seconds = request.get("seconds")
-                if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not 0 <= seconds <= MAX_STALL_S:
-                    raise ValueError(f"seconds: expected a number of seconds in [0, {MAX_STALL_S}], got {str(seconds)[:40]}")
-                self._stalled_until = time.monotonic() + float(seconds)
-                return {"schema": 1, "stalled_s": float(seconds)}
+                return {"schema": 1, "stalled_s": self._stall.start(request.get("seconds"))}
             raise ValueError(f"op: expected 'info', 'state', 'reset' or 'stall', got {str(op)[:40]!r}")
         except (ValueError, TypeError) as err:
             self._problem(str(err))

@@ -268,7 +268,7 @@ def test_a_command_in_flight_moves_the_scene_it_was_meant_for_not_the_reset_one(
     is on its way and the next reset is asked: that command steps the old scene, and the first state
     after the reset is the task's start at rest (before: a velocity of 0.68 rad/s, 5 of 30 resets
     beside three busy processes). A stall longer than a read waits (``LOCKSTEP_TIMEOUT_S``, 1 s) but
-    within the driver's ``MAX_STALL_S`` too: reset waits for the last command's answer as long as it
+    within ``sim_backend.stall.MAX_STALL_S`` too: reset waits for the last command's answer as long as it
     waits for the reset (``configure_timeout_s``; it gave up after 1 s, and the stalled command then
     stepped the reset scene)."""
     endpoint, _ = lockstep_driver
