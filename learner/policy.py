@@ -150,7 +150,7 @@ class Policy:
         if self.centers is None:
             options = {k: v for k, v in options.items() if k not in ("kl_contexts", "context_ridge", "context_shrinkage",
                                                                          "dual_context", "context_fit", "context_epsilon",
-                                                                         "context_alpha")}
+                                                                         "context_alpha", "shared_weights")}
             learner: CREPS = EREPS(W[0], cov, **options)
         else:
             learner = CREPS(W[0], cov, RBF(self.centers, self.width), **options)

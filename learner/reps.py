@@ -60,6 +60,10 @@ stream: the update stays a function of its batch) that explain at least as much.
 ``context_alpha`` opens the context step for good (``context_open``): a context effect once shown
 is learned at the context step's pace from then on, while a task whose batches never show one
 keeps EREPS's update exactly (the shared step is EREPS's to the last bit).
+``shared_weights="contextual"`` fits ``mu_bar`` and ``Sigma`` by the contextual dual's weights
+instead (each sample's advantage over its context's baseline ``V(s)``, so a sample drawn at an easy
+friction earns no weight for its context): an ablation, the shared step then no longer EREPS's
+(docs/RESULTS.md, section 7: slower on Insertion2D, not adopted).
 
 Sample reuse (``reuse`` = earlier batches kept) weighs every kept sample by mixture importance
 sampling (the balance heuristic; Peters's ``mixtureIS``): ``q_i ~ pi_now(theta_i | s_i) /
@@ -84,6 +88,7 @@ ETA_MIN = 1e-8
 SHRINKAGE_GRID = np.logspace(-4.0, 4.0, 33)  # candidate ridges on the context weights (leave-one-out CV)
 SHRINKAGES = ("fixed", "loocv")
 CONTEXT_FITS = ("joint", "residual")
+SHARED_WEIGHTS = ("episodic", "contextual")  # the dual whose weights fit the residual fit's context-free part
 PERMUTATIONS = 199  # context shuffles of the context_alpha test (p-values in steps of 1/200)
 LEAST_CONTEXT_ALPHA = 1.0 / (1 + PERMUTATIONS)  # the least p-value the test gives: a lower level never opens
 
@@ -179,7 +184,8 @@ class CREPS:
                  min_std: ArrayLike | None = None, bound_step: bool = True,
                  kl_contexts: ArrayLike | None = None, context_ridge: float = 0.0,
                  context_shrinkage: str = "fixed", dual_context: bool = True, context_fit: str = "joint",
-                 context_epsilon: float | None = None, context_alpha: float | None = None) -> None:
+                 context_epsilon: float | None = None, context_alpha: float | None = None,
+                 shared_weights: str = "episodic") -> None:
         mean0 = np.asarray(mean0, dtype=float)
         cov0 = np.asarray(cov0, dtype=float)
         d = mean0.shape[0]
@@ -218,6 +224,12 @@ class CREPS:
                              f"p-value of the test's {PERMUTATIONS} permutations: a lower level never opens the context "
                              f"step), got {context_alpha!r}")
         self.context_alpha = None if context_alpha is None else float(context_alpha)
+        if shared_weights not in SHARED_WEIGHTS:
+            raise ValueError(f"shared_weights: expected one of {list(SHARED_WEIGHTS)}, got {shared_weights!r}")
+        if shared_weights != "episodic" and context_fit != "residual":
+            raise ValueError(f"shared_weights: weighs the context-free part of context_fit 'residual' only; expected "
+                             f"'episodic' with {context_fit!r}, got {shared_weights!r}")
+        self.shared_weights = shared_weights
         self.last_context_p = None  # the last update's context test p-value (context_alpha)
         self.context_open = context_alpha is None  # the context weights step (context_alpha: once shown)
         self.last_context_ridge = self.context_ridge  # the ridge the last update used
@@ -349,8 +361,10 @@ class CREPS:
         ones = np.ascontiguousarray(psi[:, :1])  # as EREPS's features: the same products to the last bit
         shared_theta = theta - centred @ old_D  # each sample as drawn around the old context-free mean
 
+        shared_p = episodic.p if self.shared_weights == "episodic" else contextual.p
+
         def shared_kl(kappa: float) -> tuple[float, NDArray, NDArray]:
-            W, cov = self._fit(ones, shared_theta, episodic.p, q, kappa, old_shared, old_cov)
+            W, cov = self._fit(ones, shared_theta, shared_p, q, kappa, old_shared, old_cov)
             return float(q @ gaussian_kl(ones @ W, cov, ones @ old_shared, old_cov)), W, cov
 
         kappa, _, (shared, cov) = self._least_pull(shared_kl)

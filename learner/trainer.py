@@ -34,7 +34,7 @@ from gateway.protocol import RolloutReply, RolloutRequest, new_run_id
 from learner.clients import RolloutClient
 from learner.features import RBF
 from learner.parameterization import VARIANTS, ImpedanceFamily, family_for
-from learner.reps import CONTEXT_FITS, CREPS, EREPS, LEAST_CONTEXT_ALPHA, PERMUTATIONS, SHRINKAGES
+from learner.reps import CONTEXT_FITS, CREPS, EREPS, LEAST_CONTEXT_ALPHA, PERMUTATIONS, SHARED_WEIGHTS, SHRINKAGES
 from robots import load_robot
 from safety import ParamsRejected, validate_params
 from tasks import TaskSpec, load_task
@@ -72,7 +72,8 @@ class TrainConfig:
     (``learner.reps``); ``context_alpha`` below 1 (residual fit only; None: ``CREPS_CONTEXT_ALPHA`` for
     its default, 1 otherwise) holds the context weights until a permutation test of the kept samples
     at that level has shown a context effect, 1 opens their step from the first update, as before the
-    test existed (``learner.reps``);
+    test existed (``learner.reps``); ``shared_weights`` "contextual" (residual fit only) fits the
+    context-free part by the contextual dual's weights instead of the episodic dual's (an ablation);
     ``k0_ref`` (N/m), if given, is the initial mean's stiffness near the goal (a cold start is a small one); ``context_min`` and
     ``context_max`` bound the frictions that training and evaluation draw from (and CREPS's step
     grid spans), within the task's context range (None: its ends): equal, a policy for one part.
@@ -102,6 +103,7 @@ class TrainConfig:
     context_fit: str | None = None
     context_epsilon: float | None = None
     context_alpha: float | None = None
+    shared_weights: str = "episodic"
     k0_ref: float | None = None
     context_min: float | None = None
     context_max: float | None = None
@@ -167,6 +169,12 @@ class TrainConfig:
             raise ValueError(f"context_alpha: expected a test level of at least {LEAST_CONTEXT_ALPHA:g} (the least "
                              f"p-value of the test's {PERMUTATIONS} permutations: a lower level never opens the context "
                              f"step) or 1 (no test), got {self.context_alpha!r}")
+        if self.shared_weights not in SHARED_WEIGHTS:
+            raise ValueError(f"shared_weights: expected one of {list(SHARED_WEIGHTS)}, got {self.shared_weights!r}")
+        if self.shared_weights != "episodic" and self.context_fit != "residual":
+            raise ValueError(f"shared_weights: weighs the context-free part of CREPS's context_fit 'residual' only; "
+                             f"expected 'episodic' ({self.algo}, context_fit {self.context_fit!r}), "
+                             f"got {self.shared_weights!r}")
         if self.algo == "ereps" and self.context_shrinkage != "fixed":
             raise ValueError(f"context_shrinkage: EREPS has no context features to shrink; expected 'fixed' or none "
                              f"given, got {self.context_shrinkage!r}")
@@ -197,7 +205,7 @@ class TrainConfig:
 # initial 0.7, the floor before the field; kl_grid 0 the step bound over the samples' contexts).
 EARLIER_FIELDS = {"min_std": 0.0007, "kl_grid": 0, "context_ridge": 0.0, "context_min": 0.3, "context_max": 1.5,
                   "context_shrinkage": "fixed", "dual_context": True, "context_fit": "joint",
-                  "context_epsilon": None, "context_alpha": 1.0}
+                  "context_epsilon": None, "context_alpha": 1.0, "shared_weights": "episodic"}
 
 
 def with_earlier_fields(config: dict) -> dict:
@@ -231,7 +239,8 @@ def update_options(config: TrainConfig, size: int) -> dict:
         options.update(kl_contexts=grid, context_ridge=config.context_ridge, context_shrinkage=config.context_shrinkage,
                        dual_context=config.dual_context, context_fit=config.context_fit,
                        context_epsilon=config.context_epsilon,
-                       context_alpha=None if config.context_alpha == 1.0 else config.context_alpha)
+                       context_alpha=None if config.context_alpha == 1.0 else config.context_alpha,
+                       shared_weights=config.shared_weights)
     return options
 
 

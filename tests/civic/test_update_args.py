@@ -31,10 +31,11 @@ def test_no_update_flag_means_the_trainers_defaults(command):
 def test_given_update_flags_reach_the_config(command):
     args = build_parser().parse_args([*COMMANDS[command], "--epsilon", "0.5", "--reuse", "0", "--prior-strength", "2",
                                       "--no-bound-step", "--family", "reduced", "--context-ridge", "0.3",
-                                      "--context-fit", "residual", "--context-epsilon", "0.05", "--context-alpha", "0.05"])
+                                      "--context-fit", "residual", "--context-epsilon", "0.05", "--context-alpha", "0.05",
+                                      "--shared-weights", "contextual"])
     assert update_arguments(args) == {"epsilon": 0.5, "reuse": 0, "prior_strength": 2.0, "bound_step": False,
                                       "family": "reduced", "context_ridge": 0.3, "context_fit": "residual",
-                                      "context_epsilon": 0.05, "context_alpha": 0.05}
+                                      "context_epsilon": 0.05, "context_alpha": 0.05, "shared_weights": "contextual"}
 
 
 def test_the_help_states_the_trainers_defaults():
@@ -51,7 +52,8 @@ def test_the_help_states_the_trainers_defaults():
 @pytest.mark.parametrize("flag, value", [("--reuse", "-1"), ("--epsilon", "0"), ("--epsilon", "nan"),
                                          ("--prior-strength", "-1"), ("--context-ridge", "inf"),
                                          ("--family", "diagonal"), ("--context-fit", "stacked"), ("--context-epsilon", "0"),
-                                         ("--context-alpha", "0"), ("--context-alpha", "1.5"), ("--iterations", "0"), ("--rollouts", "x"),
+                                         ("--context-alpha", "0"), ("--context-alpha", "1.5"),
+                                         ("--shared-weights", "baseline"), ("--iterations", "0"), ("--rollouts", "x"),
                                          ("--seed", "-1"), ("--init-k0", "0"), ("--stop-at-success", "1.5"),
                                          ("--sim-skip-probability", "2"), ("--sim-delay", "-1"),
                                          ("--sim-friction", "brass=nan"), ("--sim-friction", "brass")])
@@ -99,4 +101,5 @@ def test_the_parsers_choices_are_the_learners():
     from civic.commands import update_args
     from learner import reps
 
-    assert (update_args.SHRINKAGES, update_args.CONTEXT_FITS) == (reps.SHRINKAGES, reps.CONTEXT_FITS)
+    assert (update_args.SHRINKAGES, update_args.CONTEXT_FITS, update_args.SHARED_WEIGHTS) == (
+        reps.SHRINKAGES, reps.CONTEXT_FITS, reps.SHARED_WEIGHTS)

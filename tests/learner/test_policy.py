@@ -215,14 +215,15 @@ def test_a_policy_whose_search_is_wider_than_its_samples_can_be_is_refused_at_lo
 def test_an_ereps_policy_starts_a_learner_with_a_creps_sessions_update_options():
     """``civic session`` always trains CREPS's config (residual fit, context test at 0.01): an
     ``--init`` policy of ``civic train --algo ereps`` has no context features, so the CREPS-only
-    options are dropped for it, ``context_alpha`` among them (it reached EREPS's joint fit and was
-    refused: "context_alpha: expected a test level in (0, 1) with context_fit 'residual'")."""
+    options are dropped for it, ``context_alpha`` and ``shared_weights`` among them (the first reached
+    EREPS's joint fit and was refused: "context_alpha: expected a test level in (0, 1) with context_fit
+    'residual'")."""
     from learner.reps import EREPS
     from learner.trainer import update_options
 
     ereps = TrainConfig(task="insertion2d", algo="ereps", seed=0)
     policy = policy_of(ereps, make_learner(ereps))
-    session = TrainConfig(task="insertion2d", algo="creps", seed=0)
+    session = TrainConfig(task="insertion2d", algo="creps", seed=0, shared_weights="contextual")
     learner = policy.learner(**update_options(session, np.asarray(policy.W).shape[1]))
     assert isinstance(learner, EREPS) and learner.context_open
     np.testing.assert_array_equal(learner.W, np.asarray(policy.W))

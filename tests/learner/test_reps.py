@@ -407,3 +407,34 @@ def test_a_context_test_level_below_the_least_p_value_is_refused():
                                              r"p-value of the test's 199 permutations"):
             CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2), context_fit="residual", context_alpha=alpha)
     CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2), context_fit="residual", context_alpha=least)
+
+
+def test_contextual_shared_weights_give_an_easy_context_no_weight():
+    """``shared_weights="contextual"``: returns raised by a function of the context the features
+    span (an easier friction) leave the whole update where it was, the contextual dual's baseline
+    taking the rise; the default (EREPS's weights for the context-free part) moves toward the
+    samples drawn where the returns rose."""
+    grid = np.linspace(0.3, 1.5, 25)
+    features = RBF.spanning(0.3, 1.5, 2)
+    rng = np.random.default_rng(7)
+    s = rng.uniform(0.3, 1.5, 10)
+    theta = CREPS(np.zeros(3), np.eye(3), features).sample(s, rng)
+    returns = -np.sum((theta - optimum(s)) ** 2, axis=1)
+    easier = returns + 5.0 * np.std(returns) * features(s)[:, 1] / np.std(features(s)[:, 1])
+    means = {}
+    for weights in ("episodic", "contextual"):
+        for name, batch_returns in (("same", returns), ("easier", easier)):
+            learner = CREPS(np.zeros(3), np.eye(3), features, kl_contexts=grid, context_fit="residual",
+                            shared_weights=weights)
+            learner.update(s, theta, batch_returns)
+            means[weights, name] = learner.mean(grid)
+    np.testing.assert_allclose(means["contextual", "easier"], means["contextual", "same"], rtol=0, atol=1e-4)
+    assert np.abs(means["episodic", "easier"] - means["episodic", "same"]).max() > 0.05
+
+
+def test_contextual_shared_weights_need_the_residual_fit():
+    with pytest.raises(ValueError, match=r"shared_weights: weighs the context-free part of context_fit 'residual' "
+                                         r"only; expected 'episodic' with 'joint', got 'contextual'"):
+        CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2), context_fit="joint", shared_weights="contextual")
+    with pytest.raises(ValueError, match=r"shared_weights: expected one of \['episodic', 'contextual'\], got 'both'"):
+        CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2), context_fit="residual", shared_weights="both")

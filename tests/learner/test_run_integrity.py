@@ -211,6 +211,10 @@ def test_seeds_are_ascii_ranges_and_comma_lists():
                                 "got 0.001"),
     (dict(context_alpha=0.01, context_fit="joint"), "got 0.01 (creps, context_fit 'joint')"),
     (dict(context_alpha=0.01, algo="ereps"), "got 0.01 (ereps, context_fit 'joint')"),
+    (dict(shared_weights="baseline"), "shared_weights: expected one of ['episodic', 'contextual'], got 'baseline'"),
+    (dict(shared_weights="contextual", algo="ereps"), "shared_weights: weighs the context-free part of CREPS's "
+                                                      "context_fit 'residual' only; expected 'episodic' (ereps, "
+                                                      "context_fit 'joint'), got 'contextual'"),
 ])
 def test_training_options_are_checked_before_any_rollout(overrides, message):
     with pytest.raises(ValueError) as err:
