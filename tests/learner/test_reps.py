@@ -438,3 +438,23 @@ def test_contextual_shared_weights_need_the_residual_fit():
         CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2), context_fit="joint", shared_weights="contextual")
     with pytest.raises(ValueError, match=r"shared_weights: expected one of \['episodic', 'contextual'\], got 'both'"):
         CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2), context_fit="residual", shared_weights="both")
+
+
+def test_contextual_shared_weights_are_the_returns_not_a_return_blind_fit():
+    """The invariance above holds for any weights blind to the returns too (uniform ones, the
+    importance weights ``q``): the contextual dual's weights must follow the returns. The means'
+    average over the step grid is the context-free part alone (the context weights' part averages
+    to zero over it), and reversing the returns must move it."""
+    grid = np.linspace(0.3, 1.5, 25)
+    features = RBF.spanning(0.3, 1.5, 2)
+    rng = np.random.default_rng(7)
+    s = rng.uniform(0.3, 1.5, 10)
+    theta = CREPS(np.zeros(3), np.eye(3), features).sample(s, rng)
+    returns = -np.sum((theta - optimum(s)) ** 2, axis=1)
+    shared = {}
+    for name, batch_returns in (("same", returns), ("reversed", -returns)):
+        learner = CREPS(np.zeros(3), np.eye(3), features, kl_contexts=grid, context_fit="residual",
+                        shared_weights="contextual")
+        learner.update(s, theta, batch_returns)
+        shared[name] = learner.mean(grid).mean(axis=0)
+    assert np.abs(shared["same"] - shared["reversed"]).max() > 0.1

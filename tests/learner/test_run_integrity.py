@@ -247,6 +247,14 @@ def test_the_context_test_is_creps_default_and_runs_stored_before_it_ran_without
     assert not make_learner(TrainConfig("insertion2d", "creps", 0)).context_open
 
 
+def test_the_shared_weights_reach_the_learner_and_runs_stored_before_them_ran_episodic():
+    """``shared_weights`` is the learner's, not only the config's (``civic train --shared-weights
+    contextual`` must not run the default); a config stored before the field is read as episodic."""
+    assert make_learner(TrainConfig("insertion2d", "creps", 0, shared_weights="contextual")).shared_weights == "contextual"
+    assert make_learner(TrainConfig("insertion2d", "creps", 0)).shared_weights == "episodic"
+    earlier = {k: v for k, v in asdict(TrainConfig("insertion2d", "creps", 0)).items() if k != "shared_weights"}
+    assert TrainConfig(**with_earlier_fields(earlier)).shared_weights == "episodic"
+
 def test_the_context_ridge_defaults_per_algorithm_and_stored_ereps_configs_still_load():
     """No ``context_ridge`` given: CREPS's 0.1, EREPS's 0 (recorded as such); EREPS configs stored by
     earlier runs (0.0, or no field at all) load; the edge values of ``kl_grid`` and ``min_std`` pass."""
