@@ -13,6 +13,9 @@ from rich.table import Table
 from civic.commands.update_args import add_update_arguments, update_arguments
 from civic.options import TASK_HELP, friction, from_checker, integer, number, task
 
+# the update flags an EREPS --init policy's learner has no use for (learner.policy.Policy.learner drops them)
+CREPS_ONLY = ("context_ridge", "context_shrinkage", "context_fit", "context_epsilon", "context_alpha", "shared_weights")
+
 
 def _friction_pairs(items: list[str], task: str) -> dict[str, float]:
     """``--sim-friction PART=MU`` options as ``{part: mu}``, each MU a friction coefficient of ``task``'s range."""
@@ -97,6 +100,12 @@ def _session(args: argparse.Namespace) -> int:
                 if value is not None:
                     raise ValueError(f"argument {flag}: the controller family is --init's policy's ({init.family}); "
                                      f"expected no {flag} with --init")
+            if init.centers is None:  # an EREPS policy: its learner drops the CREPS-only options (Policy.learner)
+                for name in CREPS_ONLY:
+                    if name in update:
+                        flag = f"--{name.replace('_', '-')}"
+                        raise ValueError(f"argument {flag}: --init's policy is EREPS's (no context features), whose "
+                                         f"update has no {name}; expected no {flag} with it, got {update[name]!r}")
             update["family"], k0 = init.family["variant"], init.family["k0"]
         protocol = {name: value for name, value in (("iterations", args.iterations), ("rollouts", args.rollouts))
                     if value is not None}  # not given (None, so that --resume can tell): TrainConfig's

@@ -95,6 +95,26 @@ def test_a_session_from_a_policy_refuses_another_family(flag, value, capsys, tmp
     assert not (tmp_path / "s").exists()
 
 
+@pytest.mark.parametrize("flag, value", [("--shared-weights", "contextual"), ("--context-alpha", "0.05"),
+                                         ("--context-ridge", "0.3")])
+def test_a_session_from_an_ereps_policy_refuses_creps_only_flags(flag, value, capsys, tmp_path):
+    """An EREPS --init policy's learner drops the CREPS-only options (``Policy.learner``): given
+    explicitly, such a flag was recorded in the journal and summary while the update ignored it."""
+    from learner.policy import export_trainer
+    from learner.trainer import TrainConfig, Trainer
+
+    class NoRollouts:
+        def run(self, requests):
+            raise AssertionError("no rollout is needed to export the initial policy")
+
+    trainer = Trainer(TrainConfig(task="insertion2d", algo="ereps", seed=0), NoRollouts(), tmp_path / "run")
+    export_trainer(trainer, tmp_path / "policy.json")
+    assert main(["session", "--task", "insertion2d", "--catalogue", "examples/parts_ranked.toml", "--operator", "sim",
+                 "--init", str(tmp_path / "policy.json"), flag, value, "--out", str(tmp_path / "s")]) == 2
+    error = capsys.readouterr().err
+    assert error.startswith(f"civic: error: argument {flag}:") and "EREPS" in error and value in error
+    assert not (tmp_path / "s").exists()
+
 def test_the_parsers_choices_are_the_learners():
     """The flags' choices are copied into the parser (built without importing the learner, which
     imports the simulator): the copies must be ``learner.reps``'s."""
