@@ -65,7 +65,7 @@ class TrainConfig:
     toward zero in every fit (a ridge; None: ``CREPS_CONTEXT_RIDGE`` for CREPS, 0 for EREPS, which
     has no context features: another value is refused for it); ``context_shrinkage`` "loocv"
     chooses that ridge per update by leave-one-out cross-validation instead (``learner.reps``);
-    ``dual_context`` false weighs CREPS's samples by the episodic dual (EREPS's weights); ``context_fit``
+    ``dual_context`` false (joint fit only) weighs CREPS's samples by the episodic dual (EREPS's weights); ``context_fit``
     "residual" (None: ``CREPS_CONTEXT_FIT`` for CREPS, "joint" for EREPS) gives CREPS's context-free
     part EREPS's step and fits the context weights to what it leaves, their own step bounded by
     ``context_epsilon`` (None: ``CREPS_CONTEXT_EPSILON``), "joint" fits both in one step
@@ -169,6 +169,9 @@ class TrainConfig:
             raise ValueError(f"context_alpha: expected a test level of at least {LEAST_CONTEXT_ALPHA:g} (the least "
                              f"p-value of the test's {PERMUTATIONS} permutations: a lower level never opens the context "
                              f"step) or 1 (no test), got {self.context_alpha!r}")
+        if self.context_fit == "residual" and not self.dual_context:
+            raise ValueError(f"dual_context: CREPS's context_fit 'residual' fits the context weights by the contextual "
+                             f"dual; expected true with it (or context_fit 'joint'), got {self.dual_context!r}")
         if self.shared_weights not in SHARED_WEIGHTS:
             raise ValueError(f"shared_weights: expected one of {list(SHARED_WEIGHTS)}, got {self.shared_weights!r}")
         if self.shared_weights != "episodic" and self.context_fit != "residual":

@@ -211,6 +211,8 @@ def test_seeds_are_ascii_ranges_and_comma_lists():
                                 "got 0.001"),
     (dict(context_alpha=0.01, context_fit="joint"), "got 0.01 (creps, context_fit 'joint')"),
     (dict(context_alpha=0.01, algo="ereps"), "got 0.01 (ereps, context_fit 'joint')"),
+    (dict(dual_context=False), "dual_context: CREPS's context_fit 'residual' fits the context weights by the "
+                               "contextual dual; expected true with it (or context_fit 'joint'), got False"),
     (dict(shared_weights="baseline"), "shared_weights: expected one of ['episodic', 'contextual'], got 'baseline'"),
     (dict(shared_weights="contextual", algo="ereps"), "shared_weights: weighs the context-free part of CREPS's "
                                                       "context_fit 'residual' only; expected 'episodic' (ereps, "
