@@ -46,7 +46,8 @@ new ``mu_bar`` leaves (ridge or leave-one-out shrinkage as above), its step
 ``mean_s 1/2 |Sigma_old^-1/2 (D - D_old)^T (phi(s) - phi_bar)|^2`` bounded by ``context_epsilon``.
 The features being centred over the step's contexts, the policy's KL over them is the sum of the
 two steps' (the cross term averages to zero), so ``KL_step <= epsilon + context_epsilon``. From a
-context-free policy the first step's ``mu_bar`` and ``Sigma`` are EREPS's on the same batch.
+context-free policy the first step's ``mu_bar`` and ``Sigma`` are EREPS's on the same batch (with the
+default ``shared_weights``, below).
 With ``context_alpha`` (a test level), ``D`` stays where it is until the data show a context
 effect: each update tests the kept samples' whitened deviations from the old policy's means
 ``Sigma_old^-1/2 (theta_i - W_old^T psi(s_i))``, weighted by the episodic dual's weights, against
@@ -346,7 +347,8 @@ class CREPS:
 
     def _residual_update(self, psi: NDArray, theta: NDArray, R: NDArray, q: NDArray) -> tuple[DualSolution, float, float]:
         """``context_fit="residual"`` (module docstring): EREPS's step for the context-free part of the
-        policy, then the context features' weights fitted to what it leaves; returns the contextual
+        policy (``shared_weights="contextual"``: the same bounded step by the contextual dual's weights),
+        then the context features' weights fitted to what it leaves; returns the contextual
         dual's solution, the shared step's ``kappa`` and the policy KL over the step's contexts."""
         episodic = solve_dual(R, self.epsilon, None, q, self._x0_shared)
         self._x0_shared = np.array([episodic.eta])
