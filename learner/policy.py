@@ -33,6 +33,8 @@ SCHEMA = 1
 MAX_STD = 100.0  # the widest search a policy file may hold: SAMPLE_REACH x MAX_STD stays below exp's overflow at 709
 SAMPLE_REACH = 7
 CHECKED_FRICTIONS = 25  # frictions over the task's range at which a loaded policy's mean must pass the safety layer
+CREPS_ONLY_OPTIONS = ("kl_contexts", "context_ridge", "context_shrinkage", "dual_context", "context_fit",
+                      "context_epsilon", "context_alpha", "shared_weights")  # the update options EREPS has no use for
 
 
 @dataclass(frozen=True)
@@ -148,9 +150,7 @@ class Policy:
         ridge, fit or test: a CREPS session's options start it too)."""
         W, cov = np.asarray(self.W), np.asarray(self.cov)
         if self.centers is None:
-            options = {k: v for k, v in options.items() if k not in ("kl_contexts", "context_ridge", "context_shrinkage",
-                                                                         "dual_context", "context_fit", "context_epsilon",
-                                                                         "context_alpha", "shared_weights")}
+            options = {k: v for k, v in options.items() if k not in CREPS_ONLY_OPTIONS}
             learner: CREPS = EREPS(W[0], cov, **options)
         else:
             learner = CREPS(W[0], cov, RBF(self.centers, self.width), **options)

@@ -13,9 +13,6 @@ from rich.table import Table
 from civic.commands.update_args import add_update_arguments, update_arguments
 from civic.options import TASK_HELP, friction, from_checker, integer, number, task
 
-# the update flags an EREPS --init policy's learner has no use for (learner.policy.Policy.learner drops them)
-CREPS_ONLY = ("context_ridge", "context_shrinkage", "context_fit", "context_epsilon", "context_alpha", "shared_weights")
-
 
 def _friction_pairs(items: list[str], task: str) -> dict[str, float]:
     """``--sim-friction PART=MU`` options as ``{part: mu}``, each MU a friction coefficient of ``task``'s range."""
@@ -72,7 +69,7 @@ def _print_summary(summary: dict, out: str) -> None:
 
 def _session(args: argparse.Namespace) -> int:
     from learner.catalogue import load_catalogue
-    from learner.policy import load_policy
+    from learner.policy import CREPS_ONLY_OPTIONS, load_policy
     from learner.session import SessionConfig, journaled_config
     from learner.trainer import TrainConfig
 
@@ -101,7 +98,7 @@ def _session(args: argparse.Namespace) -> int:
                     raise ValueError(f"argument {flag}: the controller family is --init's policy's ({init.family}); "
                                      f"expected no {flag} with --init")
             if init.centers is None:  # an EREPS policy: its learner drops the CREPS-only options (Policy.learner)
-                for name in CREPS_ONLY:
+                for name in CREPS_ONLY_OPTIONS:
                     if name in update:
                         flag = f"--{name.replace('_', '-')}"
                         raise ValueError(f"argument {flag}: --init's policy is EREPS's (no context features), whose "
