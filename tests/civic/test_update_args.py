@@ -75,10 +75,8 @@ def test_a_resumed_session_refuses_flags_its_journal_sets(flags, capsys, tmp_pat
     assert error.startswith(f"civic: error: argument {flags[0]}:") and "--resume" in error
 
 
-@pytest.mark.parametrize("flag, value", [("--family", "reduced"), ("--init-k0", "500")])
-def test_a_session_from_a_policy_refuses_another_family(flag, value, capsys, tmp_path):
-    """With --init the controller family is the policy's; another --family or --init-k0 was
-    recorded while the policy's was trained."""
+def _session_from_initial_policy(algo: str, flag: str, value: str, tmp_path) -> int:
+    """``civic session --init`` an initial ``algo`` policy (exported before any rollout) with ``flag value``."""
     from learner.policy import export_trainer
     from learner.trainer import TrainConfig, Trainer
 
@@ -86,10 +84,17 @@ def test_a_session_from_a_policy_refuses_another_family(flag, value, capsys, tmp
         def run(self, requests):
             raise AssertionError("no rollout is needed to export the initial policy")
 
-    trainer = Trainer(TrainConfig(task="insertion2d", algo="creps", seed=0), NoRollouts(), tmp_path / "run")
+    trainer = Trainer(TrainConfig(task="insertion2d", algo=algo, seed=0), NoRollouts(), tmp_path / "run")
     export_trainer(trainer, tmp_path / "policy.json")
-    assert main(["session", "--task", "insertion2d", "--catalogue", "examples/parts_ranked.toml", "--operator", "sim",
-                 "--init", str(tmp_path / "policy.json"), flag, value, "--out", str(tmp_path / "s")]) == 2
+    return main(["session", "--task", "insertion2d", "--catalogue", "examples/parts_ranked.toml", "--operator", "sim",
+                 "--init", str(tmp_path / "policy.json"), flag, value, "--out", str(tmp_path / "s")])
+
+
+@pytest.mark.parametrize("flag, value", [("--family", "reduced"), ("--init-k0", "500")])
+def test_a_session_from_a_policy_refuses_another_family(flag, value, capsys, tmp_path):
+    """With --init the controller family is the policy's; another --family or --init-k0 was
+    recorded while the policy's was trained."""
+    assert _session_from_initial_policy("creps", flag, value, tmp_path) == 2
     error = capsys.readouterr().err
     assert error.startswith(f"civic: error: argument {flag}:") and "'variant': 'full'" in error
     assert not (tmp_path / "s").exists()
@@ -100,20 +105,11 @@ def test_a_session_from_a_policy_refuses_another_family(flag, value, capsys, tmp
 def test_a_session_from_an_ereps_policy_refuses_creps_only_flags(flag, value, capsys, tmp_path):
     """An EREPS --init policy's learner drops the CREPS-only options (``Policy.learner``): given
     explicitly, such a flag was recorded in the journal and summary while the update ignored it."""
-    from learner.policy import export_trainer
-    from learner.trainer import TrainConfig, Trainer
-
-    class NoRollouts:
-        def run(self, requests):
-            raise AssertionError("no rollout is needed to export the initial policy")
-
-    trainer = Trainer(TrainConfig(task="insertion2d", algo="ereps", seed=0), NoRollouts(), tmp_path / "run")
-    export_trainer(trainer, tmp_path / "policy.json")
-    assert main(["session", "--task", "insertion2d", "--catalogue", "examples/parts_ranked.toml", "--operator", "sim",
-                 "--init", str(tmp_path / "policy.json"), flag, value, "--out", str(tmp_path / "s")]) == 2
+    assert _session_from_initial_policy("ereps", flag, value, tmp_path) == 2
     error = capsys.readouterr().err
     assert error.startswith(f"civic: error: argument {flag}:") and "EREPS" in error and value in error
     assert not (tmp_path / "s").exists()
+
 
 def test_the_parsers_choices_are_the_learners():
     """The flags' choices are copied into the parser (built without importing the learner, which

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from numpy.typing import NDArray
 from scipy.optimize import approx_fprime
 
 from learner.features import RBF
@@ -409,25 +410,33 @@ def test_a_context_test_level_below_the_least_p_value_is_refused():
     CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2), context_fit="residual", context_alpha=least)
 
 
+def _one_batch() -> tuple[NDArray, NDArray, NDArray]:
+    """Ten contexts, parameters drawn from a unit Gaussian around zero there, and their synthetic returns."""
+    rng = np.random.default_rng(7)
+    s = rng.uniform(0.3, 1.5, 10)
+    theta = CREPS(np.zeros(3), np.eye(3), RBF.spanning(0.3, 1.5, 2)).sample(s, rng)
+    return s, theta, -np.sum((theta - optimum(s)) ** 2, axis=1)
+
+
+def _residual_means_after(s: NDArray, theta: NDArray, returns: NDArray, shared_weights: str) -> NDArray:
+    """The means over a 25-context grid after one residual-fit update of a fresh CREPS on the batch."""
+    grid = np.linspace(0.3, 1.5, 25)
+    learner = CREPS(np.zeros(3), np.eye(3), RBF.spanning(0.3, 1.5, 2), kl_contexts=grid, context_fit="residual",
+                    shared_weights=shared_weights)
+    learner.update(s, theta, returns)
+    return learner.mean(grid)
+
+
 def test_contextual_shared_weights_give_an_easy_context_no_weight():
     """``shared_weights="contextual"``: returns raised by a function of the context the features
     span (an easier friction) leave the whole update where it was, the contextual dual's baseline
     taking the rise; the default (EREPS's weights for the context-free part) moves toward the
     samples drawn where the returns rose."""
-    grid = np.linspace(0.3, 1.5, 25)
+    s, theta, returns = _one_batch()
     features = RBF.spanning(0.3, 1.5, 2)
-    rng = np.random.default_rng(7)
-    s = rng.uniform(0.3, 1.5, 10)
-    theta = CREPS(np.zeros(3), np.eye(3), features).sample(s, rng)
-    returns = -np.sum((theta - optimum(s)) ** 2, axis=1)
     easier = returns + 5.0 * np.std(returns) * features(s)[:, 1] / np.std(features(s)[:, 1])
-    means = {}
-    for weights in ("episodic", "contextual"):
-        for name, batch_returns in (("same", returns), ("easier", easier)):
-            learner = CREPS(np.zeros(3), np.eye(3), features, kl_contexts=grid, context_fit="residual",
-                            shared_weights=weights)
-            learner.update(s, theta, batch_returns)
-            means[weights, name] = learner.mean(grid)
+    means = {(weights, name): _residual_means_after(s, theta, batch_returns, weights)
+             for weights in ("episodic", "contextual") for name, batch_returns in (("same", returns), ("easier", easier))}
     np.testing.assert_allclose(means["contextual", "easier"], means["contextual", "same"], rtol=0, atol=1e-4)
     assert np.abs(means["episodic", "easier"] - means["episodic", "same"]).max() > 0.05
 
@@ -445,16 +454,7 @@ def test_contextual_shared_weights_are_the_returns_not_a_return_blind_fit():
     importance weights ``q``): the contextual dual's weights must follow the returns. The means'
     average over the step grid is the context-free part alone (the context weights' part averages
     to zero over it), and reversing the returns must move it."""
-    grid = np.linspace(0.3, 1.5, 25)
-    features = RBF.spanning(0.3, 1.5, 2)
-    rng = np.random.default_rng(7)
-    s = rng.uniform(0.3, 1.5, 10)
-    theta = CREPS(np.zeros(3), np.eye(3), features).sample(s, rng)
-    returns = -np.sum((theta - optimum(s)) ** 2, axis=1)
-    shared = {}
-    for name, batch_returns in (("same", returns), ("reversed", -returns)):
-        learner = CREPS(np.zeros(3), np.eye(3), features, kl_contexts=grid, context_fit="residual",
-                        shared_weights="contextual")
-        learner.update(s, theta, batch_returns)
-        shared[name] = learner.mean(grid).mean(axis=0)
+    s, theta, returns = _one_batch()
+    shared = {name: _residual_means_after(s, theta, batch_returns, "contextual").mean(axis=0)
+              for name, batch_returns in (("same", returns), ("reversed", -returns))}
     assert np.abs(shared["same"] - shared["reversed"]).max() > 0.1
