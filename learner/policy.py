@@ -23,7 +23,7 @@ from learner.features import RBF
 from learner.files import read_json_object
 from learner.parameterization import ImpedanceFamily, family_for
 from learner.reps import CREPS, EREPS, checked_array, checked_covariance
-from learner.trainer import ALGOS, TrainConfig, Trainer, make_learner, with_earlier_fields
+from learner.trainer import ALGOS, CREPS_ONLY_FIELDS, TrainConfig, Trainer, make_learner, with_earlier_fields
 from robots import load_robot
 from safety import ParamsRejected, validate_params
 from tasks import TaskSpec, load_task
@@ -33,8 +33,7 @@ SCHEMA = 1
 MAX_STD = 100.0  # the widest search a policy file may hold: SAMPLE_REACH x MAX_STD stays below exp's overflow at 709
 SAMPLE_REACH = 7
 CHECKED_FRICTIONS = 25  # frictions over the task's range at which a loaded policy's mean must pass the safety layer
-CREPS_ONLY_OPTIONS = ("kl_contexts", "context_ridge", "context_shrinkage", "dual_context", "context_fit",
-                      "context_epsilon", "context_alpha", "shared_weights")  # the update options EREPS has no use for
+CREPS_ONLY_OPTIONS = ("kl_contexts", *CREPS_ONLY_FIELDS)  # the update options EREPS has no use for
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ from learner.experiment import manifest_differences, manifest_of, read_manifest,
 from gateway.files import write_atomic
 from learner.files import read_json_object
 from learner.plots import plot_insertion_times, plot_stiffness_over_seeds, plot_training_figure
-from learner.trainer import TrainConfig, Trainer, with_earlier_fields
+from learner.trainer import CREPS_ONLY_FIELDS, TrainConfig, Trainer, with_earlier_fields
 from rt_controller.controllers import fixed_gain_params
 from tasks import TaskSpec, load_task
 
@@ -59,11 +59,13 @@ def protocol(quick: bool) -> dict:
 
 def _run_options(task: TaskSpec, algo: str, proto: dict) -> dict:
     """The ``TrainConfig`` fields of ``task`` and ``algo`` under ``proto``: the cold start's
-    ``k0_ref`` unless ``proto`` sets it, and ``context_ridge`` for CREPS only (EREPS has no
-    context features to ridge)."""
+    ``k0_ref`` unless ``proto`` sets it, and the fields of CREPS's update (``context_ridge``,
+    ``context_alpha``, ...: ``learner.trainer.CREPS_ONLY_FIELDS``) for CREPS only (EREPS has no
+    context features)."""
     options = {"k0_ref": task.search.cold_start_k0, **proto}
     if algo == "ereps":
-        options.pop("context_ridge", None)
+        for name in CREPS_ONLY_FIELDS:
+            options.pop(name, None)
     return options
 
 

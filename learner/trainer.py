@@ -203,6 +203,11 @@ class TrainConfig:
         return load_task(self.task)
 
 
+# TrainConfig fields only CREPS's update reads (EREPS has no context features)
+CREPS_ONLY_FIELDS = ("context_ridge", "context_shrinkage", "dual_context", "context_fit", "context_epsilon",
+                     "context_alpha", "shared_weights")
+
+
 # Fields added to TrainConfig after runs were made, with the value that reproduces what those runs
 # did: a checkpoint or manifest without the field is read with it (min_std 0.0007 is 1e-3 of the
 # initial 0.7, the floor before the field; kl_grid 0 the step bound over the samples' contexts).

@@ -80,6 +80,16 @@ def test_a_report_with_no_finished_seed_is_refused_and_writes_nothing(tmp_path):
     assert (tmp_path / "full" / "results.json").read_text() == '{"kept": true}'
 
 
+@pytest.mark.parametrize("override", [dict(shared_weights="contextual"), dict(context_alpha=0.05),
+                                      dict(context_fit="joint")])
+def test_an_override_of_crepss_update_reaches_creps_alone(override, tmp_path):
+    """A field only CREPS's update reads is CREPS's: EREPS's config refused it (no context features),
+    so ``reproduce`` with it could not run at all; the configurations are built before the report's
+    check that nothing has finished."""
+    with pytest.raises(ValueError, match="report: no seed"):
+        reproduce(tmp_path / "new", quick=True, workers=1, quiet=True, report=True, **override)
+
+
 def test_a_refused_configuration_trains_nothing_and_creates_nothing(tmp_path):
     with pytest.raises(ValueError, match="min_std: expected min_std <= init_std"):
         reproduce(tmp_path / "new", quick=True, workers=1, quiet=True, min_std=5.0)
