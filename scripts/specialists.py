@@ -7,7 +7,9 @@ context_min=MU context_max=MU``). ``python scripts/specialists.py --specialist 0
 median return over seeds of every run and of the specialists and whether the run is within 5 %
 of them (its median at least the specialists' less 5 % of their magnitude), with the gap's 95 %
 bootstrap interval over the seeds and whether that interval decides the criterion
-(``learner.compare.specialist_gap``)."""
+(``learner.compare.specialist_gap``). With ``--cross`` it first prints each set of specialists' median
+return at every specialist's friction (``{"trained": MU, "at": MU2, ...}``): how much a policy for
+one part is worth at another, the value of the context for the specialists themselves."""
 
 import argparse
 import json
@@ -84,16 +86,24 @@ def seed_returns(policies: list[Policy], context: float, client: InProcessClient
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("runs", nargs="+")
+    parser.add_argument("runs", nargs="*")
     parser.add_argument("--specialist", type=specialist, action="append", required=True)
     parser.add_argument("--workers", type=integer(1, 64), default=2)
+    parser.add_argument("--cross", action="store_true", help="roll each specialist set out at every specialist's friction")
     args = parser.parse_args()
+    if not args.runs and not args.cross:
+        parser.error("expected generalist runs, or --cross")
     spec = check_runs(args.specialist, args.runs)
     policies = {runs: [policy for run in runs.split(",") for policy in seed_policies(run)]  # all read before any rollout
                 for runs in (*(run for _, run in args.specialist), *args.runs)}
     client = InProcessClient(args.workers, tasks=(spec,))  # a task file's variant too
     try:
-        for mu, run in args.specialist:
+        for trained, run in args.specialist if args.cross else ():
+            for at, _ in args.specialist:
+                returns = seed_returns(policies[run], at, client)
+                print(json.dumps({"trained": trained, "at": at, "specialists": run,
+                                  "median": float(np.median(returns)), "returns": returns}))
+        for mu, run in args.specialist if args.runs else ():
             best = seed_returns(policies[run], mu, client)
             row = {"context": mu, "specialists": run, "specialist_median": float(np.median(best)),
                    "specialist_returns": best, "runs": {}}
