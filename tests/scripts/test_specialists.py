@@ -106,3 +106,19 @@ def test_runs_of_a_task_file_variant_are_rolled_out_on_that_task(tmp_path):
     assert result.returncode == 0, result.stderr
     row = json.loads(result.stdout)
     assert row["context"] == 0.9 and len(row["specialist_returns"]) == 2 and len(row["runs"][generalist]["returns"]) == 2
+
+
+def test_cross_rolls_every_specialist_set_out_at_every_specialists_friction(tmp_path):
+    """``--cross`` without generalists: one row per (trained, at) pair, each seed's return there; the
+    initial mean, the same policy in both sets, returns the same at one friction whichever set holds it."""
+    at_03 = _seeded_run(tmp_path / "spec03", "insertion2d", 0.3, 0.3)
+    at_15 = _seeded_run(tmp_path / "spec15", "insertion2d", 1.5, 1.5)
+    result = _specialists("--workers", "1", "--cross", "--specialist", f"0.3={at_03}", "--specialist", f"1.5={at_15}")
+    assert result.returncode == 0, result.stderr
+    rows = {(row["trained"], row["at"]): row for row in map(json.loads, result.stdout.splitlines())}
+    assert set(rows) == {(0.3, 0.3), (0.3, 1.5), (1.5, 0.3), (1.5, 1.5)}
+    assert all(len(row["returns"]) == 2 for row in rows.values())
+    assert rows[0.3, 1.5]["returns"] == rows[1.5, 1.5]["returns"] and rows[0.3, 0.3]["returns"] == rows[1.5, 0.3]["returns"]
+    assert rows[0.3, 0.3]["returns"] != rows[0.3, 1.5]["returns"]  # the friction changes the rollout
+    neither = _specialists("--specialist", f"0.3={at_03}")
+    assert neither.returncode == 2 and "expected generalist runs, or --cross" in neither.stderr
