@@ -230,8 +230,11 @@ def reproduce(out: str | Path, quick: bool = False, workers: int | None = None, 
         if own_client:
             client.close()
     chosen = next(iter(configs.values()))
-    ridge = {algo: config.context_ridge for (_, algo), config in configs.items()}  # EREPS: 0, it has no ridge
-    results = {"protocol": {**proto, "family": chosen.family, "context_ridge": ridge, "seeds": used,
+    # the fields of CREPS's update that EREPS's runs did not take (_run_options), as each algorithm ran
+    # them: context_ridge always (EREPS: 0, it has no ridge), the others when overridden
+    per_algo = {name: {algo: getattr(config, name) for (_, algo), config in configs.items()}
+                for name in CREPS_ONLY_FIELDS if name == "context_ridge" or name in proto}
+    results = {"protocol": {**proto, "family": chosen.family, **per_algo, "seeds": used,
                             "cold_start_k0": {name: spec.search.cold_start_k0 for name, (_, spec) in specs.items()},
                             "quick": quick, "report": report},
                "runs": runs, "profiles": profiles, "claims": claims(runs, profiles),

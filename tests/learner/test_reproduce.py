@@ -90,6 +90,22 @@ def test_an_override_of_crepss_update_reaches_creps_alone(override, tmp_path):
         reproduce(tmp_path / "new", quick=True, workers=1, quiet=True, report=True, **override)
 
 
+def test_an_override_of_crepss_update_is_recorded_as_each_algorithm_ran_it(tmp_path):
+    """results.json's protocol records a CREPS-only override per algorithm, as context_ridge is:
+    EREPS ran without it (its own experiment.json says so), so a flat "shared_weights": "contextual"
+    would misstate EREPS's run."""
+    small = {**SMALL, "context_ridge": None}
+    results = reproduce(tmp_path / "out", **small, shared_weights="contextual", context_alpha=0.05)
+    protocol = json.loads((tmp_path / "out" / "results.json").read_text())["protocol"]
+    assert protocol["shared_weights"] == {"creps": "contextual", "ereps": "episodic"}
+    assert protocol["context_alpha"] == {"creps": 0.05, "ereps": 1.0}
+    assert protocol["context_ridge"] == {"creps": 0.1, "ereps": 0.0} and "context_fit" not in protocol  # not given
+    runs = results["runs"]["insertion2d"]
+    for algo in ("creps", "ereps"):
+        assert {k: runs[algo]["protocol"][k] for k in ("shared_weights", "context_alpha")} == \
+            {k: protocol[k][algo] for k in ("shared_weights", "context_alpha")}
+
+
 def test_a_refused_configuration_trains_nothing_and_creates_nothing(tmp_path):
     with pytest.raises(ValueError, match="min_std: expected min_std <= init_std"):
         reproduce(tmp_path / "new", quick=True, workers=1, quiet=True, min_std=5.0)
