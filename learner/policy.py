@@ -215,11 +215,20 @@ def _checkpoint_policy(path: Path) -> Policy:
 
 def seed_policies(run: str | Path) -> list[Policy]:
     """The final policy of every ``seed_<n>`` of a ``civic train`` run directory, by seed; a run
-    without one, or a seed directory that holds no policy, is a ValueError naming it."""
+    without one, a seed directory that holds no policy, or a seed not finished (a checkpoint short
+    of its iterations, no ``policy.json``) is a ValueError naming it."""
     seeds = sorted((p for p in Path(run).glob("seed_*") if p.is_dir() and p.name[5:].isdigit() and p.name[5:].isascii()),
                    key=lambda p: int(p.name[5:]))
     if not seeds:
         raise ValueError(f"run: {run} holds no seed_<n> directory (expected a civic train run directory)")
+    for seed in seeds:  # a seed still training (or cut short) has a checkpoint but no final policy yet
+        if not (seed / "policy.json").is_file() and (seed / "checkpoint.json").is_file():
+            state = read_json_object(seed / "checkpoint.json", "run")
+            total = (state.get("config") or {}).get("iterations") if isinstance(state.get("config"), dict) else None
+            if not isinstance(total, int) or state.get("iteration") != total + 1:
+                raise ValueError(f"run: {seed} has not finished (its checkpoint at iteration "
+                                 f"{state.get('iteration')!r:.20} of {total!r:.20}, no policy.json); expected a "
+                                 f"finished seed's final policy")
     try:
         return [load_policy(seed) for seed in seeds]
     except OSError as err:

@@ -3,7 +3,7 @@ run rolled out at each specialist's friction, against the final policies of EREP
 trained at that friction alone with the same budget (``learning_ablation.py TASK ereps 0-9 OUT
 context_min=MU context_max=MU``). ``python scripts/specialists.py --specialist 0.3=DIR
 --specialist 0.9=DIR --specialist 1.5=DIR [--workers 2] RUN...`` (each DIR and RUN may be
-``DIR,DIR``: the seeds of several runs pooled) prints, per friction, the
+``DIR,DIR``: the seeds of several runs pooled, each seed once; one set per friction) prints, per friction, the
 median return over seeds of every run and of the specialists and whether the run is within 5 %
 of them (its median at least the specialists' less 5 % of their magnitude), with the gap's 95 %
 bootstrap interval over the seeds and whether that interval decides the criterion
@@ -53,11 +53,33 @@ def trained_on(run: str) -> tuple[TaskSpec, float, float]:
         raise ValueError(f"run: {run}/experiment.json: {str(err).removeprefix('task: ')}") from None
 
 
+def check_pool(runs: str) -> None:
+    """``DIR[,DIR...]``: no empty name, and no seed pooled twice (a directory given twice, or two
+    directories holding one seed number: its return would count twice in the median and the
+    bootstrap); a ValueError naming them."""
+    dirs = runs.split(",")
+    if not all(dirs):
+        raise ValueError(f"{runs}: expected DIR[,DIR...], got an empty directory name")
+    seen: dict[str, str] = {}
+    for run in dirs:
+        for seed in sorted(p.name for p in Path(run).glob("seed_*") if p.is_dir()):
+            if seed in seen:
+                raise ValueError(f"{runs}: {seed} is in both {seen[seed]} and {run}; expected each seed pooled once")
+            seen[seed] = run
+
+
 def check_runs(specialists: list[tuple[float, str]], generalists: list[str]) -> TaskSpec:
     """Every specialist run trained at its friction alone, every other run trained on a range that
     holds each specialist's friction, and every run on one task (one name and one file's contents);
     that task, or a ValueError naming the run."""
     tasks = {}
+    frictions = [mu for mu, _ in specialists]
+    if len(set(frictions)) != len(frictions):
+        twice = next(mu for mu in frictions if frictions.count(mu) > 1)
+        raise ValueError(f"--specialist: {twice} given twice; expected one set of specialists per friction "
+                         f"(pool their runs as {twice}=DIR,DIR)")
+    for runs in (*(run for _, run in specialists), *generalists):
+        check_pool(runs)
     for mu, runs in specialists:
         for run in runs.split(","):
             spec, low, high = trained_on(run)

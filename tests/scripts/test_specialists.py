@@ -122,3 +122,44 @@ def test_cross_rolls_every_specialist_set_out_at_every_specialists_friction(tmp_
     assert rows[0.3, 0.3]["returns"] != rows[0.3, 1.5]["returns"]  # the friction changes the rollout
     neither = _specialists("--specialist", f"0.3={at_03}")
     assert neither.returncode == 2 and "expected generalist runs, or --cross" in neither.stderr
+
+
+def test_a_friction_given_twice_an_empty_name_or_a_seed_pooled_twice_is_refused(tmp_path):
+    """Each refused in one line before any rollout: two sets at one friction (``--cross`` printed each
+    pair twice), ``DIR,`` (read ``./experiment.json``), and one seed pooled twice (counted twice in
+    the median and the bootstrap)."""
+    at_03 = _seeded_run(tmp_path / "spec03", "insertion2d", 0.3, 0.3, seeds=1)
+    again = _seeded_run(tmp_path / "spec03b", "insertion2d", 0.3, 0.3, seeds=1)
+    generalist = _run_dir(tmp_path / "gen", "insertion2d", 0.3, 1.5)
+    refusals = {
+        ("--cross", "--specialist", f"0.3={at_03}", "--specialist", f"0.3={again}"):
+            "--specialist: 0.3 given twice; expected one set of specialists per friction (pool their runs as 0.3=DIR,DIR)",
+        ("--specialist", f"0.3={at_03},", generalist): f"{at_03},: expected DIR[,DIR...], got an empty directory name",
+        ("--specialist", f"0.3={at_03}", f"{generalist},"): f"{generalist},: expected DIR[,DIR...], got an empty "
+                                                           f"directory name",
+        ("--specialist", f"0.3={at_03},{again}", generalist): f"{at_03},{again}: seed_0 is in both {at_03} and "
+                                                              f"{again}; expected each seed pooled once",
+    }
+    for args, message in refusals.items():
+        result = _specialists(*args)
+        assert (result.returncode, result.stdout, result.stderr) == (1, "", f"specialists.py: error: {message}\n")
+
+
+def test_a_seed_still_training_is_refused_not_rolled_out_at_its_checkpoint(tmp_path):
+    """A seed with a checkpoint short of its iterations and no policy.json (a run still training, or
+    cut short) is not a final policy."""
+    from learner.trainer import TrainConfig, make_learner
+
+    at_03 = _seeded_run(tmp_path / "spec03", "insertion2d", 0.3, 0.3, seeds=1)
+    generalist = _run_dir(tmp_path / "gen", "insertion2d", 0.3, 1.5)
+    config = TrainConfig(task="insertion2d", algo="ereps", seed=0, iterations=3)
+    (tmp_path / "gen" / "seed_0").mkdir()
+    state = {"config": {**config.__dict__}, "iteration": 2, "learner": make_learner(config).state_dict()}
+    (tmp_path / "gen" / "seed_0" / "checkpoint.json").write_text(json.dumps(state))
+    result = _specialists("--specialist", f"0.3={at_03}", generalist)
+    assert (result.returncode, result.stdout) == (1, ""), result.stderr
+    assert result.stderr == (f"specialists.py: error: run: {generalist}/seed_0 has not finished (its checkpoint at "
+                             f"iteration 2 of 3, no policy.json); expected a finished seed's final policy\n")
+    state["iteration"] = 4  # finished: its checkpoint is its final policy
+    (tmp_path / "gen" / "seed_0" / "checkpoint.json").write_text(json.dumps(state))
+    assert "has not finished" not in _specialists("--workers", "1", "--specialist", f"0.3={at_03}", generalist).stderr
