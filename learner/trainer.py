@@ -203,9 +203,9 @@ class TrainConfig:
         return load_task(self.task)
 
 
-# TrainConfig fields only CREPS's update reads (EREPS has no context features)
-CREPS_ONLY_FIELDS = ("context_ridge", "context_shrinkage", "dual_context", "context_fit", "context_epsilon",
-                     "context_alpha", "shared_weights")
+# TrainConfig fields only CREPS reads, for its context features and its update (EREPS has no context features)
+CREPS_ONLY_FIELDS = ("n_rbf", "rbf_overlap", "kl_grid", "context_ridge", "context_shrinkage", "dual_context",
+                     "context_fit", "context_epsilon", "context_alpha", "shared_weights")
 
 
 # Fields added to TrainConfig after runs were made, with the value that reproduces what those runs

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from learner.reproduce import reproduce
+from learner.reproduce import _run_options, reproduce
 
 FIGURE_CONTEXTS = (0.3, 0.6, 0.9, 1.2, 1.5)  # the figures' contexts: 5 evenly over the shipped range
 
@@ -151,3 +151,15 @@ def test_the_default_tasks_include_fragile2d_and_results_compare_creps_with_erep
     assert difference["final_return_mean"] == pytest.approx(sum(creps) / 2 - sum(ereps) / 2)
     low, high = difference["ci95"]
     assert low <= high and difference["return_at_least"] == (high >= 0)
+
+
+def test_erepss_runs_take_none_of_crepss_fields():
+    """``n_rbf``, ``rbf_overlap`` and ``kl_grid`` shape CREPS's features and step bound only: given to
+    ``reproduce``, EREPS's manifest recorded them although EREPS computed the same without them, so a
+    later ``--report`` of an EREPS run made without them was refused."""
+    from tasks import load_task
+
+    proto = {"iterations": 4, "n_rbf": 3, "rbf_overlap": 2.0, "kl_grid": 5, "context_alpha": 0.05}
+    spec = load_task("insertion2d")
+    assert _run_options(spec, "creps", proto).items() >= proto.items()
+    assert _run_options(spec, "ereps", proto) == {"k0_ref": spec.search.cold_start_k0, "iterations": 4}
