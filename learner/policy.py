@@ -183,7 +183,7 @@ def load_policy(path: str | Path) -> Policy:
         if (path / "policy.json").is_file():
             path = path / "policy.json"
         elif (path / "checkpoint.json").is_file():
-            return _checkpoint_policy(path / "checkpoint.json")
+            return _checkpoint_policy(path / "checkpoint.json", read_json_object(path / "checkpoint.json", "init"))
         else:
             raise FileNotFoundError(f"init: {path} holds neither policy.json nor checkpoint.json "
                                     f"(expected a civic train run directory or a policy file)")
@@ -196,10 +196,10 @@ def load_policy(path: str | Path) -> Policy:
     return Policy.from_dict(data, str(path))
 
 
-def _checkpoint_policy(path: Path) -> Policy:
-    """The policy in a seed's ``checkpoint.json``, its config read as ``Trainer`` reads it (fields
-    added since at their earlier values) and its learner state checked against that config."""
-    state = read_json_object(path, "init")
+def _checkpoint_policy(path: Path, state: dict) -> Policy:
+    """The policy in a seed's ``checkpoint.json`` at ``path`` (its contents ``state``), its config read
+    as ``Trainer`` reads it (fields added since at their earlier values) and its learner state
+    checked against that config."""
     try:
         config = TrainConfig(**with_earlier_fields(state.get("config")))
     except (TypeError, ValueError) as err:
@@ -221,16 +221,19 @@ def seed_policies(run: str | Path) -> list[Policy]:
                    key=lambda p: int(p.name[5:]))
     if not seeds:
         raise ValueError(f"run: {run} holds no seed_<n> directory (expected a civic train run directory)")
-    for seed in seeds:  # a seed still training (or cut short) has a checkpoint but no final policy yet
-        if not (seed / "policy.json").is_file() and (seed / "checkpoint.json").is_file():
-            state = read_json_object(seed / "checkpoint.json", "run")
-            total = (state.get("config") or {}).get("iterations") if isinstance(state.get("config"), dict) else None
-            if not isinstance(total, int) or state.get("iteration") != total + 1:
-                raise ValueError(f"run: {seed} has not finished (its checkpoint at iteration "
-                                 f"{state.get('iteration')!r:.20} of {total!r:.20}, no policy.json); expected a "
-                                 f"finished seed's final policy")
+    # a seed still training (or cut short) has a checkpoint but no final policy yet: each read once
+    checkpoints = {seed: read_json_object(seed / "checkpoint.json", "run") for seed in seeds
+                   if not (seed / "policy.json").is_file() and (seed / "checkpoint.json").is_file()}
+    for seed, state in checkpoints.items():
+        config = state.get("config")
+        total = config.get("iterations") if isinstance(config, dict) else None
+        if not isinstance(total, int) or state.get("iteration") != total + 1:
+            raise ValueError(f"run: {seed} has not finished (its checkpoint at iteration "
+                             f"{state.get('iteration')!r:.20} of {total!r:.20}, no policy.json); expected a "
+                             f"finished seed's final policy")
     try:
-        return [load_policy(seed) for seed in seeds]
+        return [_checkpoint_policy(seed / "checkpoint.json", checkpoints[seed]) if seed in checkpoints
+                else load_policy(seed) for seed in seeds]
     except OSError as err:
         raise ValueError(str(err)) from None
 
