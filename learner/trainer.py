@@ -65,11 +65,11 @@ class TrainConfig:
     toward zero in every fit (a ridge; None: ``CREPS_CONTEXT_RIDGE`` for CREPS, 0 for EREPS, which
     has no context features: another value is refused for it); ``context_shrinkage`` "loocv"
     chooses that ridge per update by leave-one-out cross-validation instead (``learner.reps``);
-    ``dual_context`` false (joint fit only) weighs CREPS's samples by the episodic dual (EREPS's weights); ``context_fit``
-    "residual" (None: ``CREPS_CONTEXT_FIT`` for CREPS, "joint" for EREPS) gives CREPS's context-free
-    part EREPS's step (with the default ``shared_weights``) and fits the context weights to what it
-    leaves, their own step bounded by ``context_epsilon`` (None: ``CREPS_CONTEXT_EPSILON``), "joint" fits both in one step
-    (``learner.reps``); ``context_alpha`` below 1 (residual fit only; None: ``CREPS_CONTEXT_ALPHA`` for
+    ``dual_context`` false (joint fit only) weighs CREPS's samples by the episodic dual (EREPS's
+    weights); ``context_fit`` "residual" (None: ``CREPS_CONTEXT_FIT`` for CREPS, "joint" for EREPS)
+    gives CREPS's context-free part EREPS's step (with the default ``shared_weights``) and fits the
+    context weights to what it leaves, their own step bounded by ``context_epsilon`` (None:
+    ``CREPS_CONTEXT_EPSILON``), "joint" fits both in one step (``learner.reps``); ``context_alpha`` below 1 (residual fit only; None: ``CREPS_CONTEXT_ALPHA`` for
     its default, 1 otherwise) holds the context weights until a permutation test of the kept samples
     at that level has shown a context effect, 1 opens their step from the first update, as before the
     test existed (``learner.reps``); ``shared_weights`` "contextual" (residual fit only) fits the
