@@ -1,0 +1,210 @@
+"""Whether a thesis-protocol batch shows a context effect at all: every update of recorded EREPS runs
+replayed through CREPS's default update with its context step held closed (EREPS's update to the last
+bit: each replayed mean is checked against the mean the run recorded at that iteration), and on each
+update's kept samples the p-values of three permutation tests of a context effect:
+
+- ``episodic``: the default's test (``learner.reps.context_test_p``, the replayed update's own): the
+  whitened deviations from the policy's mean, weighted by the episodic dual's weights, against the
+  centred context features;
+- ``halves``: the samples split at the median context, each half weighted by its own episodic dual (its
+  own z-scored returns, so an easy half does not take the weight), the statistic the squared whitened
+  distance between the halves' weighted mean deviations;
+- ``returns``: the interaction of the deviations and the context features in the returns (their normal
+  scores), the score of the interaction terms on the residuals of a model with both main effects.
+
+Each recomputes its whole statistic for each of the ``PERMUTATIONS`` shuffles of the contexts over the
+samples (contexts drawn independently of the context-free policy's samples: a valid null wherever the
+returns do not depend on the context). ``--null shuffle`` first shuffles the contexts across each
+seed's whole run, which removes any dependence on them: the rates the tests give without an effect.
+
+``python scripts/context_test_power.py [--null shuffle] [--level 0.01] [--out FILE] RUN...`` (EREPS run
+directories of ``civic train`` / ``learning_ablation.py``); prints, per test, how many seeds a test at
+``--level`` would have opened (latched at its first p-value at or below the level), the share of all
+updates at or below 0.05 and ``--level``, and on how many seeds the whole run's evidence rejects at 0.05:
+Fisher's combination of the p-values of the updates whose kept samples do not overlap (every
+``reuse + 1``-th). docs/RESULTS.md, section 7.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import deque
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.stats import chi2, norm, rankdata
+
+from learner.files import read_json_object
+from learner.reps import PERMUTATIONS
+from learner.trainer import CREPS_ONLY_FIELDS, TrainConfig, make_learner, with_earlier_fields
+
+TESTS = ("episodic", "halves", "returns")
+
+
+def shuffles(n: int) -> NDArray[np.int64]:
+    """The identity and ``PERMUTATIONS`` shuffles of ``n`` samples (a fixed stream), (1 + PERMUTATIONS, n)."""
+    rng = np.random.default_rng(0)
+    return np.vstack([np.arange(n)] + [rng.permutation(n) for _ in range(PERMUTATIONS)])
+
+
+def p_value(statistics: NDArray) -> float:
+    """The share of shuffles (the first row the data's own order) whose statistic is at least the data's."""
+    return float((1 + np.sum(~(statistics[1:] < statistics[0]))) / len(statistics))
+
+
+def episodic_weights(returns: NDArray, q: NDArray, epsilon: float) -> NDArray:
+    """The episodic REPS dual's sample weights for each row of ``returns`` (B, n) and base weights ``q``
+    (B, n; zero outside the row's samples): ``q exp(R / eta)`` with ``KL(p || q) = epsilon``, ``eta`` by
+    bisection on its logarithm (learning.md 1.2, without context features)."""
+    log_q = np.log(np.maximum(q, 1e-300))
+    lo, hi = np.full(len(returns), -12.0), np.full(len(returns), 8.0)
+
+    def weights(log_eta: NDArray) -> NDArray:
+        log_p = np.where(q > 0, log_q + returns / np.exp(log_eta)[:, None], -np.inf)
+        p = np.exp(log_p - log_p.max(axis=1, keepdims=True))
+        return p / p.sum(axis=1, keepdims=True)
+
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        p = weights(mid)
+        kl = np.sum(np.where(p > 0, p * (np.log(np.maximum(p, 1e-300)) - log_q), 0.0), axis=1)
+        lo, hi = np.where(kl > epsilon, mid, lo), np.where(kl > epsilon, hi, mid)
+    return weights(hi)
+
+
+def halves_p(contexts: NDArray, deviations: NDArray, returns: NDArray, q: NDArray, epsilon: float) -> float:
+    """The ``halves`` test's p-value (module docstring)."""
+    s = contexts[shuffles(len(returns))]
+    low = s <= np.median(contexts)
+    means = []
+    for half in (low, ~low):
+        w = np.where(half, q, 0.0)
+        w /= w.sum(axis=1, keepdims=True)
+        centre = np.sum(w * returns, axis=1, keepdims=True)
+        spread = np.sqrt(np.sum(w * (returns - centre) ** 2, axis=1, keepdims=True))
+        z_scored = np.where(half, (returns - centre) / np.maximum(spread, 1e-12), 0.0)
+        means.append(episodic_weights(z_scored, w, epsilon) @ deviations)
+    return p_value(np.sum((means[0] - means[1]) ** 2, axis=1))
+
+
+def returns_p(features: NDArray, deviations: NDArray, returns: NDArray, q: NDArray, ridge: float = 1.0) -> float:
+    """The ``returns`` test's p-value (module docstring): ``features`` the context features without the
+    bias (n, k), a ``ridge`` on the deviations' main effect (15-28 of them against 10-40 samples)."""
+    n, d = deviations.shape
+    y = norm.ppf((rankdata(returns) - 0.5) / n)
+    F = features[shuffles(n)]
+    F = F - np.einsum("i,bik->bk", q, F)[:, None, :]
+    X = np.concatenate([np.ones(F.shape[:2] + (1,)), F, np.broadcast_to(deviations, F.shape[:2] + (d,))], axis=2)
+    penalty = np.diag(np.r_[np.full(1 + F.shape[2], 1e-9), np.full(d, ridge)])
+    beta = np.linalg.solve(np.einsum("bik,i,bil->bkl", X, q, X) + penalty, np.einsum("bik,i,i->bk", X, q, y)[..., None])
+    residual = y - np.einsum("bik,bk->bi", X, beta[..., 0])
+    score = np.einsum("bi,i,bik,id->bkd", residual, q, F, deviations)
+    return p_value(np.einsum("bkd,bkd->b", score, score))
+
+
+def recorded_batches(seed_dir: Path) -> tuple[list[tuple[NDArray, NDArray, NDArray]], dict[int, NDArray]]:
+    """A seed's training batches (contexts, z, returns) in order and its evaluated mean per iteration."""
+    batches: dict[int, list[dict]] = {}
+    means: dict[int, NDArray] = {}
+    for line in (seed_dir / "rollouts.jsonl").read_text().splitlines():
+        row = json.loads(line)
+        if row["kind"] == "train":
+            batches.setdefault(row["iteration"], []).append(row)
+        else:
+            means.setdefault(row["iteration"], np.array(row["z"]))
+    ordered = [[(r["context"], r["z"], r["return"]) for r in batches[i]] for i in sorted(batches)]
+    return [tuple(np.array(column) for column in zip(*batch)) for batch in ordered], means
+
+
+def replayed_p_values(seed_dir: Path, null: bool) -> dict:
+    """Every update's p-value of each test on a recorded EREPS seed (module docstring), and ``kept``:
+    the batches an update keeps (``reuse + 1``)."""
+    state = read_json_object(seed_dir / "checkpoint.json", "run")
+    config = TrainConfig(**with_earlier_fields(state["config"]))
+    if config.algo != "ereps":
+        raise ValueError(f"run: {seed_dir} was trained by {config.algo}, expected an EREPS run (a context-free policy)")
+    creps = TrainConfig(**{**{k: v for k, v in asdict(config).items() if k not in CREPS_ONLY_FIELDS}, "algo": "creps"})
+    learner = make_learner(creps)
+    learner.context_alpha = -1.0  # the test's p-value is computed and never opens the step: EREPS's update
+    batches, means = recorded_batches(seed_dir)
+    if null:
+        shuffled = np.random.default_rng(config.seed).permutation(np.concatenate([b[0] for b in batches]))
+        parts = np.split(shuffled, np.cumsum([len(b[0]) for b in batches])[:-1])
+        batches = [(part, z, R) for part, (_, z, R) in zip(parts, batches)]
+    kept: deque = deque(maxlen=learner.reuse + 1)
+    p = {test: [] for test in TESTS}
+    for iteration, (contexts, z, returns) in enumerate(batches, start=1):
+        kept.append(contexts)
+        learner._history.append((learner._psi(contexts), z, returns, learner.W.copy(), learner.cov.copy()))
+        psi = np.vstack([h[0] for h in learner._history])
+        theta = np.vstack([h[1] for h in learner._history])
+        R = np.concatenate([h[2] for h in learner._history])
+        q = learner._mixture_weights(psi, theta)
+        R = (R - q @ R) / max(np.sqrt(q @ (R - q @ R) ** 2), 1e-12)  # as CREPS.update normalises them
+        deviations = np.linalg.solve(np.linalg.cholesky(learner.cov), (theta - psi @ learner.W).T).T
+        learner._history.pop()
+        p["halves"].append(halves_p(np.concatenate(kept), deviations, R, q, learner.epsilon))
+        p["returns"].append(returns_p(psi[:, 1:], deviations, R, q))
+        learner.update(contexts, z, returns)
+        p["episodic"].append(learner.last_context_p)
+        if not null and not np.array_equal(learner.mean(0.9), means[iteration]):
+            raise ValueError(f"run: {seed_dir}'s replay left its recorded mean at iteration {iteration} (by "
+                             f"{np.abs(learner.mean(0.9) - means[iteration]).max():.3g}); expected EREPS's update")
+    return {**p, "kept": learner.reuse + 1}
+
+
+def summary(rows: list[dict], test: str, level: float) -> dict:
+    """How the seeds' p-values of ``test`` would have opened a test at ``level`` (module docstring)."""
+    first = [next(i for i, p in enumerate(row[test], start=1) if p <= level) for row in rows
+             if min(row[test]) <= level]
+    every = np.concatenate([row[test] for row in rows])
+    late = np.concatenate([row[test][len(row[test]) // 2:] for row in rows])
+    combined = [chi2.sf(-2.0 * np.sum(np.log(row[test][row["kept"] - 1::row["kept"]])),
+                        2 * len(row[test][row["kept"] - 1::row["kept"]])) for row in rows]
+    return {"test": test, "level": level, "seeds": len(rows), "opened": len(first),
+            "opened_by_update_8": sum(f <= 8 for f in first),
+            "first_update_median": float(np.median(first)) if first else None,
+            "updates_at_or_below_0.05": round(float(np.mean(every <= 0.05)), 3),
+            "updates_at_or_below_level": round(float(np.mean(every <= level)), 3),
+            "late_half_at_or_below_0.05": round(float(np.mean(late <= 0.05)), 3),
+            "seeds_whole_run_at_or_below_0.05": int(np.sum(np.array(combined) <= 0.05))}
+
+
+def level(text: str) -> float:
+    """A test level in (0, 1)."""
+    value = float(text)
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"expected a test level in (0, 1), got {text!r}")
+    return value
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("runs", nargs="+")
+    parser.add_argument("--null", choices=("none", "shuffle"), default="none")
+    parser.add_argument("--level", type=level, default=0.01)
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args()
+    seeds = [seed for run in args.runs for seed in sorted(Path(run).glob("seed_*"), key=lambda p: int(p.name[5:]))]
+    if not seeds:
+        parser.error(f"runs: {', '.join(args.runs)} hold no seed_<n> directory (expected EREPS run directories)")
+    rows = []
+    for seed_dir in seeds:
+        try:
+            p_values = replayed_p_values(seed_dir, args.null == "shuffle")
+            rows.append({"seed": str(seed_dir), "null": args.null, **p_values})
+        except (OSError, KeyError, ValueError) as err:
+            parser.error(str(err))
+        if args.out:
+            with args.out.open("a") as out:
+                out.write(json.dumps(rows[-1]) + "\n")
+    for test in TESTS:
+        print(json.dumps({**summary(rows, test, args.level), "null": args.null}))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
