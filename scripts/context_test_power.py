@@ -15,14 +15,18 @@ update's kept samples the p-values of three permutation tests of a context effec
 Each recomputes its whole statistic for each of the ``PERMUTATIONS`` shuffles of the contexts over the
 samples (contexts drawn independently of the context-free policy's samples: a valid null wherever the
 returns do not depend on the context). ``--null shuffle`` first shuffles the contexts across each
-seed's whole run, which removes any dependence on them: the rates the tests give without an effect.
+seed's whole run, which removes any dependence on them: the rates the tests give without an effect (and
+without the context's main effect on the returns, which in a batch lowers the episodic and returns tests'
+rates with or without an effect: docs/RESULTS.md, section 7). The closed update being blind to the
+contexts, the shuffled replay is checked against the recorded means too.
 
 ``python scripts/context_test_power.py [--null shuffle] [--level 0.01] [--out FILE] RUN...`` (EREPS run
 directories of ``civic train`` / ``learning_ablation.py``); prints, per test, how many seeds a test at
 ``--level`` would have opened (latched at its first p-value at or below the level), the share of all
 updates at or below 0.05 and ``--level``, and on how many seeds the whole run's evidence rejects at 0.05:
 Fisher's combination of the p-values of the updates whose kept samples do not overlap (every
-``reuse + 1``-th). docs/RESULTS.md, section 7.
+``reuse + 1``-th). ``--out`` is written (replaced) once every seed has replayed: a run that is refused
+leaves no file. docs/RESULTS.md, section 7.
 """
 
 from __future__ import annotations
@@ -108,23 +112,41 @@ def returns_p(features: NDArray, deviations: NDArray, returns: NDArray, q: NDArr
 
 def recorded_batches(seed_dir: Path) -> tuple[list[tuple[NDArray, NDArray, NDArray]], dict[int, NDArray]]:
     """A seed's training batches (contexts, z, returns) in order and its evaluated mean per iteration."""
+    log = seed_dir / "rollouts.jsonl"
     batches: dict[int, list[dict]] = {}
     means: dict[int, NDArray] = {}
-    for line in (seed_dir / "rollouts.jsonl").read_text().splitlines():
-        row = json.loads(line)
-        if row["kind"] == "train":
-            batches.setdefault(row["iteration"], []).append(row)
-        else:
-            means.setdefault(row["iteration"], np.array(row["z"]))
-    ordered = [[(r["context"], r["z"], r["return"]) for r in batches[i]] for i in sorted(batches)]
-    return [tuple(np.array(column) for column in zip(*batch)) for batch in ordered], means
+    for number, line in enumerate(log.read_text().splitlines(), start=1):
+        try:
+            row = json.loads(line)
+            kind, iteration = row["kind"], row["iteration"]
+            if kind == "train":
+                batches.setdefault(iteration, []).append((float(row["context"]), row["z"], float(row["return"])))
+            else:
+                means.setdefault(iteration, np.array(row["z"], dtype=float))
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+            raise ValueError(f"run: {log} line {number}: expected a rollout row with kind, iteration, context, z and "
+                             f"return, got {line!r:.80} ({type(err).__name__}: {err!s:.60})") from None
+    if not batches:
+        raise ValueError(f"run: {log} holds no train rows (expected a run's training batches)")
+    missing = [i for i in sorted(batches) if i not in means]
+    if missing:
+        raise ValueError(f"run: {log} has no evaluated mean at iteration {missing[0]} (expected an eval row after "
+                         f"each training batch, the replay's check)")
+    try:
+        return [tuple(np.array(column, dtype=float) for column in zip(*batches[i])) for i in sorted(batches)], means
+    except ValueError:
+        raise ValueError(f"run: {log}: expected the z of one iteration's train rows of one length") from None
 
 
 def replayed_p_values(seed_dir: Path, null: bool) -> dict:
     """Every update's p-value of each test on a recorded EREPS seed (module docstring), and ``kept``:
     the batches an update keeps (``reuse + 1``)."""
     state = read_json_object(seed_dir / "checkpoint.json", "run")
-    config = TrainConfig(**with_earlier_fields(state["config"]))
+    try:
+        config = TrainConfig(**with_earlier_fields(state["config"]))
+    except (KeyError, TypeError) as err:
+        raise ValueError(f"run: {seed_dir / 'checkpoint.json'}: expected a config of TrainConfig's fields "
+                         f"({type(err).__name__}: {err!s:.80})") from None
     if config.algo != "ereps":
         raise ValueError(f"run: {seed_dir} was trained by {config.algo}, expected an EREPS run (a context-free policy)")
     creps = TrainConfig(**{**{k: v for k, v in asdict(config).items() if k not in CREPS_ONLY_FIELDS}, "algo": "creps"})
@@ -149,9 +171,12 @@ def replayed_p_values(seed_dir: Path, null: bool) -> dict:
         learner._history.pop()
         p["halves"].append(halves_p(np.concatenate(kept), deviations, R, q, learner.epsilon))
         p["returns"].append(returns_p(psi[:, 1:], deviations, R, q))
-        learner.update(contexts, z, returns)
+        try:
+            learner.update(contexts, z, returns)
+        except ValueError as err:
+            raise ValueError(f"run: {seed_dir} iteration {iteration}: {err}") from None
         p["episodic"].append(learner.last_context_p)
-        if not null and not np.array_equal(learner.mean(0.9), means[iteration]):
+        if not np.array_equal(learner.mean(0.9), means[iteration]):  # the closed update is blind to the contexts
             raise ValueError(f"run: {seed_dir}'s replay left its recorded mean at iteration {iteration} (by "
                              f"{np.abs(learner.mean(0.9) - means[iteration]).max():.3g}); expected EREPS's update")
     return {**p, "kept": learner.reuse + 1}
@@ -189,19 +214,24 @@ def main() -> None:
     parser.add_argument("--level", type=level, default=0.01)
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
+    named = [seed for run in args.runs for seed in Path(run).glob("seed_*")]
+    odd = [seed for seed in named if not seed.name[5:].isdigit()]
+    if odd:
+        parser.error(f"runs: {odd[0]} is not a seed_<n> directory (expected seed_ and a seed number)")
     seeds = [seed for run in args.runs for seed in sorted(Path(run).glob("seed_*"), key=lambda p: int(p.name[5:]))]
     if not seeds:
         parser.error(f"runs: {', '.join(args.runs)} hold no seed_<n> directory (expected EREPS run directories)")
+    if args.out and not args.out.parent.is_dir():
+        parser.error(f"--out: {args.out}'s directory does not exist (expected a file in an existing directory)")
     rows = []
     for seed_dir in seeds:
         try:
             p_values = replayed_p_values(seed_dir, args.null == "shuffle")
-            rows.append({"seed": str(seed_dir), "null": args.null, **p_values})
-        except (OSError, KeyError, ValueError) as err:
+        except (OSError, ValueError) as err:
             parser.error(str(err))
-        if args.out:
-            with args.out.open("a") as out:
-                out.write(json.dumps(rows[-1]) + "\n")
+        rows.append({"seed": str(seed_dir), "null": args.null, **p_values})
+    if args.out:  # written once every seed has replayed: no file of some seeds' rows
+        args.out.write_text("".join(json.dumps(row) + "\n" for row in rows))
     for test in TESTS:
         print(json.dumps({**summary(rows, test, args.level), "null": args.null}))
 

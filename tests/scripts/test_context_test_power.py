@@ -58,11 +58,35 @@ def test_a_log_whose_returns_were_edited_does_not_replay_and_is_refused(ereps_ru
             first["return"] = first["return"] + 500.0
             text = "".join(json.dumps(r) + "\n" for r in rows)
         (edited / "seed_0" / name).write_text(text)
-    result = _power(str(edited))
-    assert result.returncode != 0 and "left its recorded mean at iteration 1" in result.stderr
-    assert "Traceback" not in result.stderr
+    for null in ("none", "shuffle"):  # the closed update is blind to the contexts: shuffled, it replays the same
+        result = _power("--null", null, "--out", str(tmp_path / "p.jsonl"), str(edited))
+        assert result.returncode != 0 and "left its recorded mean at iteration 1" in result.stderr
+        assert "Traceback" not in result.stderr and not (tmp_path / "p.jsonl").exists()
     creps = _power(str(tmp_path / "none"))
     assert creps.returncode != 0 and "no seed_<n> directory" in creps.stderr
+
+
+def test_a_log_without_train_rows_a_seed_x_and_an_out_without_its_directory_are_refused_in_one_line(ereps_run, tmp_path):
+    (tmp_path / "bare" / "seed_0").mkdir(parents=True)
+    (tmp_path / "bare" / "seed_0" / "checkpoint.json").write_text((ereps_run / "seed_0" / "checkpoint.json").read_text())
+    evals = [line for line in (ereps_run / "seed_0" / "rollouts.jsonl").read_text().splitlines() if '"train"' not in line]
+    (tmp_path / "bare" / "seed_0" / "rollouts.jsonl").write_text("\n".join(evals) + "\n")
+    (tmp_path / "odd" / "seed_x").mkdir(parents=True)
+    for args, message in (([str(tmp_path / "bare")], "holds no train rows"),
+                          ([str(tmp_path / "odd")], "seed_x is not a seed_<n> directory"),
+                          (["--out", str(tmp_path / "missing" / "p.jsonl"), str(ereps_run)], "directory does not exist")):
+        result = _power(*args)
+        assert result.returncode != 0 and message in result.stderr and "Traceback" not in result.stderr, result.stderr
+
+
+def test_the_summary_latches_at_the_first_p_value_at_the_level_and_combines_the_disjoint_windows_only():
+    """Seed a opens at update 3, its disjoint windows (updates 2, 4) rejecting by Fisher; seed b opens at
+    update 1, a p-value the combination leaves out (its window overlaps update 2's)."""
+    rows = [{"halves": [0.5, 0.01, 0.005, 0.02], "kept": 2}, {"halves": [0.001, 0.9, 0.8, 0.9], "kept": 2}]
+    result = power.summary(rows, "halves", 0.005)
+    assert (result["opened"], result["first_update_median"], result["opened_by_update_8"]) == (2, 2.0, 2)
+    assert result["updates_at_or_below_0.05"] == 0.5 and result["updates_at_or_below_level"] == 0.25
+    assert result["late_half_at_or_below_0.05"] == 0.5 and result["seeds_whole_run_at_or_below_0.05"] == 1
 
 
 def _batch(rng: np.random.Generator, effect: float, main: float, n: int = 40, d: int = 6):
@@ -75,8 +99,9 @@ def _batch(rng: np.random.Generator, effect: float, main: float, n: int = 40, d:
 
 
 def test_the_halves_and_returns_tests_find_a_planted_context_effect_and_keep_near_their_level_without_one():
-    """40 samples in 6 dimensions: an optimum moving 2.4 standard deviations over the range is found at
-    0.05 in about half the batches (so a thesis-protocol batch's power is small); no effect, about 5 %."""
+    """40 samples in 6 dimensions: an optimum moving 4.8 standard deviations over the range (2.4 either
+    side of its middle) is found at 0.05 in about half the batches (so a thesis-protocol batch's power is
+    small); no effect, at most the level's 5 % and a little sampling error."""
     features = lambda s: np.stack([np.exp(-((s - c) / 1.2) ** 2) for c in (0.3, 1.5)], axis=1)
     q = np.full(40, 1 / 40)
     rates = {}
@@ -85,5 +110,5 @@ def test_the_halves_and_returns_tests_find_a_planted_context_effect_and_keep_nea
         p = np.array([[power.halves_p(s, z, R, q, 1.0), power.returns_p(features(s), z, R, q)]
                       for s, z, R in (_batch(rng, effect, main) for _ in range(40))])
         rates[effect] = np.mean(p <= 0.05, axis=0)
-    assert np.all(rates[0.0] <= 0.15), rates
+    assert np.all(rates[0.0] <= 0.1), rates
     assert np.all(rates[4.0] >= 0.3), rates
