@@ -18,7 +18,8 @@ returns do not depend on the context). ``--null shuffle`` first shuffles the con
 seed's whole run, which removes any dependence on them: the rates the tests give without an effect (and
 without the context's main effect on the returns, which in a batch lowers the episodic and returns tests'
 rates with or without an effect: docs/RESULTS.md, section 7). The closed update being blind to the
-contexts, the shuffled replay is checked against the recorded means too.
+contexts, the shuffled replay is checked against the recorded means too; for the same reason the check
+cannot see a log whose contexts alone were edited.
 
 ``python scripts/context_test_power.py [--null shuffle] [--level 0.01] [--out FILE] RUN...`` (EREPS run
 directories of ``civic train`` / ``learning_ablation.py``); prints, per test, how many seeds a test at
