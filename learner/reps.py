@@ -281,11 +281,7 @@ class CREPS:
         if not (np.all(np.isfinite(params)) and np.all(np.isfinite(returns))):
             raise ValueError("update: expected finite params and returns")
         self._history.append((self._psi(contexts), params, returns, self.W.copy(), self.cov.copy()))
-        psi = np.vstack([h[0] for h in self._history])
-        theta = np.vstack([h[1] for h in self._history])
-        R = np.concatenate([h[2] for h in self._history])
-        q = self._mixture_weights(psi, theta)
-        R = (R - q @ R) / max(np.sqrt(q @ (R - q @ R) ** 2), 1e-12)
+        psi, theta, R, q = self.kept_samples()
         if self.context_fit == "residual" and psi.shape[1] > 1:
             sol, kappa, kl_step = self._residual_update(psi, theta, R, q)
         else:
@@ -293,6 +289,15 @@ class CREPS:
             kappa, kl_step = self._bounded_fit(psi, theta, sol.p, q)
         return UpdateInfo(eta=sol.eta, kl=sol.kl, ess=sol.ess, n_samples=int(R.size), converged=sol.converged,
                           kl_step=kl_step, kappa=kappa)
+
+    def kept_samples(self) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """The kept batches' features ``psi`` (N, m), parameters (N, d), returns z-scored under their
+        mixture importance weights ``q`` (N,), and ``q``: what an update fits."""
+        psi = np.vstack([h[0] for h in self._history])
+        theta = np.vstack([h[1] for h in self._history])
+        R = np.concatenate([h[2] for h in self._history])
+        q = self._mixture_weights(psi, theta)
+        return psi, theta, (R - q @ R) / max(np.sqrt(q @ (R - q @ R) ** 2), 1e-12), q
 
     def _dual(self, R: NDArray, phi: NDArray, q: NDArray) -> DualSolution:
         """The dual over features ``phi``, started from the last update's solution when its size fits."""
@@ -492,16 +497,27 @@ def context_test_p(features: NDArray, deviations: NDArray, weights: NDArray) -> 
     largest = float(np.max(np.abs(deviations), initial=0.0))
     if math.isfinite(largest) and largest > 0:
         deviations = deviations / largest
-    rng = np.random.default_rng(0)
-    order = np.vstack([np.arange(n)] + [rng.permutation(n) for _ in range(PERMUTATIONS)])
-    X = features[order]  # (1 + PERMUTATIONS, n, k): the contexts' own order first
+    X = features[permutation_order(n)]  # (1 + PERMUTATIONS, n, k): the contexts' own order first
     X = X - np.einsum("i,bik->bk", weights, X)[:, None, :]
     y = deviations - weights @ deviations
     A = np.einsum("bik,i,bil->bkl", X, weights, X)
     A += (1e-9 * np.trace(A, axis1=1, axis2=2) + 1e-12)[:, None, None] * np.eye(X.shape[2])
     b = np.einsum("bik,i,id->bkd", X, weights, y)
     explained = np.einsum("bkd,bkd->b", np.linalg.solve(A, b), b)
-    return float((1 + np.sum(~(explained[1:] < explained[0]))) / (1 + PERMUTATIONS))  # nan: not below
+    return permutation_p_value(explained)
+
+
+def permutation_order(n: int) -> NDArray[np.int64]:
+    """The identity and ``PERMUTATIONS`` shuffles of ``n`` samples, (1 + PERMUTATIONS, n): a fixed
+    stream, so a test on a batch is a function of the batch."""
+    rng = np.random.default_rng(0)
+    return np.vstack([np.arange(n)] + [rng.permutation(n) for _ in range(PERMUTATIONS)])
+
+
+def permutation_p_value(statistics: NDArray) -> float:
+    """The share of the orders of ``permutation_order`` (the data's own first) whose statistic is at
+    least the data's; a statistic that is not a number is not below any (p 1)."""
+    return float((1 + np.sum(~(statistics[1:] < statistics[0]))) / len(statistics))
 
 
 def checked_array(value: object, field: str, shape: tuple[int | None, ...]) -> NDArray[np.float64]:

@@ -12,7 +12,7 @@ update's kept samples the p-values of three permutation tests of a context effec
 - ``returns``: the interaction of the deviations and the context features in the returns (their normal
   scores), the score of the interaction terms on the residuals of a model with both main effects.
 
-Each recomputes its whole statistic for each of the ``PERMUTATIONS`` shuffles of the contexts over the
+Each recomputes its whole statistic for each of the ``learner.reps.PERMUTATIONS`` shuffles of the contexts over the
 samples (contexts drawn independently of the context-free policy's samples: a valid null wherever the
 returns do not depend on the context). ``--null shuffle`` first shuffles the contexts across each
 seed's whole run, which removes any dependence on them: the rates the tests give without an effect (and
@@ -44,21 +44,10 @@ from numpy.typing import NDArray
 from scipy.stats import chi2, norm, rankdata
 
 from learner.files import read_json_object
-from learner.reps import PERMUTATIONS
+from learner.reps import permutation_order, permutation_p_value
 from learner.trainer import CREPS_ONLY_FIELDS, TrainConfig, make_learner, with_earlier_fields
 
 TESTS = ("episodic", "halves", "returns")
-
-
-def shuffles(n: int) -> NDArray[np.int64]:
-    """The identity and ``PERMUTATIONS`` shuffles of ``n`` samples (a fixed stream), (1 + PERMUTATIONS, n)."""
-    rng = np.random.default_rng(0)
-    return np.vstack([np.arange(n)] + [rng.permutation(n) for _ in range(PERMUTATIONS)])
-
-
-def p_value(statistics: NDArray) -> float:
-    """The share of shuffles (the first row the data's own order) whose statistic is at least the data's."""
-    return float((1 + np.sum(~(statistics[1:] < statistics[0]))) / len(statistics))
 
 
 def episodic_weights(returns: NDArray, q: NDArray, epsilon: float) -> NDArray:
@@ -83,7 +72,7 @@ def episodic_weights(returns: NDArray, q: NDArray, epsilon: float) -> NDArray:
 
 def halves_p(contexts: NDArray, deviations: NDArray, returns: NDArray, q: NDArray, epsilon: float) -> float:
     """The ``halves`` test's p-value (module docstring)."""
-    s = contexts[shuffles(len(returns))]
+    s = contexts[permutation_order(len(returns))]
     low = s <= np.median(contexts)
     means = []
     for half in (low, ~low):
@@ -93,7 +82,7 @@ def halves_p(contexts: NDArray, deviations: NDArray, returns: NDArray, q: NDArra
         spread = np.sqrt(np.sum(w * (returns - centre) ** 2, axis=1, keepdims=True))
         z_scored = np.where(half, (returns - centre) / np.maximum(spread, 1e-12), 0.0)
         means.append(episodic_weights(z_scored, w, epsilon) @ deviations)
-    return p_value(np.sum((means[0] - means[1]) ** 2, axis=1))
+    return permutation_p_value(np.sum((means[0] - means[1]) ** 2, axis=1))
 
 
 def returns_p(features: NDArray, deviations: NDArray, returns: NDArray, q: NDArray, ridge: float = 1.0) -> float:
@@ -101,14 +90,14 @@ def returns_p(features: NDArray, deviations: NDArray, returns: NDArray, q: NDArr
     bias (n, k), a ``ridge`` on the deviations' main effect (15-28 of them against 10-40 samples)."""
     n, d = deviations.shape
     y = norm.ppf((rankdata(returns) - 0.5) / n)
-    F = features[shuffles(n)]
+    F = features[permutation_order(n)]
     F = F - np.einsum("i,bik->bk", q, F)[:, None, :]
     X = np.concatenate([np.ones(F.shape[:2] + (1,)), F, np.broadcast_to(deviations, F.shape[:2] + (d,))], axis=2)
     penalty = np.diag(np.r_[np.full(1 + F.shape[2], 1e-9), np.full(d, ridge)])
     beta = np.linalg.solve(np.einsum("bik,i,bil->bkl", X, q, X) + penalty, np.einsum("bik,i,i->bk", X, q, y)[..., None])
     residual = y - np.einsum("bik,bk->bi", X, beta[..., 0])
     score = np.einsum("bi,i,bik,id->bkd", residual, q, F, deviations)
-    return p_value(np.einsum("bkd,bkd->b", score, score))
+    return permutation_p_value(np.einsum("bkd,bkd->b", score, score))
 
 
 def recorded_batches(seed_dir: Path) -> tuple[list[tuple[NDArray, NDArray, NDArray]], dict[int, NDArray]]:
@@ -163,11 +152,7 @@ def replayed_p_values(seed_dir: Path, null: bool) -> dict:
     for iteration, (contexts, z, returns) in enumerate(batches, start=1):
         kept.append(contexts)
         learner._history.append((learner._psi(contexts), z, returns, learner.W.copy(), learner.cov.copy()))
-        psi = np.vstack([h[0] for h in learner._history])
-        theta = np.vstack([h[1] for h in learner._history])
-        R = np.concatenate([h[2] for h in learner._history])
-        q = learner._mixture_weights(psi, theta)
-        R = (R - q @ R) / max(np.sqrt(q @ (R - q @ R) ** 2), 1e-12)  # as CREPS.update normalises them
+        psi, theta, R, q = learner.kept_samples()  # what the update will fit, before it moves the policy
         deviations = np.linalg.solve(np.linalg.cholesky(learner.cov), (theta - psi @ learner.W).T).T
         learner._history.pop()
         p["halves"].append(halves_p(np.concatenate(kept), deviations, R, q, learner.epsilon))
@@ -189,8 +174,8 @@ def summary(rows: list[dict], test: str, level: float) -> dict:
              if min(row[test]) <= level]
     every = np.concatenate([row[test] for row in rows])
     late = np.concatenate([row[test][len(row[test]) // 2:] for row in rows])
-    combined = [chi2.sf(-2.0 * np.sum(np.log(row[test][row["kept"] - 1::row["kept"]])),
-                        2 * len(row[test][row["kept"] - 1::row["kept"]])) for row in rows]
+    disjoint = [np.asarray(row[test][row["kept"] - 1::row["kept"]]) for row in rows]
+    combined = [chi2.sf(-2.0 * np.sum(np.log(window)), 2 * len(window)) for window in disjoint]
     return {"test": test, "level": level, "seeds": len(rows), "opened": len(first),
             "opened_by_update_8": sum(f <= 8 for f in first),
             "first_update_median": float(np.median(first)) if first else None,
@@ -215,11 +200,11 @@ def main() -> None:
     parser.add_argument("--level", type=level, default=0.01)
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
-    named = [seed for run in args.runs for seed in Path(run).glob("seed_*")]
-    odd = [seed for seed in named if not seed.name[5:].isdigit()]
+    named = [list(Path(run).glob("seed_*")) for run in args.runs]
+    odd = [seed for seeds in named for seed in seeds if not seed.name[5:].isdigit()]
     if odd:
         parser.error(f"runs: {odd[0]} is not a seed_<n> directory (expected seed_ and a seed number)")
-    seeds = [seed for run in args.runs for seed in sorted(Path(run).glob("seed_*"), key=lambda p: int(p.name[5:]))]
+    seeds = [seed for run in named for seed in sorted(run, key=lambda p: int(p.name[5:]))]
     if not seeds:
         parser.error(f"runs: {', '.join(args.runs)} hold no seed_<n> directory (expected EREPS run directories)")
     if args.out and not args.out.parent.is_dir():
