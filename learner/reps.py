@@ -271,7 +271,15 @@ class CREPS:
         return -0.5 * np.sum(z**2, axis=0) - np.sum(np.log(np.diag(L)))
 
     def update(self, contexts: ArrayLike, params: ArrayLike, returns: ArrayLike) -> UpdateInfo:
-        """Tell the learner a batch: contexts (N,), the parameters sampled for them (N, d), returns (N,)."""
+        """Tell the learner a batch: contexts (N,), the parameters sampled for them (N, d), returns (N,);
+        ``keep`` it, then ``fit``."""
+        self.keep(contexts, params, returns)
+        return self.fit()
+
+    def keep(self, contexts: ArrayLike, params: ArrayLike, returns: ArrayLike) -> None:
+        """Add a batch sampled from the current policy to the kept samples (the oldest beyond ``reuse``
+        leaves); the policy moves at the next ``fit``. A wrong shape or a value that is not finite is a
+        ValueError and keeps nothing."""
         contexts = np.atleast_1d(np.asarray(contexts, dtype=float))
         params = np.asarray(params, dtype=float).reshape(contexts.size, -1)
         returns = np.asarray(returns, dtype=float)
@@ -281,6 +289,9 @@ class CREPS:
         if not (np.all(np.isfinite(params)) and np.all(np.isfinite(returns))):
             raise ValueError("update: expected finite params and returns")
         self._history.append((self._psi(contexts), params, returns, self.W.copy(), self.cov.copy()))
+
+    def fit(self) -> UpdateInfo:
+        """One update of the policy from ``kept_samples`` (module docstring)."""
         psi, theta, R, q = self.kept_samples()
         if self.context_fit == "residual" and psi.shape[1] > 1:
             sol, kappa, kl_step = self._residual_update(psi, theta, R, q)

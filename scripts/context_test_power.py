@@ -151,16 +151,15 @@ def replayed_p_values(seed_dir: Path, null: bool) -> dict:
     p = {test: [] for test in TESTS}
     for iteration, (contexts, z, returns) in enumerate(batches, start=1):
         kept.append(contexts)
-        learner._history.append((learner._psi(contexts), z, returns, learner.W.copy(), learner.cov.copy()))
-        psi, theta, R, q = learner.kept_samples()  # what the update will fit, before it moves the policy
-        deviations = np.linalg.solve(np.linalg.cholesky(learner.cov), (theta - psi @ learner.W).T).T
-        learner._history.pop()
-        p["halves"].append(halves_p(np.concatenate(kept), deviations, R, q, learner.epsilon))
-        p["returns"].append(returns_p(psi[:, 1:], deviations, R, q))
         try:
-            learner.update(contexts, z, returns)
+            learner.keep(contexts, z, returns)
         except ValueError as err:
             raise ValueError(f"run: {seed_dir} iteration {iteration}: {err}") from None
+        psi, theta, R, q = learner.kept_samples()  # what the update fits, before it moves the policy
+        deviations = np.linalg.solve(np.linalg.cholesky(learner.cov), (theta - psi @ learner.W).T).T
+        p["halves"].append(halves_p(np.concatenate(kept), deviations, R, q, learner.epsilon))
+        p["returns"].append(returns_p(psi[:, 1:], deviations, R, q))
+        learner.fit()
         p["episodic"].append(learner.last_context_p)
         if not np.array_equal(learner.mean(0.9), means[iteration]):  # the closed update is blind to the contexts
             raise ValueError(f"run: {seed_dir}'s replay left its recorded mean at iteration {iteration} (by "

@@ -458,3 +458,21 @@ def test_contextual_shared_weights_are_the_returns_not_a_return_blind_fit():
     shared = {name: _residual_means_after(s, theta, batch_returns, "contextual").mean(axis=0)
               for name, batch_returns in (("same", returns), ("reversed", -returns))}
     assert np.abs(shared["same"] - shared["reversed"]).max() > 0.1
+
+
+def test_keep_then_fit_is_update_and_a_refused_batch_keeps_nothing():
+    """An update is a batch kept then a fit (what a replay inspects between the two); a batch with a
+    value that is not finite is refused by keep and leaves the kept samples as they were."""
+    s, theta, returns = _one_batch()
+    together, apart = (CREPS(np.zeros(3), np.eye(3), RBF.spanning(0.3, 1.5, 2), reuse=1) for _ in range(2))
+    for shift in (0.0, 0.5):
+        together.update(s, theta + shift, returns)
+        apart.keep(s, theta + shift, returns)
+        kept = apart.kept_samples()
+        with pytest.raises(ValueError, match="finite"):
+            apart.keep(s, np.full_like(theta, np.nan), returns)
+        for before, after in zip(kept, apart.kept_samples()):
+            np.testing.assert_array_equal(before, after)
+        apart.fit()
+    np.testing.assert_array_equal(together.W, apart.W)
+    np.testing.assert_array_equal(together.cov, apart.cov)
