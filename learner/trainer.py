@@ -263,6 +263,22 @@ def make_learner(config: TrainConfig) -> CREPS:
     return CREPS(mean0, cov0, features, **options)
 
 
+def checked_log_prefix(log_path: Path, lines: int, sha256: str) -> bytes:
+    """The first ``lines`` complete lines of a run's rollout log, if their SHA-256 is the checkpoint's
+    ``sha256``; a ValueError naming the log and the check it fails otherwise (missing, short, edited)."""
+    try:
+        held = log_path.read_bytes().splitlines(keepends=True)
+    except FileNotFoundError:
+        raise ValueError(f"{log_path} is missing; the checkpoint counts {lines} rollouts") from None
+    complete = [line for line in held[:lines] if line.endswith(b"\n")]
+    if len(complete) < lines:
+        raise ValueError(f"{log_path} holds {len(complete)} complete rollouts, the checkpoint counts {lines}")
+    prefix = b"".join(complete)
+    if hashlib.sha256(prefix).hexdigest() != sha256:
+        raise ValueError(f"{log_path}: its first {lines} lines differ from those the checkpoint recorded")
+    return prefix
+
+
 class Trainer:
     """Runs ``config`` through ``client``, writing into ``out_dir``."""
 
@@ -356,18 +372,11 @@ class Trainer:
 
     def _verify_log(self, state: dict) -> bytes:
         """The log's first ``log_lines`` lines, checked against the checkpoint (count, digest, means)."""
-        n = state["log_lines"]
         try:
-            lines = self.log_path.read_bytes().splitlines(keepends=True)
-        except FileNotFoundError:
-            raise self._corrupt(f"{self.log_path} is missing; the checkpoint counts {n} rollouts") from None
-        complete = [line for line in lines[:n] if line.endswith(b"\n")]
-        if len(complete) < n:
-            raise self._corrupt(f"{self.log_path} holds {len(complete)} complete rollouts, the checkpoint counts {n}")
-        prefix = b"".join(complete)
-        if hashlib.sha256(prefix).hexdigest() != state["log_sha256"]:
-            raise self._corrupt(f"{self.log_path}: its first {n} lines differ from those the checkpoint recorded")
-        records = [json.loads(line) for line in complete]
+            prefix = checked_log_prefix(self.log_path, state["log_lines"], state["log_sha256"])
+        except ValueError as err:
+            raise self._corrupt(str(err)) from None
+        records = [json.loads(line) for line in prefix.splitlines()]
         for i in range(state["iteration"]):
             for kind, r_key, s_key in (("train", "train_return", "train_success"), ("eval", "eval_return", "eval_success")):
                 batch = [r for r in records if r["iteration"] == i and r["kind"] == kind]

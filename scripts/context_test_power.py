@@ -18,8 +18,9 @@ returns do not depend on the context). ``--null shuffle`` first shuffles the con
 seed's whole run, which removes any dependence on them: the rates the tests give without an effect (and
 without the context's main effect on the returns, which in a batch lowers the episodic and returns tests'
 rates with or without an effect: docs/RESULTS.md, section 7). The closed update being blind to the
-contexts, the shuffled replay is checked against the recorded means too; for the same reason the check
-cannot see a log whose contexts alone were edited.
+contexts, the shuffled replay is checked against the recorded means too. The replay reads the rollouts its
+checkpoint counts, and only if their SHA-256 is the checkpoint's: an edited line (a context included,
+which the means cannot show) is refused before anything replays.
 
 ``python scripts/context_test_power.py [--null shuffle] [--level 0.01] [--out FILE] RUN...`` (EREPS run
 directories of ``civic train`` / ``learning_ablation.py``); prints, per test, how many seeds a test at
@@ -45,7 +46,7 @@ from scipy.stats import chi2, norm, rankdata
 
 from learner.files import read_json_object
 from learner.reps import permutation_order, permutation_p_value
-from learner.trainer import CREPS_ONLY_FIELDS, TrainConfig, make_learner, with_earlier_fields
+from learner.trainer import CREPS_ONLY_FIELDS, TrainConfig, checked_log_prefix, make_learner, with_earlier_fields
 
 TESTS = ("episodic", "halves", "returns")
 
@@ -100,12 +101,20 @@ def returns_p(features: NDArray, deviations: NDArray, returns: NDArray, q: NDArr
     return permutation_p_value(np.einsum("bkd,bkd->b", score, score))
 
 
-def recorded_batches(seed_dir: Path) -> tuple[list[tuple[NDArray, NDArray, NDArray]], dict[int, NDArray]]:
-    """A seed's training batches (contexts, z, returns) in order and its evaluated mean per iteration."""
+def recorded_batches(seed_dir: Path, state: dict) -> tuple[list[tuple[NDArray, NDArray, NDArray]], dict[int, NDArray]]:
+    """A seed's training batches (contexts, z, returns) in order and its evaluated mean per iteration,
+    from the rollouts its checkpoint ``state`` counts and whose digest it holds."""
     log = seed_dir / "rollouts.jsonl"
+    try:
+        prefix = checked_log_prefix(log, state["log_lines"], state["log_sha256"])
+    except (KeyError, TypeError) as err:
+        raise ValueError(f"run: {seed_dir / 'checkpoint.json'}: expected the log's line count and digest "
+                         f"(log_lines, log_sha256), {type(err).__name__}: {err!s:.60}") from None
+    except ValueError as err:
+        raise ValueError(f"run: {err}") from None
     batches: dict[int, list[dict]] = {}
     means: dict[int, NDArray] = {}
-    for number, line in enumerate(log.read_text().splitlines(), start=1):
+    for number, line in enumerate(prefix.decode().splitlines(), start=1):
         try:
             row = json.loads(line)
             kind, iteration = row["kind"], row["iteration"]
@@ -142,7 +151,7 @@ def replayed_p_values(seed_dir: Path, null: bool) -> dict:
     creps = TrainConfig(**{**{k: v for k, v in asdict(config).items() if k not in CREPS_ONLY_FIELDS}, "algo": "creps"})
     learner = make_learner(creps)
     learner.context_alpha = -1.0  # the test's p-value is computed and never opens the step: EREPS's update
-    batches, means = recorded_batches(seed_dir)
+    batches, means = recorded_batches(seed_dir, state)
     if null:
         shuffled = np.random.default_rng(config.seed).permutation(np.concatenate([b[0] for b in batches]))
         parts = np.split(shuffled, np.cumsum([len(b[0]) for b in batches])[:-1])

@@ -3,6 +3,7 @@ refused, and the two new tests find a planted context effect and stay near their
 
 from __future__ import annotations
 
+import hashlib
 import importlib.util
 import json
 import os
@@ -47,32 +48,51 @@ def test_a_recorded_ereps_run_replays_to_its_means_and_every_test_gives_a_p_valu
     assert shuffled.returncode == 0, shuffled.stderr
 
 
-def test_a_log_whose_returns_were_edited_does_not_replay_and_is_refused(ereps_run, tmp_path):
-    edited = tmp_path / "edited"
-    (edited / "seed_0").mkdir(parents=True)
-    for name in ("checkpoint.json", "rollouts.jsonl"):
-        text = (ereps_run / "seed_0" / name).read_text()
-        if name == "rollouts.jsonl":
-            rows = [json.loads(line) for line in text.splitlines()]
-            first = next(r for r in rows if r["kind"] == "train")
-            first["return"] = first["return"] + 500.0
-            text = "".join(json.dumps(r) + "\n" for r in rows)
-        (edited / "seed_0" / name).write_text(text)
+def _copy_run(source, target, edit, rehash: bool = False) -> None:
+    """``source``'s seed 0 in ``target`` with ``edit`` applied to its rollout rows; ``rehash`` writes the
+    edited log's count and digest into the checkpoint too (a forger's copy)."""
+    (target / "seed_0").mkdir(parents=True)
+    rows = [json.loads(line) for line in (source / "seed_0" / "rollouts.jsonl").read_text().splitlines()]
+    log = "".join(json.dumps(r) + "\n" for r in edit(rows))
+    (target / "seed_0" / "rollouts.jsonl").write_text(log)
+    state = json.loads((source / "seed_0" / "checkpoint.json").read_text())
+    if rehash:
+        state.update(log_lines=log.count("\n"), log_sha256=hashlib.sha256(log.encode()).hexdigest())
+    (target / "seed_0" / "checkpoint.json").write_text(json.dumps(state))
+
+
+def _edited(field: str, value: float):
+    def edit(rows: list[dict]) -> list[dict]:
+        next(r for r in rows if r["kind"] == "train")[field] = value
+        return rows
+    return edit
+
+
+@pytest.mark.parametrize("field, value", [("return", 500.0), ("context", 0.31)])
+def test_a_log_with_an_edited_return_or_context_is_refused_before_it_replays(ereps_run, tmp_path, field, value):
+    _copy_run(ereps_run, tmp_path / "edited", _edited(field, value))
+    for null in ("none", "shuffle"):
+        result = _power("--null", null, "--out", str(tmp_path / "p.jsonl"), str(tmp_path / "edited"))
+        assert result.returncode != 0 and "lines differ from those the checkpoint recorded" in result.stderr, result.stderr
+        assert "Traceback" not in result.stderr and not (tmp_path / "p.jsonl").exists()
+
+
+def test_an_edited_return_under_a_forged_digest_does_not_replay_to_its_means(ereps_run, tmp_path):
+    _copy_run(ereps_run, tmp_path / "forged", _edited("return", 500.0), rehash=True)
     for null in ("none", "shuffle"):  # the closed update is blind to the contexts: shuffled, it replays the same
-        result = _power("--null", null, "--out", str(tmp_path / "p.jsonl"), str(edited))
-        assert result.returncode != 0 and "left its recorded mean at iteration 1" in result.stderr
+        result = _power("--null", null, "--out", str(tmp_path / "p.jsonl"), str(tmp_path / "forged"))
+        assert result.returncode != 0 and "left its recorded mean at iteration 1" in result.stderr, result.stderr
         assert "Traceback" not in result.stderr and not (tmp_path / "p.jsonl").exists()
     creps = _power(str(tmp_path / "none"))
     assert creps.returncode != 0 and "no seed_<n> directory" in creps.stderr
 
 
 def test_a_log_without_train_rows_a_seed_x_and_an_out_without_its_directory_are_refused_in_one_line(ereps_run, tmp_path):
-    (tmp_path / "bare" / "seed_0").mkdir(parents=True)
-    (tmp_path / "bare" / "seed_0" / "checkpoint.json").write_text((ereps_run / "seed_0" / "checkpoint.json").read_text())
-    evals = [line for line in (ereps_run / "seed_0" / "rollouts.jsonl").read_text().splitlines() if '"train"' not in line]
-    (tmp_path / "bare" / "seed_0" / "rollouts.jsonl").write_text("\n".join(evals) + "\n")
+    _copy_run(ereps_run, tmp_path / "bare", lambda rows: [r for r in rows if r["kind"] != "train"], rehash=True)
+    _copy_run(ereps_run, tmp_path / "short", lambda rows: rows[:-1])
     (tmp_path / "odd" / "seed_x").mkdir(parents=True)
     for args, message in (([str(tmp_path / "bare")], "holds no train rows"),
+                          ([str(tmp_path / "short")], "complete rollouts, the checkpoint counts"),
                           ([str(tmp_path / "odd")], "seed_x is not a seed_<n> directory"),
                           (["--out", str(tmp_path / "missing" / "p.jsonl"), str(ereps_run)], "directory does not exist")):
         result = _power(*args)
