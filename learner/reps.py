@@ -242,6 +242,7 @@ class CREPS:
         self.cov = cov0.copy()
         self.min_var = (1e-3 * np.sqrt(np.diag(cov0)) if min_std is None else np.asarray(min_std, dtype=float)) ** 2
         self._history: deque = deque(maxlen=self.reuse + 1)
+        self._unfitted = False  # a batch kept since the last fit (what fit needs)
         self._x0: NDArray | None = None
         self._x0_shared: NDArray | None = None  # the episodic dual's start (context_fit="residual")
 
@@ -279,7 +280,8 @@ class CREPS:
     def keep(self, contexts: ArrayLike, params: ArrayLike, returns: ArrayLike) -> None:
         """Add a batch sampled from the current policy to the kept samples (the oldest beyond ``reuse``
         leaves); the policy moves at the next ``fit``. A wrong shape or a value that is not finite is a
-        ValueError and keeps nothing."""
+        ValueError and keeps nothing. Two batches kept without a fit between are both the current
+        policy's (with ``reuse`` 0 the second replaces the first)."""
         contexts = np.atleast_1d(np.asarray(contexts, dtype=float))
         params = np.asarray(params, dtype=float).reshape(contexts.size, -1)
         returns = np.asarray(returns, dtype=float)
@@ -289,15 +291,22 @@ class CREPS:
         if not (np.all(np.isfinite(params)) and np.all(np.isfinite(returns))):
             raise ValueError("update: expected finite params and returns")
         self._history.append((self._psi(contexts), params, returns, self.W.copy(), self.cov.copy()))
+        self._unfitted = True
 
     def fit(self) -> UpdateInfo:
-        """One update of the policy from ``kept_samples`` (module docstring)."""
+        """One update of the policy from ``kept_samples`` (module docstring); a ValueError unless a batch
+        was kept since the last fit (the importance weights take the newest batch's sampling policy for
+        the current one, so a second fit of the same samples would weigh them as if drawn from it)."""
+        if not self._unfitted:
+            raise ValueError("fit: expected a batch kept since the last fit (keep the next batch first), got "
+                             + ("none kept yet" if not self._history else "none since"))
         psi, theta, R, q = self.kept_samples()
         if self.context_fit == "residual" and psi.shape[1] > 1:
             sol, kappa, kl_step = self._residual_update(psi, theta, R, q)
         else:
             sol = self._dual(R, psi[:, 1:] if self.dual_context else psi[:, :0], q)
             kappa, kl_step = self._bounded_fit(psi, theta, sol.p, q)
+        self._unfitted = False
         return UpdateInfo(eta=sol.eta, kl=sol.kl, ess=sol.ess, n_samples=int(R.size), converged=sol.converged,
                           kl_step=kl_step, kappa=kappa)
 
@@ -497,6 +506,7 @@ class CREPS:
         self.W, self.cov, self._x0, self._x0_shared, self.context_open = W, cov, x0, x0_shared, context_open
         self._history.clear()
         self._history.extend(batches)
+        self._unfitted = False  # a checkpoint's kept batches were fitted before it was written
 
 
 def context_test_p(features: NDArray, deviations: NDArray, weights: NDArray) -> float:

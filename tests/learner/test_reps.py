@@ -476,3 +476,44 @@ def test_keep_then_fit_is_update_and_a_refused_batch_keeps_nothing():
         apart.fit()
     np.testing.assert_array_equal(together.W, apart.W)
     np.testing.assert_array_equal(together.cov, apart.cov)
+
+
+def test_keep_refuses_a_wrong_shape_before_it_keeps_anything():
+    """Each of keep's refusals (params of another dimension or count, returns of another length or rank,
+    a value that is not finite) leaves the kept samples as they were."""
+    s, theta, returns = _one_batch()
+    learner = CREPS(np.zeros(3), np.eye(3), RBF.spanning(0.3, 1.5, 2), reuse=1)
+    learner.keep(s, theta, returns)
+    kept = learner.kept_samples()
+    for bad in ((s, theta[:, :2], returns), (s, theta[:7], returns), (s, theta, returns[:7]),
+                (s, theta, returns[:, None]), (s, theta, np.where(np.arange(10) == 3, np.inf, returns))):
+        with pytest.raises(ValueError):
+            learner.keep(*bad)
+        assert len(learner._history) == 1
+        for before, after in zip(kept, learner.kept_samples()):
+            np.testing.assert_array_equal(before, after)
+
+
+def test_fit_needs_a_batch_kept_since_the_last_fit():
+    """A fit with nothing kept, or a second fit of the same kept samples (whose importance weights
+    would take the policy they were drawn from for the one the first fit installed), is a ValueError
+    that leaves the policy where it is; keep then fit again works, and a resumed learner's checkpointed
+    batches count as fitted."""
+    s, theta, returns = _one_batch()
+    learner = CREPS(np.zeros(3), np.eye(3), RBF.spanning(0.3, 1.5, 2), reuse=1)
+    with pytest.raises(ValueError, match="fit: expected a batch kept since the last fit.*none kept yet"):
+        learner.fit()
+    learner.update(s, theta, returns)
+    W, cov = learner.W.copy(), learner.cov.copy()
+    with pytest.raises(ValueError, match="fit: expected a batch kept since the last fit.*none since"):
+        learner.fit()
+    np.testing.assert_array_equal(learner.W, W)
+    np.testing.assert_array_equal(learner.cov, cov)
+    resumed = CREPS(np.zeros(3), np.eye(3), RBF.spanning(0.3, 1.5, 2), reuse=1)
+    resumed.load_state_dict(learner.state_dict())
+    with pytest.raises(ValueError, match="none since"):
+        resumed.fit()
+    for each in (learner, resumed):
+        each.keep(s, theta + 0.5, returns)
+        each.fit()
+    np.testing.assert_array_equal(learner.W, resumed.W)
