@@ -105,18 +105,20 @@ def recorded_batches(seed_dir: Path, state: dict) -> tuple[list[tuple[NDArray, N
     """A seed's training batches (contexts, z, returns) in order and its evaluated mean per iteration,
     from the rollouts its checkpoint ``state`` counts and whose digest it holds."""
     log = seed_dir / "rollouts.jsonl"
-    try:
-        prefix = checked_log_prefix(log, state["log_lines"], state["log_sha256"])
-    except (KeyError, TypeError) as err:
+    lines, sha256 = state.get("log_lines"), state.get("log_sha256")
+    if type(lines) is not int or lines < 0 or not isinstance(sha256, str):  # not true, 3.0 or -1 (a slice)
         raise ValueError(f"run: {seed_dir / 'checkpoint.json'}: expected the log's line count and digest "
-                         f"(log_lines, log_sha256), {type(err).__name__}: {err!s:.60}") from None
+                         f"(log_lines a non-negative integer, log_sha256 a string), got {lines!r:.20} and "
+                         f"{sha256!r:.70}")
+    try:
+        prefix = checked_log_prefix(log, lines, sha256)
     except ValueError as err:
         raise ValueError(f"run: {err}") from None
     batches: dict[int, list[dict]] = {}
     means: dict[int, NDArray] = {}
-    for number, line in enumerate(prefix.decode().splitlines(), start=1):
+    for number, line in enumerate(prefix.splitlines(), start=1):  # the lines the digest counts, bytes
         try:
-            row = json.loads(line)
+            row = json.loads(line)  # not UTF-8: a UnicodeDecodeError, a ValueError
             kind, iteration = row["kind"], row["iteration"]
             if kind == "train":
                 batches.setdefault(iteration, []).append((float(row["context"]), row["z"], float(row["return"])))

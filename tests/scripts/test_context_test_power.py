@@ -99,6 +99,35 @@ def test_a_log_without_train_rows_a_seed_x_and_an_out_without_its_directory_are_
         assert result.returncode != 0 and message in result.stderr and "Traceback" not in result.stderr, result.stderr
 
 
+def test_a_checkpoint_count_or_digest_that_is_not_one_and_a_log_that_is_not_utf8_are_refused_in_one_line(ereps_run,
+                                                                                                      tmp_path):
+    """log_lines a string, a float, true or negative (a slice from the end: with the digest of all lines but
+    the last, -1 replayed that prefix), or log_sha256 missing: one line naming checkpoint.json and what was
+    expected; a log whose digested lines are not UTF-8: one line naming the log and the line."""
+    source = ereps_run / "seed_0"
+    log = (source / "rollouts.jsonl").read_bytes()
+    digest = lambda data: hashlib.sha256(data).hexdigest()
+    all_but_last = b"".join(log.splitlines(keepends=True)[:-1])
+    not_utf8 = log.replace(b'"kind"', b'"k\xffnd"', 1)
+    cases = [({"log_lines": "6"}, log, "checkpoint.json: expected the log's line count and digest"),
+             ({"log_lines": 6.0}, log, "log_lines a non-negative integer"),
+             ({"log_lines": True}, log, "got True and"),
+             ({"log_lines": -1, "log_sha256": digest(all_but_last)}, log, "got -1 and"),
+             ({"log_sha256": None}, log, "log_sha256 a string), got"),
+             ({"log_lines": log.count(b"\n"), "log_sha256": digest(not_utf8)}, not_utf8, "rollouts.jsonl line 1: expected")]
+    for i, (fields, text, message) in enumerate(cases):
+        run = tmp_path / f"case_{i}"
+        (run / "seed_0").mkdir(parents=True)
+        (run / "seed_0" / "rollouts.jsonl").write_bytes(text)
+        state = {**json.loads((source / "checkpoint.json").read_text()), **fields}
+        (run / "seed_0" / "checkpoint.json").write_text(json.dumps({k: v for k, v in state.items() if v is not None}))
+        result = _power("--out", str(tmp_path / "p.jsonl"), str(run))
+        assert result.returncode != 0 and message in result.stderr, (fields, result.stderr)
+        error = [line for line in result.stderr.splitlines() if "error:" in line]
+        assert len(error) == 1 and str(run / "seed_0") in error[0] and "Traceback" not in result.stderr, result.stderr
+        assert not (tmp_path / "p.jsonl").exists()
+
+
 def test_the_summary_latches_at_the_first_p_value_at_the_level_and_combines_the_disjoint_windows_only():
     """Seed a opens at update 3, its disjoint windows (updates 2, 4) rejecting by Fisher; seed b opens at
     update 1, a p-value the combination leaves out (its window overlaps update 2's)."""
