@@ -21,6 +21,9 @@ from .test_specialists import ROOT
 spec = importlib.util.spec_from_file_location("context_test_power", ROOT / "scripts" / "context_test_power.py")
 power = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(power)
+spec = importlib.util.spec_from_file_location("context_test_level", ROOT / "scripts" / "context_test_level.py")
+level = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(level)
 
 
 def _power(*args: str) -> subprocess.CompletedProcess:
@@ -138,26 +141,28 @@ def test_the_summary_latches_at_the_first_p_value_at_the_level_and_combines_the_
     assert result["late_half_at_or_below_0.05"] == 0.5 and result["seeds_whole_run_at_or_below_0.05"] == 1
 
 
-def _batch(rng: np.random.Generator, effect: float, main: float, n: int = 40, d: int = 6):
-    """Contexts, whitened deviations, z-scored returns of a context-free sampler: the best deviation is
-    ``effect * (s - 0.9)`` along the first axis, the context's main effect ``-main * s``."""
-    s = rng.uniform(0.3, 1.5, n)
-    z = rng.standard_normal((n, d))
-    R = -np.sum((z - np.outer(effect * (s - 0.9), np.eye(d)[0])) ** 2, axis=1) - main * s
-    return s, z, (R - R.mean()) / R.std()
-
-
 def test_the_halves_and_returns_tests_find_a_planted_context_effect_and_keep_near_their_level_without_one():
     """40 samples in 6 dimensions: an optimum moving 4.8 standard deviations over the range (2.4 either
     side of its middle) is found at 0.05 in about half the batches (so a thesis-protocol batch's power is
     small); no effect, at most the level's 5 % and a little sampling error."""
-    features = lambda s: np.stack([np.exp(-((s - c) / 1.2) ** 2) for c in (0.3, 1.5)], axis=1)
     q = np.full(40, 1 / 40)
     rates = {}
     for effect, main in ((0.0, 8.0), (4.0, 0.0)):
         rng = np.random.default_rng(7)
-        p = np.array([[power.halves_p(s, z, R, q, 1.0), power.returns_p(features(s), z, R, q)]
-                      for s, z, R in (_batch(rng, effect, main) for _ in range(40))])
+        p = np.array([[power.halves_p(s, z, R, q, 1.0), power.returns_p(level.features(s), z, R, q)]
+                      for s, z, R in (level.simulated_batch(rng, effect, main) for _ in range(40))])
         rates[effect] = np.mean(p <= 0.05, axis=0)
     assert np.all(rates[0.0] <= 0.1), rates
     assert np.all(rates[4.0] >= 0.3), rates
+
+
+def test_the_level_script_prints_each_tests_rejection_shares_and_refuses_a_bad_count():
+    result = subprocess.run([sys.executable, str(ROOT / "scripts" / "context_test_level.py"), "20", "--fresh-stream"],
+                            capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=300)
+    assert result.returncode == 0, result.stderr
+    rows = [json.loads(line) for line in result.stdout.splitlines()]
+    assert [r["test"] for r in rows] == ["halves", "returns"] and all(r["batches"] == 20 for r in rows)
+    assert all(0 <= r["at_or_below_0.01"] <= r["at_or_below_0.05"] <= 1 for r in rows)
+    bad = subprocess.run([sys.executable, str(ROOT / "scripts" / "context_test_level.py"), "0"], capture_output=True,
+                         text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=60)
+    assert bad.returncode == 2 and "batches" in bad.stderr and "Traceback" not in bad.stderr
