@@ -283,6 +283,8 @@ class CREPS:
         ValueError and keeps nothing. Two batches kept without a fit between are both the current
         policy's (with ``reuse`` 0 the second replaces the first)."""
         contexts = np.atleast_1d(np.asarray(contexts, dtype=float))
+        if contexts.ndim != 1:
+            raise ValueError(f"update: expected contexts (N,), one scalar context per sample, got shape {contexts.shape}")
         params = np.asarray(params, dtype=float).reshape(contexts.size, -1)
         returns = np.asarray(returns, dtype=float)
         if params.shape[1] != self.dim or returns.shape != contexts.shape:
@@ -593,7 +595,7 @@ class EREPS(CREPS):
         """The policy's mean (the same for every context)."""
         return self.W[0].copy() if context is None or np.ndim(context) == 0 else np.tile(self.W[0], (np.size(context), 1))
 
-    def update(self, contexts: ArrayLike | None, params: ArrayLike, returns: ArrayLike) -> UpdateInfo:
-        """Tell a batch; ``contexts`` may be None."""
+    def keep(self, contexts: ArrayLike | None, params: ArrayLike, returns: ArrayLike) -> None:
+        """Keep a batch (``CREPS.keep``; ``update`` is keep then fit); ``contexts`` are ignored and may be None."""
         returns = np.asarray(returns, dtype=float)
-        return super().update(np.zeros(returns.size), params, returns)
+        super().keep(np.zeros(returns.size), params, returns)

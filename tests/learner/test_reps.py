@@ -95,6 +95,10 @@ def test_ereps_interface_and_errors():
         learner.update(None, np.zeros((3, 3)), np.zeros(3))
     with pytest.raises(ValueError, match="finite"):
         learner.update(None, np.full((3, 2), np.nan), np.zeros(3))
+    learner.keep(None, np.zeros((3, 2)), np.zeros(3))  # contexts ignored by keep as by update
+    learner.fit()
+    with pytest.raises(ValueError, match=r"expected contexts \(N,\), one scalar context per sample, got shape \(3, 2\)"):
+        CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2)).keep(np.ones((3, 2)), np.zeros((6, 2)), np.zeros(6))
 
 
 def test_rbf_features_have_a_bias_and_validate():
