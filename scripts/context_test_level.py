@@ -8,8 +8,8 @@ serves the unit tests' planted effects."""
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,9 +18,8 @@ from numpy.typing import NDArray
 import learner.reps as reps
 from civic.options import integer
 
-spec = importlib.util.spec_from_file_location("context_test_power", Path(__file__).with_name("context_test_power.py"))
-power = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(power)
+sys.path.insert(0, str(Path(__file__).parent))
+import context_test_power as power  # noqa: E402
 
 
 def simulated_batch(rng: np.random.Generator, effect: float, main: float, n: int = 40, d: int = 6
