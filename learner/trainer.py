@@ -72,7 +72,10 @@ class TrainConfig:
     ``CREPS_CONTEXT_EPSILON``), "joint" fits both in one step (``learner.reps``); ``context_alpha`` below 1 (residual fit only; None: ``CREPS_CONTEXT_ALPHA`` for
     its default, 1 otherwise) holds the context weights until a permutation test of the kept samples
     at that level has shown a context effect, 1 opens their step from the first update, as before the
-    test existed (``learner.reps``); ``shared_weights`` "contextual" (residual fit only) fits the
+    test existed (``learner.reps``); ``context_open_success`` (with the test; None: the test alone)
+    opens the context step for good once a training batch seats at least that fraction of its
+    rollouts, the test or not: the context-free search first, the context weights once it seats
+    (docs/RESULTS.md section 7); ``shared_weights`` "contextual" (residual fit only) fits the
     context-free part by the contextual dual's weights instead of the episodic dual's (an ablation);
     ``k0_ref`` (N/m), if given, is the initial mean's stiffness near the goal (a cold start is a small one); ``context_min`` and
     ``context_max`` bound the frictions that training and evaluation draw from (and CREPS's step
@@ -103,6 +106,7 @@ class TrainConfig:
     context_fit: str | None = None
     context_epsilon: float | None = None
     context_alpha: float | None = None
+    context_open_success: float | None = None
     shared_weights: str = "episodic"
     k0_ref: float | None = None
     context_min: float | None = None
@@ -169,6 +173,12 @@ class TrainConfig:
             raise ValueError(f"context_alpha: expected a test level of at least {LEAST_CONTEXT_ALPHA:g} (the least "
                              f"p-value of the test's {PERMUTATIONS} permutations: a lower level never opens the context "
                              f"step) or 1 (no test), got {self.context_alpha!r}")
+        if self.context_open_success is not None and not (
+                isinstance(self.context_open_success, (int, float)) and not isinstance(self.context_open_success, bool)
+                and 0.0 < self.context_open_success <= 1.0 and self.context_alpha < 1.0):
+            raise ValueError(f"context_open_success: expected a batch success fraction in (0, 1] with CREPS's context "
+                             f"test (context_alpha below 1: without it the context step is open from the start) or "
+                             f"none, got {self.context_open_success!r} ({self.algo}, context_alpha {self.context_alpha!r})")
         if self.context_fit == "residual" and not self.dual_context:
             raise ValueError(f"dual_context: CREPS's context_fit 'residual' fits the context weights by the contextual "
                              f"dual; expected true with it (or context_fit 'joint'), got {self.dual_context!r}")
@@ -205,7 +215,7 @@ class TrainConfig:
 
 # TrainConfig fields only CREPS reads, for its context features and its update (EREPS has no context features)
 CREPS_ONLY_FIELDS = ("n_rbf", "rbf_overlap", "kl_grid", "context_ridge", "context_shrinkage", "dual_context",
-                     "context_fit", "context_epsilon", "context_alpha", "shared_weights")
+                     "context_fit", "context_epsilon", "context_alpha", "context_open_success", "shared_weights")
 
 
 # Fields added to TrainConfig after runs were made, with the value that reproduces what those runs
@@ -213,7 +223,8 @@ CREPS_ONLY_FIELDS = ("n_rbf", "rbf_overlap", "kl_grid", "context_ridge", "contex
 # initial 0.7, the floor before the field; kl_grid 0 the step bound over the samples' contexts).
 EARLIER_FIELDS = {"min_std": 0.0007, "kl_grid": 0, "context_ridge": 0.0, "context_min": 0.3, "context_max": 1.5,
                   "context_shrinkage": "fixed", "dual_context": True, "context_fit": "joint",
-                  "context_epsilon": None, "context_alpha": 1.0, "shared_weights": "episodic"}
+                  "context_epsilon": None, "context_alpha": 1.0, "context_open_success": None,
+                  "shared_weights": "episodic"}
 
 
 def with_earlier_fields(config: dict) -> dict:
@@ -444,9 +455,11 @@ class Trainer:
         z = self.learner.sample(contexts, self.rng)
         replies = self._rollouts("train", contexts, z)
         returns = np.array([r.return_ for r in replies])
+        success = float(np.mean([r.success for r in replies]))
+        if self.config.context_open_success is not None and success >= self.config.context_open_success:
+            self.learner.context_open = True
         info = self.learner.update(contexts, z, returns)
-        return self._evaluate({"train_return": float(returns.mean()),
-                               "train_success": float(np.mean([r.success for r in replies])),
+        return self._evaluate({"train_return": float(returns.mean()), "train_success": success,
                                "kl": info.kl, "kl_step": info.kl_step, "kappa": info.kappa, "ess": info.ess})
 
     def run(self, on_iteration=None) -> dict:

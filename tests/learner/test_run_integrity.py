@@ -211,6 +211,15 @@ def test_seeds_are_ascii_ranges_and_comma_lists():
                                 "got 0.001"),
     (dict(context_alpha=0.01, context_fit="joint"), "got 0.01 (creps, context_fit 'joint')"),
     (dict(context_alpha=0.01, algo="ereps"), "got 0.01 (ereps, context_fit 'joint')"),
+    (dict(context_open_success=0.0), "context_open_success: expected a batch success fraction in (0, 1] with "
+                                     "CREPS's context test (context_alpha below 1: without it the context step is "
+                                     "open from the start) or none, got 0.0 (creps, context_alpha 0.01)"),
+    (dict(context_open_success=1.5), "context_open_success: expected a batch success fraction in (0, 1]"),
+    (dict(context_open_success=float("nan")), "context_open_success: expected a batch success fraction in (0, 1]"),
+    (dict(context_open_success=True), "context_open_success: expected a batch success fraction in (0, 1]"),
+    (dict(context_open_success="1"), "context_open_success: expected a batch success fraction in (0, 1]"),
+    (dict(context_open_success=1.0, context_alpha=1.0), "got 1.0 (creps, context_alpha 1.0)"),
+    (dict(context_open_success=1.0, algo="ereps"), "got 1.0 (ereps, context_alpha 1.0)"),
     (dict(dual_context=False), "dual_context: CREPS's context_fit 'residual' fits the context weights by the "
                                "contextual dual; expected true with it (or context_fit 'joint'), got False"),
     (dict(shared_weights="baseline"), "shared_weights: expected one of ['episodic', 'contextual'], got 'baseline'"),

@@ -47,6 +47,28 @@ def test_a_killed_run_resumes_exactly(tmp_path, client):
     assert all(kl <= bound * 1.01 for kl in full.history["kl_step"][1:])  # the bound limits each step
 
 
+def test_a_seated_batch_opens_the_context_step(tmp_path, client):
+    """``context_open_success``: the run is the default's (the context test alone) until the first
+    batch that seats that fraction of its rollouts, whose update opens the context step for good;
+    the opening survives a resume (the learner's checkpoint keeps it)."""
+    options = dict(task="insertion2d", algo="creps", seed=4, iterations=6, rollouts=4, eval_contexts=2)
+    default = Trainer(TrainConfig(**options), client, tmp_path / "default")
+    opening = Trainer(TrainConfig(**options, context_open_success=0.75), client, tmp_path / "opening")
+    opened_at = None
+    for iteration in range(options["iterations"] + 1):
+        default.step()
+        opening.step()
+        seated = opening.history["train_success"][iteration]
+        if opened_at is None and seated is not None and seated >= 0.75:
+            opened_at = iteration
+        assert opening.learner.context_open == (opened_at is not None or default.learner.context_open)
+        if opened_at is None:
+            np.testing.assert_array_equal(opening.learner.W, default.learner.W)
+    assert opened_at == 3 and not default.learner.context_open  # two updates as the default's; its test never opens
+    assert not np.array_equal(opening.learner.W[1:], default.learner.W[1:])  # the context weights moved
+    assert Trainer(TrainConfig(**options, context_open_success=0.75), client, tmp_path / "opening").learner.context_open
+
+
 def test_a_checkpoint_of_another_config_is_refused(tmp_path, client):
     Trainer(TrainConfig(task="insertion2d", algo="creps", seed=1, **SMALL), client, tmp_path).step()
     with pytest.raises(ValueError, match="use another --out"):
