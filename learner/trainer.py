@@ -28,6 +28,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from gateway.files import write_atomic
 from gateway.protocol import RolloutReply, RolloutRequest, new_run_id
@@ -44,6 +45,7 @@ CREPS_CONTEXT_RIDGE = 0.1  # the default ridge on CREPS's context features (docs
 CREPS_CONTEXT_FIT = "residual"  # CREPS's default update of its context weights (docs/RESULTS.md section 7)
 CREPS_CONTEXT_EPSILON = 0.01  # the default KL bound of the residual fit's context step (docs/RESULTS.md section 7)
 CREPS_CONTEXT_ALPHA = 0.01  # the default level of the residual fit's context test (docs/RESULTS.md section 7)
+CONTEXT_SAMPLINGS = ("uniform", "stratified", "ends")  # TrainConfig.context_sampling (training_contexts)
 KL_GRID_MAX = 10_000  # contexts the step bound may be measured over (TrainConfig.kl_grid)
 HISTORY_KEYS = ("eval_success", "eval_return", "train_return", "train_success", "kl", "kl_step", "kappa", "ess")
 _CHECKPOINT_KEYS = {"config": dict, "iteration": int, "learner": dict, "rng": dict, "history": dict,
@@ -77,7 +79,8 @@ class TrainConfig:
     rollouts, the test or not: the context-free search first, the context weights once it seats
     (docs/RESULTS.md section 7); ``shared_weights`` "contextual" (residual fit only) fits the
     context-free part by the contextual dual's weights instead of the episodic dual's (an ablation);
-    ``k0_ref`` (N/m), if given, is the initial mean's stiffness near the goal (a cold start is a small one); ``context_min`` and
+    ``context_sampling`` how a training batch's frictions are drawn (``training_contexts``: "uniform",
+    the thesis's; "stratified"; "ends"); ``k0_ref`` (N/m), if given, is the initial mean's stiffness near the goal (a cold start is a small one); ``context_min`` and
     ``context_max`` bound the frictions that training and evaluation draw from (and CREPS's step
     grid spans), within the task's context range (None: its ends): equal, a policy for one part.
     CREPS's features always span the task's range, so a policy from a narrower range is a policy
@@ -108,6 +111,7 @@ class TrainConfig:
     context_alpha: float | None = None
     context_open_success: float | None = None
     shared_weights: str = "episodic"
+    context_sampling: str = "uniform"
     k0_ref: float | None = None
     context_min: float | None = None
     context_max: float | None = None
@@ -194,6 +198,8 @@ class TrainConfig:
         if self.algo == "ereps" and self.context_ridge != 0:
             raise ValueError(f"context_ridge: EREPS has no context features to ridge; expected 0 or none given, "
                              f"got {self.context_ridge!r}")
+        if self.context_sampling not in CONTEXT_SAMPLINGS:
+            raise ValueError(f"context_sampling: expected one of {list(CONTEXT_SAMPLINGS)}, got {self.context_sampling!r}")
         if self.k0_ref is not None:
             if not (isinstance(self.k0_ref, (int, float)) and math.isfinite(self.k0_ref) and self.k0_ref > 0):
                 raise ValueError(f"k0_ref: expected a positive stiffness (N/m), got {self.k0_ref!r}")
@@ -224,12 +230,27 @@ CREPS_ONLY_FIELDS = ("n_rbf", "rbf_overlap", "kl_grid", "context_ridge", "contex
 EARLIER_FIELDS = {"min_std": 0.0007, "kl_grid": 0, "context_ridge": 0.0, "context_min": 0.3, "context_max": 1.5,
                   "context_shrinkage": "fixed", "dual_context": True, "context_fit": "joint",
                   "context_epsilon": None, "context_alpha": 1.0, "context_open_success": None,
-                  "shared_weights": "episodic"}
+                  "shared_weights": "episodic", "context_sampling": "uniform"}
 
 
 def with_earlier_fields(config: dict) -> dict:
     """``config`` (a stored TrainConfig as a dict) with the fields added since, at their earlier values."""
     return {**{k: v for k, v in EARLIER_FIELDS.items() if k not in config}, **config} if isinstance(config, dict) else config
+
+
+def training_contexts(config: TrainConfig, rng: np.random.Generator) -> NDArray[np.float64]:
+    """The frictions of one training batch of ``config.rollouts`` over ``[context_min, context_max]``:
+    "uniform" draws each independently (the thesis's context distribution mu(s), chapter 4); "stratified"
+    draws one uniformly within each of ``rollouts`` equal strata of the range (each sample's friction
+    still uniform, the batch spread evenly); "ends" puts half the batch at each end of the range (an
+    odd one at an end drawn at random): the design that shows a difference between the ends best."""
+    low, high, n = config.context_min, config.context_max, config.rollouts
+    if config.context_sampling == "uniform":
+        return rng.uniform(low, high, n)
+    if config.context_sampling == "stratified":
+        return low + (high - low) * (np.arange(n) + rng.uniform(size=n)) / n
+    ends = np.repeat([low, high], n // 2)
+    return np.append(ends, rng.choice([low, high])) if n % 2 else ends
 
 
 def _check_initial_controller(config: TrainConfig) -> None:
@@ -451,7 +472,7 @@ class Trainer:
         """One iteration: sample, roll out, update, evaluate, checkpoint (iteration 0: evaluate only)."""
         if self.iteration == 0:
             return self._evaluate(dict.fromkeys(HISTORY_KEYS[2:]))
-        contexts = self.rng.uniform(self.config.context_min, self.config.context_max, self.config.rollouts)
+        contexts = training_contexts(self.config, self.rng)
         z = self.learner.sample(contexts, self.rng)
         replies = self._rollouts("train", contexts, z)
         returns = np.array([r.return_ for r in replies])

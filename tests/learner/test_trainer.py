@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from learner.clients import InProcessClient
 from learner.experiment import parse_seeds, run_experiment
-from learner.trainer import TrainConfig, Trainer
+from learner.trainer import TrainConfig, Trainer, training_contexts
 
 SMALL = dict(iterations=4, rollouts=4, eval_contexts=2)
 
@@ -67,6 +70,27 @@ def test_a_seated_batch_opens_the_context_step(tmp_path, client):
     assert opened_at == 3 and not default.learner.context_open  # two updates as the default's; its test never opens
     assert not np.array_equal(opening.learner.W[1:], default.learner.W[1:])  # the context weights moved
     assert Trainer(TrainConfig(**options, context_open_success=0.75), client, tmp_path / "opening").learner.context_open
+
+
+@settings(max_examples=40, deadline=None)
+@given(rollouts=st.integers(1, 30), seed=st.integers(0, 2**32 - 1),
+       span=st.tuples(st.floats(0.3, 1.5), st.floats(0.3, 1.5)).map(sorted))
+def test_training_contexts_follow_their_design(rollouts, seed, span):
+    """``uniform`` is the thesis's independent draw (the generator's own, so runs before the field
+    repeat); ``stratified`` one friction in each of ``rollouts`` equal strata; ``ends`` half the
+    batch at each end of the range."""
+    low, high = span
+    config = TrainConfig("insertion2d", "creps", 0, rollouts=rollouts, context_min=low, context_max=high)
+    uniform = training_contexts(config, np.random.default_rng(seed))
+    np.testing.assert_array_equal(uniform, np.random.default_rng(seed).uniform(low, high, rollouts))
+    stratified = training_contexts(replace(config, context_sampling="stratified"),
+                                   np.random.default_rng(seed))
+    width = (high - low) / rollouts
+    strata = np.arange(rollouts)
+    assert np.all((stratified >= low + strata * width - 1e-12) & (stratified <= low + (strata + 1) * width + 1e-12))
+    ends = training_contexts(replace(config, context_sampling="ends"), np.random.default_rng(seed))
+    assert ends.shape == (rollouts,) and set(ends) <= {low, high}
+    assert abs(int(np.sum(ends == low)) - int(np.sum(ends == high))) <= (1 if low < high else rollouts)
 
 
 def test_a_checkpoint_of_another_config_is_refused(tmp_path, client):
