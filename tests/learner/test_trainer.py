@@ -65,6 +65,8 @@ def test_a_seated_batch_opens_the_context_step(tmp_path, client):
         if opened_at is None and seated is not None and seated >= 0.75:
             opened_at = iteration
         assert opening.learner.context_open == (opened_at is not None or default.learner.context_open)
+        if opened_at == iteration:  # the seating batch's own update takes the context step, not the next one's
+            assert not np.array_equal(opening.learner.W[1:], default.learner.W[1:])
         if opened_at is None:
             np.testing.assert_array_equal(opening.learner.W, default.learner.W)
     assert opened_at == 3 and not default.learner.context_open  # two updates as the default's; its test never opens
