@@ -95,6 +95,34 @@ def test_training_contexts_follow_their_design(rollouts, seed, span):
     assert abs(int(np.sum(ends == low)) - int(np.sum(ends == high))) <= (1 if low < high else rollouts)
 
 
+def test_an_odd_batch_of_ends_draws_the_end_of_its_odd_rollout():
+    """``ends`` with an odd batch: the odd rollout's end is drawn at random, not always the same end."""
+    config = TrainConfig("insertion2d", "creps", 0, rollouts=3, context_sampling="ends")
+    assert {float(training_contexts(config, np.random.default_rng(seed))[-1]) for seed in range(20)} == {0.3, 1.5}
+
+
+def test_the_trainer_draws_its_batches_by_context_sampling(tmp_path, client):
+    """``context_sampling`` reaches the trainer's batches, not only ``training_contexts``: "uniform"
+    is the generator's draw after iteration 0's evaluation contexts, as before the field (runs made
+    before it repeat bit for bit), "stratified" one friction per stratum, "ends" half at each end."""
+    options = dict(task="insertion2d", algo="creps", seed=3, iterations=2, rollouts=4, eval_contexts=2)
+
+    def train_contexts(sampling):
+        trainer = Trainer(TrainConfig(**options, context_sampling=sampling), client, tmp_path / sampling)
+        trainer.run()
+        rows = [json.loads(line) for line in trainer.log_path.read_text().splitlines()]
+        return [np.array([r["context"] for r in rows if r["kind"] == "train" and r["iteration"] == i]) for i in (1, 2)]
+
+    rng = np.random.default_rng(options["seed"])
+    rng.uniform(0.3, 1.5, options["eval_contexts"])  # iteration 0's evaluation contexts
+    np.testing.assert_array_equal(train_contexts("uniform")[0], rng.uniform(0.3, 1.5, options["rollouts"]))
+    strata = 0.3 + 0.3 * np.arange(4)
+    for batch in train_contexts("stratified"):
+        assert np.all((batch >= strata) & (batch <= strata + 0.3)), batch
+    for batch in train_contexts("ends"):
+        np.testing.assert_array_equal(batch, [0.3, 0.3, 1.5, 1.5])
+
+
 def test_a_checkpoint_of_another_config_is_refused(tmp_path, client):
     Trainer(TrainConfig(task="insertion2d", algo="creps", seed=1, **SMALL), client, tmp_path).step()
     with pytest.raises(ValueError, match="use another --out"):
