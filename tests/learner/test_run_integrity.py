@@ -397,6 +397,30 @@ def test_a_checkpoint_from_before_a_field_resumes_only_if_the_field_keeps_its_ea
         Trainer(replace(CONFIG, context_ridge=0.0), client, run)
 
 
+def test_a_checkpoint_from_before_the_batch_fields_resumes_as_the_default_run(trained, tmp_path, client):
+    """A stored config without ``context_open_success`` or ``context_sampling`` (a run made before them)
+    is read as what it ran (``EARLIER_FIELDS``: no opening by success, uniform batches): it resumes
+    under today's default config and ends as the run never cut, and a config that sets either is refused."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    run = copy(trained, tmp_path)
+    edit_checkpoint(run, lambda state: [state["config"].pop(k) for k in ("context_open_success", "context_sampling")])
+    resumed = Trainer(CONFIG, client, run)
+    assert resumed.iteration == 2
+    resumed.run()
+    full = Trainer(CONFIG, client, tmp_path / "full")
+    full.run()
+    assert resumed.history == full.history and resumed.log_path.read_text() == full.log_path.read_text()
+    np.testing.assert_array_equal(resumed.learner.W, full.learner.W)
+    run = copy(trained, tmp_path / "again")
+    edit_checkpoint(run, lambda state: [state["config"].pop(k) for k in ("context_open_success", "context_sampling")])
+    for change in (dict(context_open_success=0.5), dict(context_sampling="stratified")):
+        with pytest.raises(ValueError, match="use another --out"):
+            Trainer(replace(CONFIG, **change), client, run)
+
+
 def test_a_log_without_a_checkpoint_is_kept_aside_not_wiped(trained, tmp_path, client):
     """Rollouts logged before any checkpoint (or whose checkpoint was deleted) are moved beside
     the log, the seed starts over: nothing on disk is lost."""
