@@ -81,7 +81,7 @@ def test_a_report_with_no_finished_seed_is_refused_and_writes_nothing(tmp_path):
 
 
 @pytest.mark.parametrize("override", [dict(shared_weights="contextual"), dict(context_alpha=0.05),
-                                      dict(context_fit="joint")])
+                                      dict(context_fit="joint"), dict(context_open_success=0.5)])
 def test_an_override_of_crepss_update_reaches_creps_alone(override, tmp_path):
     """A field only CREPS's update reads is CREPS's: EREPS's config refused it (no context features),
     so ``reproduce`` with it could not run at all; the configurations are built before the report's
@@ -159,7 +159,10 @@ def test_erepss_runs_take_none_of_crepss_fields():
     later ``--report`` of an EREPS run made without them was refused."""
     from tasks import load_task
 
-    proto = {"iterations": 4, "n_rbf": 3, "rbf_overlap": 2.0, "kl_grid": 5, "context_alpha": 0.05}
+    proto = {"iterations": 4, "n_rbf": 3, "rbf_overlap": 2.0, "kl_grid": 5, "context_alpha": 0.05,
+             "context_open_success": 0.5}
     spec = load_task("insertion2d")
     assert _run_options(spec, "creps", proto).items() >= proto.items()
     assert _run_options(spec, "ereps", proto) == {"k0_ref": spec.search.cold_start_k0, "iterations": 4}
+    for algo in ("creps", "ereps"):  # how a batch's frictions are drawn is both learners' protocol
+        assert _run_options(spec, algo, {"context_sampling": "ends"})["context_sampling"] == "ends"
