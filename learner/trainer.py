@@ -249,8 +249,9 @@ def training_contexts(config: TrainConfig, rng: np.random.Generator) -> NDArray[
         return rng.uniform(low, high, n)
     if config.context_sampling == "stratified":
         return low + (high - low) * (np.arange(n) + rng.uniform(size=n)) / n
-    ends = np.repeat([low, high], n // 2)
-    return np.append(ends, rng.choice([low, high])) if n % 2 else ends
+    bounds = np.array([low, high], dtype=float)  # frictions also where the range was given as integers
+    ends = np.repeat(bounds, n // 2)
+    return np.append(ends, rng.choice(bounds)) if n % 2 else ends
 
 
 def _check_initial_controller(config: TrainConfig) -> None:

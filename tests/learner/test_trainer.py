@@ -101,6 +101,16 @@ def test_an_odd_batch_of_ends_draws_the_end_of_its_odd_rollout():
     assert {float(training_contexts(config, np.random.default_rng(seed))[-1]) for seed in range(20)} == {0.3, 1.5}
 
 
+@pytest.mark.parametrize("sampling", ["uniform", "stratified", "ends"])
+def test_training_contexts_are_frictions_of_float_also_from_integer_bounds(sampling):
+    """A friction range given as integers (``context_min=1``, as JSON's ``1`` arrives from
+    ``learning_ablation.py``): every design returns floats, as its signature says ("ends" repeated the
+    bounds themselves, an integer array)."""
+    config = TrainConfig("insertion2d", "creps", 0, rollouts=3, context_sampling=sampling, context_min=1, context_max=1)
+    contexts = training_contexts(config, np.random.default_rng(0))
+    assert contexts.dtype == np.float64 and contexts.tolist() == [1.0, 1.0, 1.0]
+
+
 def test_the_trainer_draws_its_batches_by_context_sampling(tmp_path, client):
     """``context_sampling`` reaches the trainer's batches, not only ``training_contexts``: "uniform"
     is the generator's draw after iteration 0's evaluation contexts, as before the field (runs made
