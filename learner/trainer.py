@@ -1,5 +1,6 @@
 """The thesis's training protocol (4.2): per iteration, ``rollouts`` episodes with contexts from
-U[context_min, context_max] (the task's context range by default), each with parameters sampled from the search distribution and passed through the
+U[context_min, context_max] (the task's context range by default; ``context_sampling`` may spread
+them otherwise: ``training_contexts``), each with parameters sampled from the search distribution and passed through the
 stable transformation; a REPS update; then the policy's mean evaluated on ``eval_contexts``
 fresh contexts (success rate, mean return). Iteration 0 is the initial policy's evaluation, so
 every per-iteration list of the history starts with it (training entries there are None).
@@ -76,8 +77,9 @@ class TrainConfig:
     at that level has shown a context effect, 1 opens their step from the first update, as before the
     test existed (``learner.reps``); ``context_open_success`` (with the test; None: the test alone)
     opens the context step for good once a training batch seats at least that fraction of its
-    rollouts, the test or not: the context-free search first, the context weights once it seats
-    (docs/RESULTS.md section 7); ``shared_weights`` "contextual" (residual fit only) fits the
+    rollouts (that batch's own update takes the step), the test or not: the context-free search
+    first, the context weights once it seats (docs/RESULTS.md section 7); ``shared_weights``
+    "contextual" (residual fit only) fits the
     context-free part by the contextual dual's weights instead of the episodic dual's (an ablation);
     ``context_sampling`` how a training batch's frictions are drawn (``training_contexts``: "uniform",
     the thesis's; "stratified"; "ends"); ``k0_ref`` (N/m), if given, is the initial mean's stiffness near the goal (a cold start is a small one); ``context_min`` and
@@ -241,9 +243,10 @@ def with_earlier_fields(config: dict) -> dict:
 def training_contexts(config: TrainConfig, rng: np.random.Generator) -> NDArray[np.float64]:
     """The frictions of one training batch of ``config.rollouts`` over ``[context_min, context_max]``:
     "uniform" draws each independently (the thesis's context distribution mu(s), chapter 4); "stratified"
-    draws one uniformly within each of ``rollouts`` equal strata of the range (each sample's friction
-    still uniform, the batch spread evenly); "ends" puts half the batch at each end of the range (an
-    odd one at an end drawn at random): the design that shows a difference between the ends best."""
+    draws one uniformly within each of ``rollouts`` equal strata of the range, in their order (a
+    rollout picked at random from the batch still has a uniform friction, the batch spread evenly);
+    "ends" puts half the batch at each end of the range (an odd one at an end drawn at random): the
+    design that shows a difference between the ends best."""
     low, high, n = config.context_min, config.context_max, config.rollouts
     if config.context_sampling == "uniform":
         return rng.uniform(low, high, n)
