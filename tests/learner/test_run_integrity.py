@@ -234,6 +234,18 @@ def test_training_options_are_checked_before_any_rollout(overrides, message):
     assert message in str(err.value)
 
 
+@pytest.mark.parametrize("overrides", [dict(context_open_success=1), dict(context_open_success=1.0),
+                                       dict(context_open_success=1e-9), dict(context_open_success=0.5, rollouts=1),
+                                       dict(context_open_success=0.5, context_min=0.9, context_max=0.9),
+                                       dict(context_sampling="stratified", rollouts=1),
+                                       dict(context_sampling="ends", algo="ereps", context_min=1.5, context_max=1.5)])
+def test_the_edges_of_the_batch_fields_are_accepted(overrides):
+    """The edges the refusals above leave in: a batch that seats every rollout (1) or any (a tiny
+    fraction), one rollout per batch, a range of one friction."""
+    config = TrainConfig(**{"task": "insertion2d", "algo": "creps", "seed": 0, **overrides})
+    assert all(getattr(config, k) == v for k, v in overrides.items())
+
+
 def test_the_context_fit_defaults_per_algorithm():
     """No ``context_fit`` given: CREPS's residual fit with its context step bounded by 0.01, EREPS's
     joint one (it has no context weights); ``--context-fit residual`` alone takes the same bound."""
