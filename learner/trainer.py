@@ -200,7 +200,7 @@ class TrainConfig:
         if self.algo == "ereps" and self.context_ridge != 0:
             raise ValueError(f"context_ridge: EREPS has no context features to ridge; expected 0 or none given, "
                              f"got {self.context_ridge!r}")
-        if self.context_sampling not in CONTEXT_SAMPLINGS:
+        if not isinstance(self.context_sampling, str) or self.context_sampling not in CONTEXT_SAMPLINGS:
             raise ValueError(f"context_sampling: expected one of {list(CONTEXT_SAMPLINGS)}, got {self.context_sampling!r}")
         if self.k0_ref is not None:
             if not (isinstance(self.k0_ref, (int, float)) and math.isfinite(self.k0_ref) and self.k0_ref > 0):

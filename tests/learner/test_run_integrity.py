@@ -13,6 +13,7 @@ import sys
 import textwrap
 import time
 
+import numpy as np
 import pytest
 
 from learner.clients import InProcessClient
@@ -221,6 +222,8 @@ def test_seeds_are_ascii_ranges_and_comma_lists():
     (dict(context_open_success=1.0, context_alpha=1.0), "got 1.0 (creps, context_alpha 1.0)"),
     (dict(context_open_success=1.0, algo="ereps"), "got 1.0 (ereps, context_alpha 1.0)"),
     (dict(context_sampling="sobol"), "context_sampling: expected one of ['uniform', 'stratified', 'ends'], got 'sobol'"),
+    (dict(context_sampling=np.array(["ends"])), "context_sampling: expected one of ['uniform', 'stratified', 'ends'], "
+                                                 "got array(['ends']"),
     (dict(dual_context=False), "dual_context: CREPS's context_fit 'residual' fits the context weights by the "
                                "contextual dual; expected true with it (or context_fit 'joint'), got False"),
     (dict(shared_weights="baseline"), "shared_weights: expected one of ['episodic', 'contextual'], got 'baseline'"),
