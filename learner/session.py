@@ -83,6 +83,11 @@ class SessionConfig:
     init: Policy | None = None
 
     def __post_init__(self) -> None:
+        for name, value in (("context_sampling", "uniform"), ("context_open_success", None)):
+            if getattr(self.train, name) != value:  # a session's frictions are the parts the operator loads
+                raise ValueError(f"train.{name}: a session draws its contexts from the catalogue and opens no "
+                                 f"context step by its batches' success; expected {value!r}, got "
+                                 f"{getattr(self.train, name)!r}")
         if self.init is None:
             return
         ours, theirs = self.train.spec, self.init.spec

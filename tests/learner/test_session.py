@@ -173,3 +173,12 @@ def test_an_init_policy_of_the_same_task_given_by_path_or_by_name_is_accepted(tm
         SessionConfig(TrainConfig(task="insertion2d", algo="creps", seed=0), catalogue, policy(str(edited)))
     with pytest.raises(ValueError, match=r"^init: a policy of task 'fragile2d' "):
         SessionConfig(TrainConfig(task="insertion2d", algo="creps", seed=0), catalogue, policy("fragile2d"))
+
+
+@pytest.mark.parametrize("field, value", [("context_sampling", "ends"), ("context_open_success", 1.0)])
+def test_a_session_refuses_training_fields_it_would_ignore(field, value):
+    """A session's frictions are the catalogue's parts and its batches open no context step: the
+    trainer's batch fields given to one are refused, naming the field, not silently dropped."""
+    catalogue = load_catalogue(EXAMPLES / "parts_ranked.toml", FRICTION)
+    with pytest.raises(ValueError, match=f"train.{field}: a session draws its contexts from the catalogue.*got {value!r}"):
+        SessionConfig(TrainConfig(task="insertion2d", algo="creps", seed=1, **{field: value}), catalogue)
