@@ -27,14 +27,21 @@ directories of ``civic train`` / ``learning_ablation.py``); prints, per test, ho
 ``--level`` would have opened (latched at its first p-value at or below the level), the share of all
 updates at or below 0.05 and ``--level``, and on how many seeds the whole run's evidence rejects at 0.05:
 Fisher's combination of the p-values of the updates whose kept samples do not overlap (every
-``reuse + 1``-th). ``--out`` is written (replaced) once every seed has replayed: a run that is refused
-leaves no file. docs/RESULTS.md, section 7.
+``reuse + 1``-th). How strong the evidence is per window: each disjoint window's p-value as a normal
+score ``z = Phi^-1(1 - p_mid)`` (the mid-p, half a permutation step below ``p``, so a window without an
+effect scores 0 on average), their mean and standard error over all seeds' windows (all, and the late
+half's), and the windows a run would need for its Stouffer combination ``sum z / sqrt(n)`` to reach
+``Phi^-1(1 - level)`` on average at that mean (``n = (Phi^-1(1 - level) / mean z)^2``; none when the mean
+is not positive). ``--out`` is written (replaced) once every seed has replayed: a run that is refused
+leaves no file. ``--rows FILE...`` summarises rows an earlier ``--out`` wrote instead of replaying runs.
+docs/RESULTS.md, section 7.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections import deque
 from dataclasses import asdict
@@ -45,7 +52,7 @@ from numpy.typing import NDArray
 from scipy.stats import chi2, norm, rankdata
 
 from learner.files import read_json_object
-from learner.reps import permutation_order, permutation_p_value
+from learner.reps import PERMUTATIONS, permutation_order, permutation_p_value
 from learner.trainer import CREPS_ONLY_FIELDS, TrainConfig, checked_log_prefix, make_learner, with_earlier_fields
 
 TESTS = ("episodic", "halves", "returns")
@@ -186,13 +193,51 @@ def summary(rows: list[dict], test: str, level: float) -> dict:
     late = np.concatenate([row[test][len(row[test]) // 2:] for row in rows])
     disjoint = [np.asarray(row[test][row["kept"] - 1::row["kept"]]) for row in rows]
     combined = [chi2.sf(-2.0 * np.sum(np.log(window)), 2 * len(window)) for window in disjoint]
+    z = [norm.isf(window - 0.5 / (1 + PERMUTATIONS)) for window in disjoint]  # the mid-p's normal scores
+    every_z, late_z = np.concatenate(z), np.concatenate([scores[len(scores) // 2:] for scores in z])
+    mean_z = float(np.mean(every_z))
     return {"test": test, "level": level, "seeds": len(rows), "opened": len(first),
             "opened_by_update_8": sum(f <= 8 for f in first),
             "first_update_median": float(np.median(first)) if first else None,
             "updates_at_or_below_0.05": round(float(np.mean(every <= 0.05)), 3),
             "updates_at_or_below_level": round(float(np.mean(every <= level)), 3),
             "late_half_at_or_below_0.05": round(float(np.mean(late <= 0.05)), 3),
-            "seeds_whole_run_at_or_below_0.05": int(np.sum(np.array(combined) <= 0.05))}
+            "seeds_whole_run_at_or_below_0.05": int(np.sum(np.array(combined) <= 0.05)),
+            "window_z_mean": round(mean_z, 3),
+            "window_z_se": round(float(np.std(every_z, ddof=1) / np.sqrt(every_z.size)), 3),
+            "late_window_z_mean": round(float(np.mean(late_z)), 3),
+            "windows_for_level": math.ceil((norm.isf(level) / mean_z) ** 2) if mean_z > 0 else None}
+
+
+def saved_rows(paths: list[Path], parser: argparse.ArgumentParser) -> list[dict]:
+    """The rows of earlier ``--out`` files, all of one null; a parser error naming the file and line that is
+    not such a row otherwise."""
+    rows = []
+    for path in paths:
+        try:
+            lines = path.read_text(encoding="utf-8").splitlines()
+        except (OSError, UnicodeDecodeError) as err:
+            parser.error(f"--rows: {path}: {err}")
+        for number, line in enumerate(lines, start=1):
+            try:
+                row = json.loads(line)
+                ok = (isinstance(row, dict) and row.get("null") in ("none", "shuffle")
+                      and isinstance(row.get("kept"), int) and not isinstance(row["kept"], bool) and row["kept"] >= 1
+                      and all(isinstance(row.get(test), list) and row[test]
+                              and all(isinstance(p, (int, float)) and not isinstance(p, bool) and 0 < p <= 1
+                                      for p in row[test]) for test in TESTS))
+            except json.JSONDecodeError:
+                ok = False
+            if not ok:
+                parser.error(f"--rows: {path} line {number}: expected a row of --out (null, kept >= 1 and a list of "
+                             f"p-values in (0, 1] per test: {', '.join(TESTS)}), got {line[:60]!r}")
+            rows.append(row)
+    if not rows:
+        parser.error(f"--rows: {', '.join(map(str, paths))} hold no rows")
+    nulls = sorted({row["null"] for row in rows})
+    if len(nulls) > 1:
+        parser.error(f"--rows: expected rows of one null, got {' and '.join(nulls)}")
+    return rows
 
 
 def level(text: str) -> float:
@@ -205,11 +250,21 @@ def level(text: str) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("runs", nargs="+")
+    parser.add_argument("runs", nargs="*")
     parser.add_argument("--null", choices=("none", "shuffle"), default="none")
     parser.add_argument("--level", type=level, default=0.01)
     parser.add_argument("--out", type=Path)
+    parser.add_argument("--rows", type=Path, nargs="+", help="summarise an earlier --out's rows instead of replaying")
     args = parser.parse_args()
+    if args.rows:
+        if args.runs or args.out:
+            parser.error("--rows: summarises saved rows; expected no runs and no --out with it")
+        rows = saved_rows(args.rows, parser)
+        for test in TESTS:
+            print(json.dumps({**summary(rows, test, args.level), "null": rows[0]["null"]}))
+        return
+    if not args.runs:
+        parser.error("runs: expected at least one EREPS run directory (or --rows FILE)")
     named = [list(Path(run).glob("seed_*")) for run in args.runs]
     odd = [seed for seeds in named for seed in seeds if not seed.name[5:].isdigit()]
     if odd:

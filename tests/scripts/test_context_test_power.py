@@ -141,6 +141,45 @@ def test_the_summary_latches_at_the_first_p_value_at_the_level_and_combines_the_
     assert result["late_half_at_or_below_0.05"] == 0.5 and result["seeds_whole_run_at_or_below_0.05"] == 1
 
 
+def test_the_summary_scores_each_disjoint_window_by_its_mid_p_and_counts_the_windows_a_run_would_need():
+    """Windows (updates 2, 4) of p 0.005 and 0.5: mid-p normal scores Phi^-1(1 - 0.0025) and Phi^-1(1 - 0.4975);
+    their mean sets the windows for Stouffer's z to reach Phi^-1(0.99); a mean at or below zero needs none."""
+    from scipy.stats import norm
+
+    rows = [{"halves": [0.9, 0.005, 0.9, 0.5], "kept": 2}, {"halves": [0.9, 0.005, 0.9, 0.5], "kept": 2}]
+    result = power.summary(rows, "halves", 0.01)
+    scores = norm.isf(np.array([0.005, 0.5]) - 0.5 / (1 + power.PERMUTATIONS))
+    assert result["window_z_mean"] == round(float(scores.mean()), 3) and result["late_window_z_mean"] == round(scores[1], 3)
+    assert result["window_z_se"] == round(float(np.std(np.tile(scores, 2), ddof=1) / 2), 3)
+    assert result["windows_for_level"] == int(np.ceil((norm.isf(0.01) / scores.mean()) ** 2)) == 3
+    null = power.summary([{"halves": [1.0, 0.6, 1.0, 0.9], "kept": 2}], "halves", 0.01)
+    assert null["window_z_mean"] < 0 and null["windows_for_level"] is None
+
+
+def test_saved_rows_summarise_as_their_replay_did_and_a_bad_row_is_refused_naming_its_file_and_line(ereps_run,
+                                                                                                 tmp_path):
+    replayed = _power("--out", str(tmp_path / "p.jsonl"), str(ereps_run))
+    assert replayed.returncode == 0, replayed.stderr
+    saved = _power("--rows", str(tmp_path / "p.jsonl"))
+    assert saved.returncode == 0 and saved.stdout == replayed.stdout, saved.stderr
+    row = json.loads((tmp_path / "p.jsonl").read_text())
+    cases = {"nan": {**row, "halves": [float("nan")] * 4}, "zero": {**row, "returns": [0.0] * 4},
+             "kept": {**row, "kept": True}, "null": {**row, "null": "other"}, "text": "not json"}
+    for name, bad in cases.items():
+        path = tmp_path / f"{name}.jsonl"
+        path.write_text(json.dumps(row) + "\n" + (bad if isinstance(bad, str) else json.dumps(bad)) + "\n")
+        result = _power("--rows", str(path))
+        error = [line for line in result.stderr.splitlines() if "error:" in line]
+        assert result.returncode != 0 and len(error) == 1 and f"{path} line 2: expected a row" in error[0], result.stderr
+    (tmp_path / "shuffled.jsonl").write_text(json.dumps({**row, "null": "shuffle"}) + "\n")
+    for args, message in ((["--rows", str(tmp_path / "p.jsonl"), str(tmp_path / "shuffled.jsonl")], "one null"),
+                          (["--rows", str(tmp_path / "p.jsonl"), "--out", str(tmp_path / "q.jsonl")], "no --out"),
+                          (["--rows", str(tmp_path / "missing.jsonl")], "missing.jsonl"),
+                          ([], "at least one EREPS run directory")):
+        result = _power(*args)
+        assert result.returncode != 0 and message in result.stderr and "Traceback" not in result.stderr, result.stderr
+
+
 def test_the_halves_and_returns_tests_find_a_planted_context_effect_and_keep_near_their_level_without_one():
     """40 samples in 6 dimensions: an optimum moving 4.8 standard deviations over the range (2.4 either
     side of its middle) is found at 0.05 in about half the batches (so a thesis-protocol batch's power is
