@@ -146,7 +146,9 @@ class Policy:
     def learner(self, **options) -> CREPS:
         """A fresh learner whose search distribution is this policy's (no reused batches), with
         the update's ``options`` (``learner.trainer.update_options``; EREPS takes no context grid,
-        ridge, fit or test: a CREPS session's options start it too)."""
+        ridge, fit or test: a CREPS session's options start it too). With a context test
+        (``context_alpha``) the step starts closed whatever the run that wrote the policy had shown:
+        a new run tests its own batches, and the policy's context weights stay as they are until then."""
         W, cov = np.asarray(self.W), np.asarray(self.cov)
         if self.centers is None:
             options = {k: v for k, v in options.items() if k not in CREPS_ONLY_OPTIONS}

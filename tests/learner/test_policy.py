@@ -227,3 +227,24 @@ def test_an_ereps_policy_starts_a_learner_with_a_creps_sessions_update_options()
     learner = policy.learner(**update_options(session, np.asarray(policy.W).shape[1]))
     assert isinstance(learner, EREPS) and learner.context_open
     np.testing.assert_array_equal(learner.W, np.asarray(policy.W))
+
+
+def test_a_creps_policy_with_context_weights_starts_a_tested_learner_closed_and_keeps_its_weights():
+    """A policy whose run had opened its context step: the learner it starts tests its own batches
+    (``context_open`` false) and, while no batch shows an effect, keeps the policy's context weights
+    (only the context-free part moves) instead of dropping them."""
+    from learner.trainer import update_options
+
+    config = TrainConfig(task="insertion2d", algo="creps", seed=0)
+    learner = make_learner(config)
+    rng = np.random.default_rng(0)
+    learner.W[1:] = 0.3 * rng.standard_normal(learner.W[1:].shape)  # context weights a run had learned
+    policy = policy_of(config, learner)
+    started = policy.learner(**update_options(config, learner.dim))
+    assert not started.context_open and started.context_alpha == config.context_alpha
+    contexts = rng.uniform(0.3, 1.5, 10)
+    params = started.sample(contexts, rng)
+    started.update(contexts, params, rng.standard_normal(10))  # returns without a context effect
+    assert started.last_context_p > config.context_alpha and not started.context_open
+    np.testing.assert_array_equal(started.W[1:], np.asarray(policy.W)[1:])
+    assert not np.allclose(started.mean(0.9), policy.learner().mean(0.9))  # the context-free part did move
