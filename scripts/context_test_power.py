@@ -31,8 +31,8 @@ Fisher's combination of the p-values of the updates whose kept samples do not ov
 score ``z = Phi^-1(1 - p_mid)`` (the mid-p, half a permutation step below ``p``, so a window without an
 effect scores 0 on average), their mean and standard error over all seeds' windows (all, and the late
 half's), and the windows a run would need for its Stouffer combination ``sum z / sqrt(n)`` to reach
-``Phi^-1(1 - level)`` on average at that mean (``n = (Phi^-1(1 - level) / mean z)^2``; none when the mean
-is not positive). ``--out`` is written (replaced) once every seed has replayed: a run that is refused
+``Phi^-1(1 - level)`` on average at that mean (``n = (Phi^-1(1 - level) / mean z)^2``, at least 1; none
+when the mean is not positive, zero to rounding or of no window; the standard error none of one window). ``--out`` is written (replaced) once every seed has replayed: a run that is refused
 leaves no file. ``--rows FILE...`` summarises rows an earlier ``--out`` wrote instead of replaying runs.
 docs/RESULTS.md, section 7.
 """
@@ -195,7 +195,10 @@ def summary(rows: list[dict], test: str, level: float) -> dict:
     combined = [chi2.sf(-2.0 * np.sum(np.log(window)), 2 * len(window)) for window in disjoint]
     z = [norm.isf(window - 0.5 / (1 + PERMUTATIONS)) for window in disjoint]  # the mid-p's normal scores
     every_z, late_z = np.concatenate(z), np.concatenate([scores[len(scores) // 2:] for scores in z])
-    mean_z = float(np.mean(every_z))
+    mean_z = float(np.mean(every_z)) if every_z.size else None  # no window: a run shorter than kept updates
+    if mean_z is not None and abs(mean_z) < 1e-12:  # Phi^-1's rounding: p and 1 - p + 1/200 cancel to 1e-17
+        mean_z = 0.0
+    critical = norm.isf(level)  # a level of 0.5 or more: one window's mean already reaches it
     return {"test": test, "level": level, "seeds": len(rows), "opened": len(first),
             "opened_by_update_8": sum(f <= 8 for f in first),
             "first_update_median": float(np.median(first)) if first else None,
@@ -203,10 +206,11 @@ def summary(rows: list[dict], test: str, level: float) -> dict:
             "updates_at_or_below_level": round(float(np.mean(every <= level)), 3),
             "late_half_at_or_below_0.05": round(float(np.mean(late <= 0.05)), 3),
             "seeds_whole_run_at_or_below_0.05": int(np.sum(np.array(combined) <= 0.05)),
-            "window_z_mean": round(mean_z, 3),
-            "window_z_se": round(float(np.std(every_z, ddof=1) / np.sqrt(every_z.size)), 3),
-            "late_window_z_mean": round(float(np.mean(late_z)), 3),
-            "windows_for_level": math.ceil((norm.isf(level) / mean_z) ** 2) if mean_z > 0 else None}
+            "window_z_mean": None if mean_z is None else round(mean_z, 3) + 0.0,  # + 0.0: not -0.0
+            "window_z_se": round(float(np.std(every_z, ddof=1) / np.sqrt(every_z.size)), 3) if every_z.size > 1 else None,
+            "late_window_z_mean": round(float(np.mean(late_z)), 3) + 0.0 if late_z.size else None,
+            "windows_for_level": (max(1, math.ceil((critical / mean_z) ** 2)) if critical > 0 else 1)
+            if mean_z is not None and mean_z > 0 else None}
 
 
 def saved_rows(paths: list[Path], parser: argparse.ArgumentParser) -> list[dict]:

@@ -156,6 +156,22 @@ def test_the_summary_scores_each_disjoint_window_by_its_mid_p_and_counts_the_win
     assert null["window_z_mean"] < 0 and null["windows_for_level"] is None
 
 
+def test_the_window_scores_of_uniform_p_values_average_zero_and_their_edge_cases_give_none_or_one_window():
+    """Every permutation p-value once (the null's uniform): mean score 0 and no windows; p-values symmetric
+    about the middle: a mean zero to rounding (1e-17, once 2.8e34 windows) needs none either; one window: no
+    standard error; a run shorter than kept: no window at all; a level of 0.5 or more: one window."""
+    grid = [k / (1 + power.PERMUTATIONS) for k in range(1, 2 + power.PERMUTATIONS)]
+    null = power.summary([{"halves": grid, "kept": 1}], "halves", 0.01)
+    assert null["window_z_mean"] == 0.0 and null["windows_for_level"] is None and abs(null["window_z_se"] - 0.07) < 0.001
+    symmetric = power.summary([{"halves": [0.575, 0.11, 0.615, 0.39, 0.895, 0.43], "kept": 1}], "halves", 0.01)
+    assert symmetric["window_z_mean"] == 0.0 and symmetric["windows_for_level"] is None
+    one = power.summary([{"halves": [0.9, 0.9, 0.9, 0.005], "kept": 4}], "halves", 0.01)
+    assert one["window_z_se"] is None and one["window_z_mean"] == one["late_window_z_mean"] > 0 and one["windows_for_level"] == 1
+    short = power.summary([{"halves": [0.9, 0.005], "kept": 4}], "halves", 0.01)
+    assert short["window_z_mean"] is short["window_z_se"] is short["late_window_z_mean"] is short["windows_for_level"] is None
+    assert [power.summary([{"halves": [0.5, 0.4], "kept": 1}], "halves", a)["windows_for_level"] for a in (0.5, 0.9)] == [1, 1]
+
+
 def test_saved_rows_summarise_as_their_replay_did_and_a_bad_row_is_refused_naming_its_file_and_line(ereps_run,
                                                                                                  tmp_path):
     replayed = _power("--out", str(tmp_path / "p.jsonl"), str(ereps_run))
