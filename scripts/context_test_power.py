@@ -31,9 +31,13 @@ Fisher's combination of the p-values of the updates whose kept samples do not ov
 score ``z = Phi^-1(1 - p_mid)`` (the mid-p, half a permutation step below ``p``, so a window without an
 effect scores 0 on average), their mean and standard error over all seeds' windows (all, and the late
 half's), and the windows a run would need for its Stouffer combination ``sum z / sqrt(n)`` to reach
-``Phi^-1(1 - level)`` on average at that mean (``n = (Phi^-1(1 - level) / mean z)^2``, at least 1; none
-when the mean is not positive, zero to rounding or of no window; the standard error none of one window). ``--out`` is written (replaced) once every seed has replayed: a run that is refused
-leaves no file. ``--rows FILE...`` summarises rows an earlier ``--out`` wrote instead of replaying runs.
+``Phi^-1(1 - level)`` on average at that mean (``n = (Phi^-1(1 - level) / mean z)^2``, at least 1: a
+run of ``n`` such windows reaches the level half the time; none when the mean is not positive, zero to
+rounding or of no window; the standard error counts the windows as independent, none of one window).
+``--out`` is written (replaced) once every seed has replayed: a run that is refused leaves no file.
+``--rows FILE...`` summarises rows an earlier ``--out`` wrote instead of replaying runs (each file and
+seed once, of one null; p-values on the permutations' grid, one per update of each test, ``kept`` at
+most the updates).
 docs/RESULTS.md, section 7.
 """
 
@@ -213,28 +217,61 @@ def summary(rows: list[dict], test: str, level: float) -> dict:
             if mean_z is not None and mean_z > 0 else None}
 
 
+def row_problem(row: object) -> str | None:
+    """What makes ``row`` not a row of ``--out`` (the field, what was expected and what it holds), or None."""
+    if not isinstance(row, dict):
+        return f"a JSON object, got {type(row).__name__}"
+    if row.get("null") not in ("none", "shuffle"):
+        return f"null 'none' or 'shuffle', got {row.get('null')!r:.40}"
+    lengths = []
+    for test in TESTS:
+        values = row.get(test)
+        if not isinstance(values, list) or not values:
+            return f"{test} a non-empty list of p-values, got {values!r:.40}"
+        for update, p in enumerate(values, start=1):  # a permutation p-value: k / (1 + PERMUTATIONS), k = 1, 2, ...
+            steps = p * (1 + PERMUTATIONS) if type(p) in (int, float) else math.nan
+            if not (1 - 1e-9 <= steps <= 1 + PERMUTATIONS + 1e-9 and abs(steps - round(steps)) < 1e-6):
+                return (f"{test} p-values of {PERMUTATIONS} permutations, multiples of 1/{1 + PERMUTATIONS} in "
+                        f"[1/{1 + PERMUTATIONS}, 1], got {p!r:.40} at update {update}")
+        lengths.append(len(values))
+    if len(set(lengths)) > 1:
+        return f"one p-value per update of each test, got {', '.join(f'{t} {n}' for t, n in zip(TESTS, lengths))}"
+    kept = row.get("kept")
+    if type(kept) is not int or not 1 <= kept <= lengths[0]:  # not true; a window needs kept updates
+        return f"kept an integer in [1, {lengths[0]}] (the batches an update keeps, at most the updates), got {kept!r:.40}"
+    return None
+
+
 def saved_rows(paths: list[Path], parser: argparse.ArgumentParser) -> list[dict]:
-    """The rows of earlier ``--out`` files, all of one null; a parser error naming the file and line that is
-    not such a row otherwise."""
-    rows = []
+    """The rows of earlier ``--out`` files, all of one null, each file and seed once; a parser error naming
+    the file, the line and the field that is not such a row otherwise."""
+    rows, seen = [], {}
     for path in paths:
+        if path.resolve() in seen:
+            parser.error(f"--rows: {path} given twice (expected each file once: its rows would count twice)")
+        seen[path.resolve()] = path
         try:
-            lines = path.read_text(encoding="utf-8").splitlines()
-        except (OSError, UnicodeDecodeError) as err:
+            lines = path.read_bytes().splitlines()
+        except OSError as err:
             parser.error(f"--rows: {path}: {err}")
-        for number, line in enumerate(lines, start=1):
+        for number, raw in enumerate(lines, start=1):
+            try:
+                line = raw.decode("utf-8")
+            except UnicodeDecodeError as err:
+                parser.error(f"--rows: {path} line {number}: expected UTF-8 ({err})")
             try:
                 row = json.loads(line)
-                ok = (isinstance(row, dict) and row.get("null") in ("none", "shuffle")
-                      and isinstance(row.get("kept"), int) and not isinstance(row["kept"], bool) and row["kept"] >= 1
-                      and all(isinstance(row.get(test), list) and row[test]
-                              and all(isinstance(p, (int, float)) and not isinstance(p, bool) and 0 < p <= 1
-                                      for p in row[test]) for test in TESTS))
-            except json.JSONDecodeError:
-                ok = False
-            if not ok:
-                parser.error(f"--rows: {path} line {number}: expected a row of --out (null, kept >= 1 and a list of "
-                             f"p-values in (0, 1] per test: {', '.join(TESTS)}), got {line[:60]!r}")
+            except (ValueError, RecursionError) as err:  # JSONDecodeError; an integer of 4300 digits; nesting
+                parser.error(f"--rows: {path} line {number}: expected a row of --out (a JSON object), got "
+                             f"{line[:60]!r} ({type(err).__name__}: {err!s:.60})")
+            problem = row_problem(row)
+            if problem:
+                parser.error(f"--rows: {path} line {number}: expected a row of --out ({problem})")
+            twice = [earlier for earlier in rows if "seed" in row and (earlier.get("seed"), earlier["null"])
+                     == (row["seed"], row["null"])]
+            if twice:
+                parser.error(f"--rows: {path} line {number}: seed {row['seed']!r:.80} already read (expected each "
+                             f"seed's row once: it would count twice)")
             rows.append(row)
     if not rows:
         parser.error(f"--rows: {', '.join(map(str, paths))} hold no rows")
@@ -255,7 +292,7 @@ def level(text: str) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("runs", nargs="*")
-    parser.add_argument("--null", choices=("none", "shuffle"), default="none")
+    parser.add_argument("--null", choices=("none", "shuffle"))  # none by default; --rows: the rows
     parser.add_argument("--level", type=level, default=0.01)
     parser.add_argument("--out", type=Path)
     parser.add_argument("--rows", type=Path, nargs="+", help="summarise an earlier --out's rows instead of replaying")
@@ -264,11 +301,15 @@ def main() -> None:
         if args.runs or args.out:
             parser.error("--rows: summarises saved rows; expected no runs and no --out with it")
         rows = saved_rows(args.rows, parser)
+        if args.null not in (None, rows[0]["null"]):
+            parser.error(f"--null {args.null}: the rows are of null {rows[0]['null']} (expected no --null with "
+                         f"--rows, or theirs)")
         for test in TESTS:
             print(json.dumps({**summary(rows, test, args.level), "null": rows[0]["null"]}))
         return
     if not args.runs:
         parser.error("runs: expected at least one EREPS run directory (or --rows FILE)")
+    args.null = args.null or "none"
     named = [list(Path(run).glob("seed_*")) for run in args.runs]
     odd = [seed for seeds in named for seed in seeds if not seed.name[5:].isdigit()]
     if odd:

@@ -179,18 +179,26 @@ def test_saved_rows_summarise_as_their_replay_did_and_a_bad_row_is_refused_namin
     saved = _power("--rows", str(tmp_path / "p.jsonl"))
     assert saved.returncode == 0 and saved.stdout == replayed.stdout, saved.stderr
     row = json.loads((tmp_path / "p.jsonl").read_text())
-    cases = {"nan": {**row, "halves": [float("nan")] * 4}, "zero": {**row, "returns": [0.0] * 4},
-             "kept": {**row, "kept": True}, "null": {**row, "null": "other"}, "text": "not json"}
-    for name, bad in cases.items():
+    cases = {"nan": ({**row, "halves": [float("nan")] * 4}, "halves p-values"),
+             "zero": ({**row, "returns": [0.0] * 4}, "returns p-values"),
+             "grid": ({**row, "episodic": [0.001] * 4}, "episodic p-values of 199 permutations"),  # once NaN scores
+             "lengths": ({**row, "returns": [0.5] * 3}, "returns 3"), "window": ({**row, "kept": 5}, "kept an integer"),
+             "kept": ({**row, "kept": True}, "kept an integer"), "null": ({**row, "null": "other"}, "null 'none'"),
+             "text": ("not json", "JSONDecodeError"), "deep": ("[" * 100000 + "]" * 100000, "RecursionError"),
+             "twice": (row, "already read")}  # once a traceback: the deep one
+    for name, (bad, field) in cases.items():
         path = tmp_path / f"{name}.jsonl"
         path.write_text(json.dumps(row) + "\n" + (bad if isinstance(bad, str) else json.dumps(bad)) + "\n")
         result = _power("--rows", str(path))
         error = [line for line in result.stderr.splitlines() if "error:" in line]
-        assert result.returncode != 0 and len(error) == 1 and f"{path} line 2: expected a row" in error[0], result.stderr
+        assert result.returncode != 0 and len(error) == 1 and f"{path} line 2: " in error[0], result.stderr
+        assert field in error[0] and "Traceback" not in result.stderr, result.stderr
     (tmp_path / "shuffled.jsonl").write_text(json.dumps({**row, "null": "shuffle"}) + "\n")
     for args, message in ((["--rows", str(tmp_path / "p.jsonl"), str(tmp_path / "shuffled.jsonl")], "one null"),
                           (["--rows", str(tmp_path / "p.jsonl"), "--out", str(tmp_path / "q.jsonl")], "no --out"),
                           (["--rows", str(tmp_path / "missing.jsonl")], "missing.jsonl"),
+                          (["--rows", str(tmp_path / "p.jsonl"), str(tmp_path / "p.jsonl")], "given twice"),
+                          (["--rows", str(tmp_path / "p.jsonl"), "--null", "shuffle"], "rows are of null none"),
                           ([], "at least one EREPS run directory")):
         result = _power(*args)
         assert result.returncode != 0 and message in result.stderr and "Traceback" not in result.stderr, result.stderr
