@@ -60,7 +60,11 @@ the p-value the share of ``PERMUTATIONS`` shuffles of the contexts over the samp
 stream: the update stays a function of its batch) that explain at least as much. The first p-value at or below
 ``context_alpha`` opens the context step for good (``context_open``): a context effect once shown
 is learned at the context step's pace from then on, while a task whose batches never show one
-keeps EREPS's update exactly (the shared step is EREPS's to the last bit).
+keeps EREPS's update exactly (the shared step is EREPS's to the last bit). ``context_test="halves"``
+tests another statistic instead (``halves_test_p``): the kept samples split at their median context, each
+half weighted by its own episodic dual on its own z-scored returns (so the easy half does not take all
+the weight), the squared distance between the halves' weighted mean deviations; on Insertion2D the one of
+three tests whose windows carry evidence of a context effect (docs/RESULTS.md section 7).
 ``shared_weights="contextual"`` fits ``mu_bar`` and ``Sigma`` by the contextual dual's weights
 instead (each sample's advantage over its context's baseline ``V(s)``, so a sample drawn at an easy
 friction earns no weight for its context): an ablation, the shared step then no longer EREPS's
@@ -90,6 +94,7 @@ SHRINKAGE_GRID = np.logspace(-4.0, 4.0, 33)  # candidate ridges on the context w
 SHRINKAGES = ("fixed", "loocv")
 CONTEXT_FITS = ("joint", "residual")
 SHARED_WEIGHTS = ("episodic", "contextual")  # the dual whose weights fit the residual fit's context-free part
+CONTEXT_TESTS = ("episodic", "halves")  # the statistic of the context_alpha test (module docstring)
 PERMUTATIONS = 199  # context shuffles of the context_alpha test (p-values in steps of 1/200)
 LEAST_CONTEXT_ALPHA = 1.0 / (1 + PERMUTATIONS)  # the least p-value the test gives: a lower level never opens
 
@@ -186,7 +191,7 @@ class CREPS:
                  kl_contexts: ArrayLike | None = None, context_ridge: float = 0.0,
                  context_shrinkage: str = "fixed", dual_context: bool = True, context_fit: str = "joint",
                  context_epsilon: float | None = None, context_alpha: float | None = None,
-                 shared_weights: str = "episodic") -> None:
+                 shared_weights: str = "episodic", context_test: str = "episodic") -> None:
         mean0 = np.asarray(mean0, dtype=float)
         cov0 = np.asarray(cov0, dtype=float)
         d = mean0.shape[0]
@@ -231,6 +236,12 @@ class CREPS:
             raise ValueError(f"shared_weights: weighs the context-free part of context_fit 'residual' only; expected "
                              f"'episodic' with {context_fit!r}, got {shared_weights!r}")
         self.shared_weights = shared_weights
+        if not isinstance(context_test, str) or context_test not in CONTEXT_TESTS:
+            raise ValueError(f"context_test: expected one of {list(CONTEXT_TESTS)}, got {context_test!r}")
+        if context_test != "episodic" and context_alpha is None:
+            raise ValueError(f"context_test: the statistic of the context_alpha test; expected 'episodic' without a "
+                             f"test level, got {context_test!r}")
+        self.context_test = context_test
         self.last_context_p = None  # the last update's context test p-value (context_alpha)
         self.context_open = context_alpha is None  # the context weights step (context_alpha: once shown)
         self.last_context_ridge = self.context_ridge  # the ridge the last update used
@@ -292,7 +303,7 @@ class CREPS:
                              f"got {params.shape} and {returns.shape}")
         if not (np.all(np.isfinite(params)) and np.all(np.isfinite(returns))):
             raise ValueError("update: expected finite params and returns")
-        self._history.append((self._psi(contexts), params, returns, self.W.copy(), self.cov.copy()))
+        self._history.append((self._psi(contexts), params, returns, self.W.copy(), self.cov.copy(), contexts.copy()))
         self._unfitted = True
 
     def fit(self) -> UpdateInfo:
@@ -411,8 +422,12 @@ class CREPS:
             return float(weight @ (0.5 * np.sum(moved**2, axis=0))), D
 
         if not self.context_open:
-            # the episodic dual's weights: the contextual dual's match the features' mean (they depend on the contexts)
-            self.last_context_p = context_test_p(centred, np.linalg.solve(L, (theta - psi @ old_W).T).T, episodic.p)
+            deviations = np.linalg.solve(L, (theta - psi @ old_W).T).T
+            if self.context_test == "halves":
+                contexts = np.concatenate([h[5] for h in self._history])
+                self.last_context_p = halves_test_p(contexts, deviations, R, q, self.epsilon)
+            else:  # the episodic dual's weights: the contextual dual's match the features' mean (they depend on the contexts)
+                self.last_context_p = context_test_p(centred, deviations, episodic.p)
             self.context_open = self.last_context_p <= self.context_alpha
         D = self._least_pull(deviation_kl, self.context_epsilon)[2][0] if self.context_open else old_D
         new_W = np.vstack((shared - phi_bar @ D, D))
@@ -466,13 +481,15 @@ class CREPS:
         return {"W": self.W.tolist(), "cov": self.cov.tolist(), "x0": None if self._x0 is None else self._x0.tolist(),
                 "x0_shared": None if self._x0_shared is None else self._x0_shared.tolist(),
                 "context_open": self.context_open,
-                "history": [[h.tolist() for h in entry] for entry in self._history]}
+                "history": [[h.tolist() for h in entry if h is not None] for entry in self._history]}
 
     def load_state_dict(self, state: dict) -> None:
         """Restore ``state_dict``'s state, checked first against this learner's ``m`` features and
         ``d`` parameters: every array finite and of its shape, every covariance positive definite,
         at most ``reuse + 1`` kept batches. A ValueError naming the field (``W``, ``history[2].cov``),
-        its value cut short and what was expected otherwise; nothing is changed then."""
+        its value cut short and what was expected otherwise; nothing is changed then. A batch of a
+        checkpoint from before the kept contexts (five entries) is read without them, unless the
+        ``halves`` test needs them."""
         m, d = self.W.shape
         missing = [key for key in ("W", "cov", "x0", "history") if key not in state]
         if missing:
@@ -488,16 +505,23 @@ class CREPS:
                              f"got {history!r:.60}")
         batches = []
         for i, entry in enumerate(history):
-            if not isinstance(entry, list) or len(entry) != 5:
-                raise ValueError(f"history[{i}]: expected batches of (features, params, returns, W, cov), got "
+            if not isinstance(entry, list) or len(entry) not in (5, 6):
+                raise ValueError(f"history[{i}]: expected batches of (features, params, returns, W, cov, contexts), got "
                                  f"{len(entry) if isinstance(entry, list) else entry!r:.40} entries per batch (a "
                                  "checkpoint of an earlier civic?); start it in another --out")
+            if len(entry) == 5 and self.context_test == "halves":
+                raise ValueError(f"history[{i}]: a batch without its contexts (a checkpoint from before they were kept); "
+                                 f"expected (features, params, returns, W, cov, contexts) for context_test 'halves'")
             psi = checked_array(entry[0], f"history[{i}].features", (None, m))
             n = psi.shape[0]
+            contexts = checked_array(entry[5], f"history[{i}].contexts", (n,)) if len(entry) == 6 else None
+            if contexts is not None and not np.allclose(self._psi(contexts), psi, rtol=1e-12, atol=1e-12):
+                raise ValueError(f"history[{i}].contexts: expected the contexts of the batch's features, got "
+                                 f"{contexts.tolist()!r:.60}")
             batches.append((psi, checked_array(entry[1], f"history[{i}].params", (n, d)),
                             checked_array(entry[2], f"history[{i}].returns", (n,)),
                             checked_array(entry[3], f"history[{i}].W", (m, d)),
-                            checked_covariance(entry[4], f"history[{i}].cov", d)))
+                            checked_covariance(entry[4], f"history[{i}].cov", d), contexts))
         if "context_open" not in state and self.context_alpha is not None:  # a tested learner always writes it
             raise ValueError(f"context_open: missing (expected true or false: whether the context test at "
                              f"{self.context_alpha:g} has opened the context step)")
@@ -528,6 +552,42 @@ def context_test_p(features: NDArray, deviations: NDArray, weights: NDArray) -> 
     b = np.einsum("bik,i,id->bkd", X, weights, y)
     explained = np.einsum("bkd,bkd->b", np.linalg.solve(A, b), b)
     return permutation_p_value(explained)
+
+
+def episodic_weights(returns: NDArray, q: NDArray, epsilon: float) -> NDArray:
+    """The episodic REPS dual's sample weights for each row of ``returns`` (B, n) and base weights ``q``
+    (B, n; zero outside the row's samples): ``q exp(R / eta)`` with ``KL(p || q) = epsilon``, ``eta`` by
+    bisection on its logarithm (learning.md 1.2, without context features)."""
+    log_q = np.log(np.maximum(q, 1e-300))
+    lo, hi = np.full(len(returns), -12.0), np.full(len(returns), 8.0)
+
+    def weights(log_eta: NDArray) -> NDArray:
+        log_p = np.where(q > 0, log_q + returns / np.exp(log_eta)[:, None], -np.inf)
+        p = np.exp(log_p - log_p.max(axis=1, keepdims=True))
+        return p / p.sum(axis=1, keepdims=True)
+
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        p = weights(mid)
+        kl = np.sum(np.where(p > 0, p * (np.log(np.maximum(p, 1e-300)) - log_q), 0.0), axis=1)
+        lo, hi = np.where(kl > epsilon, mid, lo), np.where(kl > epsilon, hi, mid)
+    return weights(hi)
+
+
+def halves_test_p(contexts: NDArray, deviations: NDArray, returns: NDArray, q: NDArray, epsilon: float) -> float:
+    """The permutation p-value of ``context_test="halves"`` (module docstring): ``contexts`` (n,),
+    ``deviations`` (n, d), ``returns`` (n,) z-scored, ``q`` (n,) the samples' importance weights."""
+    s = contexts[permutation_order(len(returns))]
+    low = s <= np.median(contexts)
+    means = []
+    for half in (low, ~low):
+        w = np.where(half, q, 0.0)
+        w /= w.sum(axis=1, keepdims=True)
+        centre = np.sum(w * returns, axis=1, keepdims=True)
+        spread = np.sqrt(np.sum(w * (returns - centre) ** 2, axis=1, keepdims=True))
+        z_scored = np.where(half, (returns - centre) / np.maximum(spread, 1e-12), 0.0)
+        means.append(episodic_weights(z_scored, w, epsilon) @ deviations)
+    return permutation_p_value(np.sum((means[0] - means[1]) ** 2, axis=1))
 
 
 def permutation_order(n: int) -> NDArray[np.int64]:

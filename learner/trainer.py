@@ -36,7 +36,7 @@ from gateway.protocol import RolloutReply, RolloutRequest, new_run_id
 from learner.clients import RolloutClient
 from learner.features import RBF
 from learner.parameterization import VARIANTS, ImpedanceFamily, family_for
-from learner.reps import CONTEXT_FITS, CREPS, EREPS, LEAST_CONTEXT_ALPHA, PERMUTATIONS, SHARED_WEIGHTS, SHRINKAGES
+from learner.reps import CONTEXT_FITS, CONTEXT_TESTS, CREPS, EREPS, LEAST_CONTEXT_ALPHA, PERMUTATIONS, SHARED_WEIGHTS, SHRINKAGES
 from robots import load_robot
 from safety import ParamsRejected, validate_params
 from tasks import TaskSpec, load_task
@@ -78,7 +78,9 @@ class TrainConfig:
     test existed (``learner.reps``); ``context_open_success`` (with the test; None: the test alone)
     opens the context step for good once a training batch seats at least that fraction of its
     rollouts (that batch's own update takes the step), the test or not: the context-free search
-    first, the context weights once it seats (docs/RESULTS.md section 7); ``shared_weights``
+    first, the context weights once it seats (docs/RESULTS.md section 7); ``context_test`` the test's
+    statistic (``learner.reps``: "episodic", the default's; "halves", the kept samples split at their
+    median context; another than "episodic" only with the test); ``shared_weights``
     "contextual" (residual fit only) fits the
     context-free part by the contextual dual's weights instead of the episodic dual's (an ablation);
     ``context_sampling`` how a training batch's frictions are drawn (``training_contexts``: "uniform",
@@ -112,6 +114,7 @@ class TrainConfig:
     context_epsilon: float | None = None
     context_alpha: float | None = None
     context_open_success: float | None = None
+    context_test: str = "episodic"
     shared_weights: str = "episodic"
     context_sampling: str = "uniform"
     k0_ref: float | None = None
@@ -185,6 +188,11 @@ class TrainConfig:
             raise ValueError(f"context_open_success: expected a batch success fraction in (0, 1] with CREPS's context "
                              f"test (context_alpha below 1: without it the context step is open from the start) or "
                              f"none, got {self.context_open_success!r} ({self.algo}, context_alpha {self.context_alpha!r})")
+        if not isinstance(self.context_test, str) or self.context_test not in CONTEXT_TESTS:
+            raise ValueError(f"context_test: expected one of {list(CONTEXT_TESTS)}, got {self.context_test!r}")
+        if self.context_test != "episodic" and self.context_alpha == 1.0:
+            raise ValueError(f"context_test: the statistic of CREPS's context test; expected 'episodic' without the "
+                             f"test (context_alpha 1), got {self.context_test!r} ({self.algo}, context_alpha 1)")
         if self.context_fit == "residual" and not self.dual_context:
             raise ValueError(f"dual_context: CREPS's context_fit 'residual' fits the context weights by the contextual "
                              f"dual; expected true with it (or context_fit 'joint'), got {self.dual_context!r}")
@@ -223,7 +231,8 @@ class TrainConfig:
 
 # TrainConfig fields only CREPS reads, for its context features and its update (EREPS has no context features)
 CREPS_ONLY_FIELDS = ("n_rbf", "rbf_overlap", "kl_grid", "context_ridge", "context_shrinkage", "dual_context",
-                     "context_fit", "context_epsilon", "context_alpha", "context_open_success", "shared_weights")
+                     "context_fit", "context_epsilon", "context_alpha", "context_open_success", "context_test",
+                     "shared_weights")
 
 
 # Fields added to TrainConfig after runs were made, with the value that reproduces what those runs
@@ -231,7 +240,7 @@ CREPS_ONLY_FIELDS = ("n_rbf", "rbf_overlap", "kl_grid", "context_ridge", "contex
 # initial 0.7, the floor before the field; kl_grid 0 the step bound over the samples' contexts).
 EARLIER_FIELDS = {"min_std": 0.0007, "kl_grid": 0, "context_ridge": 0.0, "context_min": 0.3, "context_max": 1.5,
                   "context_shrinkage": "fixed", "dual_context": True, "context_fit": "joint",
-                  "context_epsilon": None, "context_alpha": 1.0, "context_open_success": None,
+                  "context_epsilon": None, "context_alpha": 1.0, "context_open_success": None, "context_test": "episodic",
                   "shared_weights": "episodic", "context_sampling": "uniform"}
 
 
@@ -284,7 +293,7 @@ def update_options(config: TrainConfig, size: int) -> dict:
                        dual_context=config.dual_context, context_fit=config.context_fit,
                        context_epsilon=config.context_epsilon,
                        context_alpha=None if config.context_alpha == 1.0 else config.context_alpha,
-                       shared_weights=config.shared_weights)
+                       shared_weights=config.shared_weights, context_test=config.context_test)
     return options
 
 

@@ -49,7 +49,7 @@ def main() -> None:
                                                                         for _ in range(reps.PERMUTATIONS)])
     rng = np.random.default_rng(args.seed)
     q = np.full(40, 1 / 40)
-    p = np.array([[power.halves_p(s, z, R, q, 1.0), power.returns_p(features(s), z, R, q)]
+    p = np.array([[power.halves_test_p(s, z, R, q, 1.0), power.returns_p(features(s), z, R, q)]
                   for s, z, R in (simulated_batch(rng, 0.0, 0.0) for _ in range(args.batches))])
     for column, test in enumerate(("halves", "returns")):
         print(json.dumps({"test": test, "batches": args.batches, "seed": args.seed, "fresh_stream": args.fresh_stream,

@@ -56,45 +56,10 @@ from numpy.typing import NDArray
 from scipy.stats import chi2, norm, rankdata
 
 from learner.files import read_json_object
-from learner.reps import PERMUTATIONS, permutation_order, permutation_p_value
+from learner.reps import PERMUTATIONS, halves_test_p, permutation_order, permutation_p_value
 from learner.trainer import CREPS_ONLY_FIELDS, TrainConfig, checked_log_prefix, make_learner, with_earlier_fields
 
 TESTS = ("episodic", "halves", "returns")
-
-
-def episodic_weights(returns: NDArray, q: NDArray, epsilon: float) -> NDArray:
-    """The episodic REPS dual's sample weights for each row of ``returns`` (B, n) and base weights ``q``
-    (B, n; zero outside the row's samples): ``q exp(R / eta)`` with ``KL(p || q) = epsilon``, ``eta`` by
-    bisection on its logarithm (learning.md 1.2, without context features)."""
-    log_q = np.log(np.maximum(q, 1e-300))
-    lo, hi = np.full(len(returns), -12.0), np.full(len(returns), 8.0)
-
-    def weights(log_eta: NDArray) -> NDArray:
-        log_p = np.where(q > 0, log_q + returns / np.exp(log_eta)[:, None], -np.inf)
-        p = np.exp(log_p - log_p.max(axis=1, keepdims=True))
-        return p / p.sum(axis=1, keepdims=True)
-
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        p = weights(mid)
-        kl = np.sum(np.where(p > 0, p * (np.log(np.maximum(p, 1e-300)) - log_q), 0.0), axis=1)
-        lo, hi = np.where(kl > epsilon, mid, lo), np.where(kl > epsilon, hi, mid)
-    return weights(hi)
-
-
-def halves_p(contexts: NDArray, deviations: NDArray, returns: NDArray, q: NDArray, epsilon: float) -> float:
-    """The ``halves`` test's p-value (module docstring)."""
-    s = contexts[permutation_order(len(returns))]
-    low = s <= np.median(contexts)
-    means = []
-    for half in (low, ~low):
-        w = np.where(half, q, 0.0)
-        w /= w.sum(axis=1, keepdims=True)
-        centre = np.sum(w * returns, axis=1, keepdims=True)
-        spread = np.sqrt(np.sum(w * (returns - centre) ** 2, axis=1, keepdims=True))
-        z_scored = np.where(half, (returns - centre) / np.maximum(spread, 1e-12), 0.0)
-        means.append(episodic_weights(z_scored, w, epsilon) @ deviations)
-    return permutation_p_value(np.sum((means[0] - means[1]) ** 2, axis=1))
 
 
 def returns_p(features: NDArray, deviations: NDArray, returns: NDArray, q: NDArray, ridge: float = 1.0) -> float:
@@ -179,7 +144,7 @@ def replayed_p_values(seed_dir: Path, null: bool) -> dict:
             raise ValueError(f"run: {seed_dir} iteration {iteration}: {err}") from None
         psi, theta, R, q = learner.kept_samples()  # what the update fits, before it moves the policy
         deviations = np.linalg.solve(np.linalg.cholesky(learner.cov), (theta - psi @ learner.W).T).T
-        p["halves"].append(halves_p(np.concatenate(kept), deviations, R, q, learner.epsilon))
+        p["halves"].append(halves_test_p(np.concatenate(kept), deviations, R, q, learner.epsilon))
         p["returns"].append(returns_p(psi[:, 1:], deviations, R, q))
         learner.fit()
         p["episodic"].append(learner.last_context_p)

@@ -521,3 +521,93 @@ def test_fit_needs_a_batch_kept_since_the_last_fit():
         each.keep(s, theta + 0.5, returns)
         each.fit()
     np.testing.assert_array_equal(learner.W, resumed.W)
+
+
+def _tested(test: str, seed: int = 0, **options) -> CREPS:
+    return CREPS(np.zeros(3), np.eye(3), RBF.spanning(0.3, 1.5, 3), reuse=3, kl_contexts=np.linspace(0.3, 1.5, 25),
+                 context_fit="residual", context_epsilon=0.01, context_alpha=0.01, context_test=test, **options)
+
+
+def test_the_halves_test_holds_its_level_where_the_returns_ignore_the_context_and_opens_on_a_moving_optimum():
+    """``context_test="halves"``: first updates on flat returns give about uniform p-values; over 25
+    updates of 12 seeds it opens on most runs of the synthetic task whose optimum moves with the
+    context, on few whose optimum is flat, and more often than the episodic test (8, 3 and 3 of 12
+    measured); each p-value is ``halves_test_p`` of the kept samples, recomputed."""
+    from learner.reps import halves_test_p
+
+    flat = lambda s: np.tile([0.4, -0.2, 0.5], (len(s), 1))  # noqa: E731
+    p_values = []
+    for seed in range(60):
+        rng = np.random.default_rng(seed)
+        learner = _tested("halves")
+        s = rng.uniform(0.3, 1.5, 10)
+        theta = learner.sample(s, rng)
+        learner.update(s, theta, -np.sum((theta - flat(s)) ** 2, axis=1))
+        p_values.append(learner.last_context_p)
+    p_values = np.array(p_values)
+    assert np.mean(p_values <= 0.05) <= 0.12 and np.mean(p_values) >= 0.38, (np.mean(p_values <= 0.05), np.mean(p_values))
+
+    def opened(test: str, target, seed: int) -> bool:
+        rng = np.random.default_rng(seed)
+        learner = _tested(test)
+        for _ in range(25):
+            s = rng.uniform(0.3, 1.5, 10)
+            theta = learner.sample(s, rng)
+            old_W, old_cov = learner.W.copy(), learner.cov.copy()
+            learner.keep(s, theta, -np.sum((theta - target(s)) ** 2, axis=1))
+            psi, kept, R, q = learner.kept_samples()
+            contexts = np.concatenate([batch[5] for batch in learner._history])
+            deviations = np.linalg.solve(np.linalg.cholesky(old_cov), (kept - psi @ old_W).T).T
+            expected = halves_test_p(contexts, deviations, R, q, learner.epsilon) if test == "halves" else None
+            learner.fit()
+            assert expected is None or learner.last_context_p == expected
+            if learner.context_open:
+                return True
+        return False
+
+    moving = sum(opened("halves", optimum, seed) for seed in range(12))
+    still = sum(opened("halves", flat, seed) for seed in range(12))
+    episodic = sum(opened("episodic", optimum, seed) for seed in range(12))
+    assert moving >= 6 and still <= 4 and moving > episodic, (moving, still, episodic)
+
+
+def test_a_halves_learner_resumes_exactly_and_needs_the_kept_contexts():
+    """The kept contexts are part of the state: a restored ``halves`` learner tests and updates as the
+    one that went on; a batch of a checkpoint from before they were kept (five entries) loads for the
+    episodic test and is refused for ``halves``; contexts that are not the features' are refused."""
+    rng = np.random.default_rng(3)
+    learner = _tested("halves")
+    for _ in range(3):
+        s = rng.uniform(0.3, 1.5, 10)
+        theta = learner.sample(s, rng)
+        learner.update(s, theta, -np.sum((theta - optimum(s)) ** 2, axis=1))
+    state = learner.state_dict()
+    assert all(len(batch) == 6 for batch in state["history"])
+    restored = _tested("halves")
+    restored.load_state_dict(state)
+    s = rng.uniform(0.3, 1.5, 10)
+    theta = learner.sample(s, rng)
+    for lr in (learner, restored):
+        lr.update(s, theta, -np.sum((theta - optimum(s)) ** 2, axis=1))
+    assert restored.last_context_p == learner.last_context_p
+    np.testing.assert_array_equal(restored.W, learner.W)
+    older = {**state, "history": [batch[:5] for batch in state["history"]]}
+    episodic = _tested("episodic")
+    episodic.load_state_dict(older)
+    assert len(episodic.state_dict()["history"][0]) == 5  # written back as read: no contexts invented
+    with pytest.raises(ValueError, match=r"history\[0\]: a batch without its contexts .* for context_test 'halves'"):
+        _tested("halves").load_state_dict(older)
+    moved = {**state, "history": [batch[:5] + [[c + 0.1 for c in batch[5]]] for batch in state["history"]]}
+    with pytest.raises(ValueError, match=r"history\[0\]\.contexts: expected the contexts of the batch's features"):
+        _tested("halves").load_state_dict(moved)
+    with pytest.raises(ValueError, match=r"history\[0\]\.contexts: expected"):
+        _tested("halves").load_state_dict({**state, "history": [batch[:5] + [[float("nan")] * 10]
+                                                                 for batch in state["history"]]})
+
+
+def test_an_unknown_context_test_or_one_without_a_test_level_is_refused():
+    for test in ("returns", 1, None):
+        with pytest.raises(ValueError, match="context_test: expected one of"):
+            _tested(test)
+    with pytest.raises(ValueError, match="context_test: the statistic of the context_alpha test; expected 'episodic'"):
+        CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2), context_fit="residual", context_test="halves")

@@ -224,6 +224,12 @@ def test_seeds_are_ascii_ranges_and_comma_lists():
     (dict(context_sampling="sobol"), "context_sampling: expected one of ['uniform', 'stratified', 'ends'], got 'sobol'"),
     (dict(context_sampling=np.array(["ends"])), "context_sampling: expected one of ['uniform', 'stratified', 'ends'], "
                                                  "got array(['ends']"),
+    (dict(context_test="returns"), "context_test: expected one of ['episodic', 'halves'], got 'returns'"),
+    (dict(context_test=["halves"]), "context_test: expected one of ['episodic', 'halves'], got ['halves']"),
+    (dict(context_test="halves", context_alpha=1.0), "context_test: the statistic of CREPS's context test; expected "
+                                                     "'episodic' without the test (context_alpha 1), got 'halves' "
+                                                     "(creps, context_alpha 1)"),
+    (dict(context_test="halves", algo="ereps"), "got 'halves' (ereps, context_alpha 1)"),
     (dict(dual_context=False), "dual_context: CREPS's context_fit 'residual' fits the context weights by the "
                                "contextual dual; expected true with it (or context_fit 'joint'), got False"),
     (dict(shared_weights="baseline"), "shared_weights: expected one of ['episodic', 'contextual'], got 'baseline'"),
@@ -413,15 +419,22 @@ def test_a_checkpoint_from_before_a_field_resumes_only_if_the_field_keeps_its_ea
 
 
 def test_a_checkpoint_from_before_the_batch_fields_resumes_as_the_default_run(trained, tmp_path, client):
-    """A stored config without ``context_open_success`` or ``context_sampling`` (a run made before them)
-    is read as what it ran (``EARLIER_FIELDS``: no opening by success, uniform batches): it resumes
-    under today's default config and ends as the run never cut, and a config that sets either is refused."""
+    """A stored config without ``context_open_success``, ``context_sampling`` or ``context_test`` (a run
+    made before them, its kept batches without their contexts) is read as what it ran (``EARLIER_FIELDS``:
+    no opening by success, uniform batches, the episodic test): it resumes under today's default config
+    and ends as the run never cut, and a config that sets any of them is refused."""
     from dataclasses import replace
 
     import numpy as np
 
     run = copy(trained, tmp_path)
-    edit_checkpoint(run, lambda state: [state["config"].pop(k) for k in ("context_open_success", "context_sampling")])
+    fields = ("context_open_success", "context_sampling", "context_test")
+
+    def earlier(state):
+        [state["config"].pop(k) for k in fields]
+        state["learner"]["history"] = [batch[:5] for batch in state["learner"]["history"]]
+
+    edit_checkpoint(run, earlier)
     resumed = Trainer(CONFIG, client, run)
     assert resumed.iteration == 2
     resumed.run()
@@ -430,8 +443,8 @@ def test_a_checkpoint_from_before_the_batch_fields_resumes_as_the_default_run(tr
     assert resumed.history == full.history and resumed.log_path.read_text() == full.log_path.read_text()
     np.testing.assert_array_equal(resumed.learner.W, full.learner.W)
     run = copy(trained, tmp_path / "again")
-    edit_checkpoint(run, lambda state: [state["config"].pop(k) for k in ("context_open_success", "context_sampling")])
-    for change in (dict(context_open_success=0.5), dict(context_sampling="stratified")):
+    edit_checkpoint(run, earlier)
+    for change in (dict(context_open_success=0.5), dict(context_sampling="stratified"), dict(context_test="halves")):
         with pytest.raises(ValueError, match="use another --out"):
             Trainer(replace(CONFIG, **change), client, run)
 
@@ -446,3 +459,11 @@ def test_a_log_without_a_checkpoint_is_kept_aside_not_wiped(trained, tmp_path, c
     kept = list(run.glob("rollouts.jsonl.*.without-checkpoint"))
     assert len(kept) == 1 and kept[0].read_text() == logged
     assert (run / "rollouts.jsonl").read_text() == ""
+
+
+def test_the_halves_test_reaches_the_learner_and_runs_stored_before_it_read_as_the_episodic_test():
+    """``context_test`` "halves" builds a learner that tests by it; a config stored before the field
+    existed is read as the episodic test it ran."""
+    assert make_learner(TrainConfig("insertion2d", "creps", 0, context_test="halves")).context_test == "halves"
+    earlier = {k: v for k, v in asdict(TrainConfig("insertion2d", "creps", 0)).items() if k != "context_test"}
+    assert TrainConfig(**with_earlier_fields(earlier)).context_test == "episodic"

@@ -212,7 +212,7 @@ def test_the_halves_and_returns_tests_find_a_planted_context_effect_and_keep_nea
     rates = {}
     for effect, main in ((0.0, 8.0), (4.0, 0.0)):
         rng = np.random.default_rng(7)
-        p = np.array([[power.halves_p(s, z, R, q, 1.0), power.returns_p(level.features(s), z, R, q)]
+        p = np.array([[power.halves_test_p(s, z, R, q, 1.0), power.returns_p(level.features(s), z, R, q)]
                       for s, z, R in (level.simulated_batch(rng, effect, main) for _ in range(40))])
         rates[effect] = np.mean(p <= 0.05, axis=0)
     assert np.all(rates[0.0] <= 0.1), rates
