@@ -1,7 +1,7 @@
 """The flags that set the learner's update, shared by ``civic train`` and ``civic session``:
 ``--epsilon``, ``--reuse``, ``--prior-strength``, ``--[no-]bound-step``, ``--family``,
 ``--context-ridge``, ``--context-shrinkage``, ``--context-fit``, ``--context-epsilon``,
-``--context-alpha``, ``--shared-weights``. A flag not given is left to ``learner.trainer.TrainConfig``'s default (the
+``--context-alpha``, ``--context-test``, ``--shared-weights``. A flag not given is left to ``learner.trainer.TrainConfig``'s default (the
 parser is built without importing the learner, which imports the simulator)."""
 
 from __future__ import annotations
@@ -12,10 +12,11 @@ from typing import Any
 from civic.options import integer, number
 
 UPDATE_FIELDS = ("epsilon", "reuse", "prior_strength", "bound_step", "family", "context_ridge", "context_shrinkage",
-                 "context_fit", "context_epsilon", "context_alpha", "shared_weights")
+                 "context_fit", "context_epsilon", "context_alpha", "context_test", "shared_weights")
 SHARED_WEIGHTS = ("episodic", "contextual")  # learner.reps.SHARED_WEIGHTS
 SHRINKAGES = ("fixed", "loocv")  # learner.reps.SHRINKAGES
 CONTEXT_FITS = ("joint", "residual")  # learner.reps.CONTEXT_FITS
+CONTEXT_TESTS = ("episodic", "halves")  # learner.reps.CONTEXT_TESTS
 FAMILIES = ("full", "reduced", "reduced_free_damping")
 
 
@@ -49,6 +50,11 @@ def add_update_arguments(parser: argparse.ArgumentParser) -> None:
                              "of the kept samples shows a context effect at this level (at least 0.005, its least "
                              "p-value; default 0.01; 1: no test, "
                              "their step open from the first update)")
+    parser.add_argument("--context-test", choices=CONTEXT_TESTS, default=unset,
+                        help="CREPS with the context test: its statistic, the kept samples' deviations against their "
+                             "context features weighted by the episodic dual (episodic) or the distance between the "
+                             "two halves' weighted mean deviations, the samples split at their median context "
+                             "(halves: docs/RESULTS.md section 7); default episodic")
     parser.add_argument("--shared-weights", choices=SHARED_WEIGHTS, default=unset,
                         help="CREPS with --context-fit residual: weigh the samples of the context-free part's step "
                              "by the episodic dual (EREPS's weights) or the contextual dual (an ablation, slower "

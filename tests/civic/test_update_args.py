@@ -32,10 +32,11 @@ def test_given_update_flags_reach_the_config(command):
     args = build_parser().parse_args([*COMMANDS[command], "--epsilon", "0.5", "--reuse", "0", "--prior-strength", "2",
                                       "--no-bound-step", "--family", "reduced", "--context-ridge", "0.3",
                                       "--context-fit", "residual", "--context-epsilon", "0.05", "--context-alpha", "0.05",
-                                      "--shared-weights", "contextual"])
+                                      "--context-test", "halves", "--shared-weights", "contextual"])
     assert update_arguments(args) == {"epsilon": 0.5, "reuse": 0, "prior_strength": 2.0, "bound_step": False,
                                       "family": "reduced", "context_ridge": 0.3, "context_fit": "residual",
-                                      "context_epsilon": 0.05, "context_alpha": 0.05, "shared_weights": "contextual"}
+                                      "context_epsilon": 0.05, "context_alpha": 0.05, "context_test": "halves",
+                                      "shared_weights": "contextual"}
 
 
 def test_the_help_states_the_trainers_defaults():
@@ -53,7 +54,8 @@ def test_the_help_states_the_trainers_defaults():
                                          ("--prior-strength", "-1"), ("--context-ridge", "inf"),
                                          ("--family", "diagonal"), ("--context-fit", "stacked"), ("--context-epsilon", "0"),
                                          ("--context-alpha", "0"), ("--context-alpha", "1.5"),
-                                         ("--shared-weights", "baseline"), ("--iterations", "0"), ("--rollouts", "x"),
+                                         ("--shared-weights", "baseline"), ("--context-test", "returns"),
+                                         ("--iterations", "0"), ("--rollouts", "x"),
                                          ("--seed", "-1"), ("--init-k0", "0"), ("--stop-at-success", "1.5"),
                                          ("--sim-skip-probability", "2"), ("--sim-delay", "-1"),
                                          ("--sim-friction", "brass=nan"), ("--sim-friction", "brass")])
@@ -101,7 +103,7 @@ def test_a_session_from_a_policy_refuses_another_family(flag, value, capsys, tmp
 
 
 @pytest.mark.parametrize("flag, value", [("--shared-weights", "contextual"), ("--context-alpha", "0.05"),
-                                         ("--context-ridge", "0.3")])
+                                         ("--context-ridge", "0.3"), ("--context-test", "halves")])
 def test_a_session_from_an_ereps_policy_refuses_creps_only_flags(flag, value, capsys, tmp_path):
     """An EREPS --init policy's learner drops the CREPS-only options (``Policy.learner``): given
     explicitly, such a flag was recorded in the journal and summary while the update ignored it."""
@@ -117,5 +119,5 @@ def test_the_parsers_choices_are_the_learners():
     from civic.commands import update_args
     from learner import reps
 
-    assert (update_args.SHRINKAGES, update_args.CONTEXT_FITS, update_args.SHARED_WEIGHTS) == (
-        reps.SHRINKAGES, reps.CONTEXT_FITS, reps.SHARED_WEIGHTS)
+    assert (update_args.SHRINKAGES, update_args.CONTEXT_FITS, update_args.SHARED_WEIGHTS, update_args.CONTEXT_TESTS) == (
+        reps.SHRINKAGES, reps.CONTEXT_FITS, reps.SHARED_WEIGHTS, reps.CONTEXT_TESTS)
