@@ -16,8 +16,10 @@ from __future__ import annotations
 
 import json
 import logging
+import platform
 import re
 import time
+from importlib import metadata
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -141,10 +143,27 @@ def rollouts_to(eval_success: list[float], rollouts: int, level: float = 0.95) -
     return None if hit is None else hit * rollouts
 
 
+VERSIONED = ("numpy", "scipy", "mujoco", "pin", "example-robot-data")  # what a run's numbers depend on to the digit
+
+
+def package_versions() -> dict[str, str | None]:
+    """Python's and ``VERSIONED``'s versions in this process (None: not installed): a learner's
+    trajectory amplifies floating-point differences, so a run reproduces to the digit only with the
+    same ones (docs/RESULTS.md section 7). Rollouts on a gateway or Ray workers elsewhere may run others."""
+
+    def version(name: str) -> str | None:
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            return None
+
+    return {"python": platform.python_version(), **{name: version(name) for name in VERSIONED}}
+
+
 def summarize(trainers: list[Trainer]) -> dict:
     """The per-seed histories (every list starting at iteration 0), final evaluations, training
     rollouts to 95 % evaluation success and the learned gains of finished ``trainers`` of one
-    experiment."""
+    experiment, with the ``package_versions`` that made them."""
     base = trainers[0].config
     profile = base.spec.context.grid(PROFILE_POINTS)
     return {
@@ -156,6 +175,7 @@ def summarize(trainers: list[Trainer]) -> dict:
         "rollouts_to_95": [rollouts_to(t.history["eval_success"], base.rollouts) for t in trainers],
         "policy_gains": {str(t.config.seed): {str(mu): g for mu, g in zip(profile, t.policy_gains(profile))}
                          for t in trainers},
+        "versions": package_versions(),
     }
 
 

@@ -149,6 +149,15 @@ def test_experiment_writes_summary_and_plots(tmp_path, client):
     for png in ("return.png", "success.png", "stiffness.png"):
         assert (tmp_path / png).stat().st_size > 1000
     assert summary["rollouts_run"] == 2 * (2 * (3 + 2) + 2)
+    import mujoco
+    import numpy
+    import pinocchio
+    import scipy
+
+    versions = data["versions"]  # what the run's digits depend on, as this process imported them
+    assert (versions["numpy"], versions["scipy"], versions["mujoco"]) == (numpy.__version__, scipy.__version__,
+                                                                          mujoco.__version__)
+    assert versions["pin"] == pinocchio.__version__ and versions["python"].count(".") == 2
 
 
 def test_config_and_seed_parsing_errors():
