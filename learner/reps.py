@@ -323,6 +323,11 @@ class CREPS:
         return UpdateInfo(eta=sol.eta, kl=sol.kl, ess=sol.ess, n_samples=int(R.size), converged=sol.converged,
                           kl_step=kl_step, kappa=kappa)
 
+    def kept_batches(self) -> list[tuple[NDArray, NDArray, NDArray, NDArray | None]]:
+        """The kept batches as told, oldest first: (features, params, returns, contexts); contexts None for
+        a batch read from a checkpoint from before they were kept."""
+        return [(h[0], h[1], h[2], h[5]) for h in self._history]
+
     def kept_samples(self) -> tuple[NDArray, NDArray, NDArray, NDArray]:
         """The kept batches' features ``psi`` (N, m), parameters (N, d), returns z-scored under their
         mixture importance weights ``q`` (N,), and ``q``: what an update fits."""

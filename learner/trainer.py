@@ -11,9 +11,10 @@ those lines, written atomically (write then rename). A killed run resumes exactl
 cut back to the checkpoint's length first. The checkpoint is checked, not trusted: its fields
 and their types, its config against this run's, the learner's arrays against the config's
 feature and parameter counts (shapes, finite, covariances positive definite), the history's
-length against its iteration, the log's line count and digest against it, and every
-iteration's train and eval means in the log against the history. A mismatch (a deleted or
-truncated log, an edited history or ``W``) is a ValueError naming the file and the field, never
+length against its iteration, the log's line count and digest against it, every
+iteration's train and eval means in the log against the history, and the learner's kept batches
+(contexts, features, parameters, returns) against the log's last training batches. A mismatch (a
+deleted or truncated log, an edited history, kept batch or ``W``) is a ValueError naming the file and the field, never
 a silent resume, and changes no file.
 """
 
@@ -368,6 +369,7 @@ class Trainer:
             self.learner.load_state_dict(state["learner"])
         except ValueError as err:
             raise self._corrupt(f"learner.{err}") from None
+        self._verify_kept(state, prefix)
         try:
             self.rng.bit_generator.state = state["rng"]
         except (KeyError, TypeError, ValueError) as err:
@@ -438,6 +440,35 @@ class Trainer:
                                         f"{s_key} {state['history'][s_key][i]!r:.20}) does not match its "
                                         f"{kind} rollouts in {self.log_path.name} ({returns:.6g}, {success:.3g})")
         return prefix
+
+    def _verify_kept(self, state: dict, prefix: bytes) -> None:
+        """The learner's kept batches, as loaded, against the last training batches of the checked log:
+        as many as the updates done keep, each one's contexts, parameters and returns those logged
+        (its features those of the logged contexts), so an edited or reordered batch is refused."""
+        batches = self.learner.kept_batches()
+        updates = state["iteration"] - 1
+        expected = min(updates, self.learner.reuse + 1)
+        if len(batches) != expected:
+            raise self._corrupt(f"learner.history: expected {expected} kept batches (the last of {updates} updates), "
+                                f"got {len(batches)}")
+        records = [json.loads(line) for line in prefix.splitlines()]
+        for i, (features, params, returns, contexts) in enumerate(batches):
+            iteration = updates - expected + 1 + i
+            rows = [r for r in records if r["iteration"] == iteration and r["kind"] == "train"]
+            try:
+                logged = [np.array([r[key] for r in rows], dtype=float) for key in ("context", "z", "return")]
+            except (KeyError, TypeError, ValueError) as err:
+                raise self._corrupt(f"{self.log_path.name}: iteration {iteration}'s train rollouts unreadable "
+                                    f"({type(err).__name__}: {err!s:.60})") from None
+            for name, held, log in (("contexts", contexts, logged[0]), ("params", params, logged[1]),
+                                    ("returns", returns, logged[2])):
+                if held is not None and not (held.shape == log.shape and np.array_equal(held, log)):
+                    raise self._corrupt(f"learner.history[{i}].{name}: expected iteration {iteration}'s train "
+                                        f"rollouts in {self.log_path.name}, got {held.tolist()!r:.60}")
+            logged_features = self.learner._psi(logged[0])
+            if features.shape != logged_features.shape or not np.allclose(features, logged_features, rtol=1e-12, atol=1e-12):
+                raise self._corrupt(f"learner.history[{i}].features: expected the features of iteration {iteration}'s "
+                                    f"train contexts in {self.log_path.name}")
 
     def _checkpoint(self) -> None:
         with self.log_path.open("rb") as log:  # the lines the checkpoint counts are on disk before it

@@ -103,6 +103,16 @@ def _drop_last_column(rows):
      r"learner.history\[0\].returns: expected a finite \(2,\)"),
     (lambda s: s["learner"].update(history=s["learner"]["history"] * 5),
      r"learner.history: expected a list of at most 4 batches"),
+    # consistent within the checkpoint, not with the log: the kept batches are checked against its train rollouts
+    (lambda s: [s["learner"]["history"][0].__setitem__(k, s["learner"]["history"][0][k][::-1]) for k in (0, 5)],
+     r"learner.history\[0\].contexts: expected iteration 1's train rollouts in rollouts.jsonl"),
+    (lambda s: [s["learner"]["history"][0].__setitem__(k, s["learner"]["history"][0][k][::-1]) for k in (1, 2)],
+     r"learner.history\[0\].params: expected iteration 1's train rollouts"),
+    (lambda s: s["learner"]["history"][0][2].__setitem__(0, s["learner"]["history"][0][2][0] + 1.0),
+     r"learner.history\[0\].returns: expected iteration 1's train rollouts"),
+    (lambda s: s["learner"]["history"].__setitem__(0, [s["learner"]["history"][0][0][::-1]] + s["learner"]["history"][0][1:5]),
+     r"learner.history\[0\].features: expected the features of iteration 1's train contexts"),
+    (lambda s: s["learner"]["history"].clear(), r"learner.history: expected 1 kept batches \(the last of 1 updates\), got 0"),
 ])
 def test_an_edited_learner_state_is_refused_naming_the_field_and_changes_no_file(trained, tmp_path, client, change,
                                                                                   message):
