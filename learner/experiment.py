@@ -16,10 +16,8 @@ from __future__ import annotations
 
 import json
 import logging
-import platform
 import re
 import time
-from importlib import metadata
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -32,6 +30,7 @@ from learner.files import check_writable_dir, held_run_dir, read_json_object
 from learner.plots import plot_learning_curves, plot_stiffness_profiles
 from learner.policy import export_trainer
 from learner.trainer import HISTORY_KEYS, TrainConfig, Trainer, with_earlier_fields
+from learner.versions import package_versions
 from rt_controller.controllers import fixed_gain_params
 
 _log = logging.getLogger("civic.learner")
@@ -141,23 +140,6 @@ def rollouts_to(eval_success: list[float], rollouts: int, level: float = 0.95) -
     ``i``'s evaluation follows ``i * rollouts`` training rollouts); None if it never did."""
     hit = next((i for i, s in enumerate(eval_success) if s >= level), None)
     return None if hit is None else hit * rollouts
-
-
-VERSIONED = ("numpy", "scipy", "mujoco", "pin", "example-robot-data")  # what a run's numbers depend on to the digit
-
-
-def package_versions() -> dict[str, str | None]:
-    """Python's and ``VERSIONED``'s versions in this process (None: not installed): a learner's
-    trajectory amplifies floating-point differences, so a run reproduces to the digit only with the
-    same ones (docs/RESULTS.md section 7). Rollouts on a gateway or Ray workers elsewhere may run others."""
-
-    def version(name: str) -> str | None:
-        try:
-            return metadata.version(name)
-        except metadata.PackageNotFoundError:
-            return None
-
-    return {"python": platform.python_version(), **{name: version(name) for name in VERSIONED}}
 
 
 def summarize(trainers: list[Trainer]) -> dict:

@@ -54,6 +54,7 @@ from learner.policy import Policy
 from learner.reps import CREPS
 from learner.robot_link import SessionRobot
 from learner.trainer import TrainConfig, family_of, make_learner, update_options, with_earlier_fields
+from learner.versions import package_versions
 
 LABELS = ("ok", "jammed", "dropped", "safety_stop", "discard")
 FAILURES = ("jammed", "dropped", "safety_stop")
@@ -613,6 +614,7 @@ class Session:
                                "k0": g[0]} for p, g in zip(self.catalogue.parts, gains)},
             "iterations_done": self.iteration,
             "train_rollouts": self.train_rollouts,
+            "versions": package_versions(),
             "rollouts_kept": self.rollouts_kept,
             "rollouts_to_success": 0 if initial_ok else (None if reached is None else self.history["rollouts_after"][reached]),
             "success_goal": SUCCESS_GOAL,

@@ -30,6 +30,9 @@ def test_reproduce_writes_figures_and_results(reproduced):
         assert (tmp_path / name).stat().st_size > 1000
     creps = saved["runs"]["insertion2d"]["creps"]
     assert len(creps["eval_success"][0]) == 2  # iteration 0 (the initial policy) and one update
+    from learner.versions import package_versions
+
+    assert creps["versions"] == saved["runs"]["insertion2d"]["ereps"]["versions"] == package_versions()
     assert saved["protocol"]["cold_start_k0"]["insertion2d"] < 1000.0 and saved["protocol"]["k0_ref"] == 3000.0
     claims = saved["claims"]["insertion2d"]
     assert set(claims["insertion_time_s"]["fixed"]) == {str(mu) for mu in FIGURE_CONTEXTS}

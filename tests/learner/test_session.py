@@ -53,6 +53,9 @@ def test_a_ranked_session_reaches_the_goal_within_the_thesis_budget(cold):
     assert len(operator.mounted) == sum(r["type"] == "rollout_start" for r in records)
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk["parts"] == json.loads(json.dumps(summary["parts"]))
+    from learner.versions import package_versions
+
+    assert on_disk["versions"] == package_versions() and on_disk["versions"]["mujoco"]  # as civic train's summary
 
 
 def test_a_simulation_trained_init_needs_fewer_robot_rollouts(cold, robot, tmp_path):
