@@ -661,6 +661,7 @@ class EREPS(CREPS):
         return self.W[0].copy() if context is None or np.ndim(context) == 0 else np.tile(self.W[0], (np.size(context), 1))
 
     def keep(self, contexts: ArrayLike | None, params: ArrayLike, returns: ArrayLike) -> None:
-        """Keep a batch (``CREPS.keep``; ``update`` is keep then fit); ``contexts`` are ignored and may be None."""
+        """Keep a batch (``CREPS.keep``; ``update`` is keep then fit); ``contexts`` do not enter the update
+        (they are kept with the batch, as the log holds them) and may be None (kept as zeros)."""
         returns = np.asarray(returns, dtype=float)
-        super().keep(np.zeros(returns.size), params, returns)
+        super().keep(np.zeros(returns.size) if contexts is None else contexts, params, returns)
