@@ -64,7 +64,11 @@ keeps EREPS's update exactly (the shared step is EREPS's to the last bit). ``con
 tests another statistic instead (``halves_test_p``): the kept samples split at their median context, each
 half weighted by its own episodic dual on its own z-scored returns (so the easy half does not take all
 the weight), the squared distance between the halves' weighted mean deviations; on Insertion2D the one of
-three tests whose windows carry evidence of a context effect (docs/RESULTS.md section 7).
+three tests whose windows carry evidence of a context effect (docs/RESULTS.md section 7). With
+``context_open_std`` the update whose test opens the context step also widens the covariance, every
+eigenvalue floored at ``context_open_std**2``: by then the search has narrowed, and a REPS fit places
+context weights only within the spread of its samples; the widening is a re-exploration outside that
+update's KL bound.
 ``shared_weights="contextual"`` fits ``mu_bar`` and ``Sigma`` by the contextual dual's weights
 instead (each sample's advantage over its context's baseline ``V(s)``, so a sample drawn at an easy
 friction earns no weight for its context): an ablation, the shared step then no longer EREPS's
@@ -191,7 +195,8 @@ class CREPS:
                  kl_contexts: ArrayLike | None = None, context_ridge: float = 0.0,
                  context_shrinkage: str = "fixed", dual_context: bool = True, context_fit: str = "joint",
                  context_epsilon: float | None = None, context_alpha: float | None = None,
-                 shared_weights: str = "episodic", context_test: str = "episodic") -> None:
+                 shared_weights: str = "episodic", context_test: str = "episodic",
+                 context_open_std: float | None = None) -> None:
         mean0 = np.asarray(mean0, dtype=float)
         cov0 = np.asarray(cov0, dtype=float)
         d = mean0.shape[0]
@@ -242,6 +247,12 @@ class CREPS:
             raise ValueError(f"context_test: the statistic of the context_alpha test; expected 'episodic' without a "
                              f"test level, got {context_test!r}")
         self.context_test = context_test
+        if context_open_std is not None and not (
+                context_alpha is not None and isinstance(context_open_std, (int, float))
+                and not isinstance(context_open_std, bool) and math.isfinite(context_open_std) and context_open_std > 0):
+            raise ValueError(f"context_open_std: expected a positive standard deviation with a context test "
+                             f"(context_alpha), got {context_open_std!r} with context_alpha {context_alpha!r}")
+        self.context_open_std = None if context_open_std is None else float(context_open_std)
         self.last_context_p = None  # the last update's context test p-value (context_alpha)
         self.context_open = context_alpha is None  # the context weights step (context_alpha: once shown)
         self.last_context_ridge = self.context_ridge  # the ridge the last update used
@@ -434,6 +445,9 @@ class CREPS:
             else:  # the episodic dual's weights: the contextual dual's match the features' mean (they depend on the contexts)
                 self.last_context_p = context_test_p(centred, deviations, episodic.p)
             self.context_open = self.last_context_p <= self.context_alpha
+            if self.context_open and self.context_open_std is not None:  # the test opens: search wide again (module docstring)
+                eigval, eigvec = np.linalg.eigh(cov)
+                cov = (eigvec * np.maximum(eigval, self.context_open_std**2)) @ eigvec.T
         D = self._least_pull(deviation_kl, self.context_epsilon)[2][0] if self.context_open else old_D
         new_W = np.vstack((shared - phi_bar @ D, D))
         kl_step = float(weight @ gaussian_kl(at @ new_W, cov, at @ old_W, old_cov))

@@ -81,7 +81,9 @@ class TrainConfig:
     rollouts (that batch's own update takes the step), the test or not: the context-free search
     first, the context weights once it seats (docs/RESULTS.md section 7); ``context_test`` the test's
     statistic (``learner.reps``: "episodic", the default's; "halves", the kept samples split at their
-    median context; another than "episodic" only with the test); ``shared_weights``
+    median context; another than "episodic" only with the test); ``context_open_std`` (with the test;
+    None: none) widens the covariance to at least that standard deviation in every direction at the
+    update whose test opens the context step (``learner.reps``); ``shared_weights``
     "contextual" (residual fit only) fits the
     context-free part by the contextual dual's weights instead of the episodic dual's (an ablation);
     ``context_sampling`` how a training batch's frictions are drawn (``training_contexts``: "uniform",
@@ -116,6 +118,7 @@ class TrainConfig:
     context_alpha: float | None = None
     context_open_success: float | None = None
     context_test: str = "episodic"
+    context_open_std: float | None = None
     shared_weights: str = "episodic"
     context_sampling: str = "uniform"
     k0_ref: float | None = None
@@ -194,6 +197,12 @@ class TrainConfig:
         if self.context_test != "episodic" and self.context_alpha == 1.0:
             raise ValueError(f"context_test: the statistic of CREPS's context test; expected 'episodic' without the "
                              f"test (context_alpha 1), got {self.context_test!r} ({self.algo}, context_alpha 1)")
+        if self.context_open_std is not None and not (
+                isinstance(self.context_open_std, (int, float)) and not isinstance(self.context_open_std, bool)
+                and math.isfinite(self.context_open_std) and self.context_open_std > 0 and self.context_alpha < 1.0):
+            raise ValueError(f"context_open_std: expected a positive standard deviation with CREPS's context test "
+                             f"(context_alpha below 1) or none, got {self.context_open_std!r} ({self.algo}, "
+                             f"context_alpha {self.context_alpha!r})")
         if self.context_fit == "residual" and not self.dual_context:
             raise ValueError(f"dual_context: CREPS's context_fit 'residual' fits the context weights by the contextual "
                              f"dual; expected true with it (or context_fit 'joint'), got {self.dual_context!r}")
@@ -233,7 +242,7 @@ class TrainConfig:
 # TrainConfig fields only CREPS reads, for its context features and its update (EREPS has no context features)
 CREPS_ONLY_FIELDS = ("n_rbf", "rbf_overlap", "kl_grid", "context_ridge", "context_shrinkage", "dual_context",
                      "context_fit", "context_epsilon", "context_alpha", "context_open_success", "context_test",
-                     "shared_weights")
+                     "context_open_std", "shared_weights")
 
 
 # Fields added to TrainConfig after runs were made, with the value that reproduces what those runs
@@ -242,6 +251,7 @@ CREPS_ONLY_FIELDS = ("n_rbf", "rbf_overlap", "kl_grid", "context_ridge", "contex
 EARLIER_FIELDS = {"min_std": 0.0007, "kl_grid": 0, "context_ridge": 0.0, "context_min": 0.3, "context_max": 1.5,
                   "context_shrinkage": "fixed", "dual_context": True, "context_fit": "joint",
                   "context_epsilon": None, "context_alpha": 1.0, "context_open_success": None, "context_test": "episodic",
+                  "context_open_std": None,
                   "shared_weights": "episodic", "context_sampling": "uniform"}
 
 
@@ -294,7 +304,8 @@ def update_options(config: TrainConfig, size: int) -> dict:
                        dual_context=config.dual_context, context_fit=config.context_fit,
                        context_epsilon=config.context_epsilon,
                        context_alpha=None if config.context_alpha == 1.0 else config.context_alpha,
-                       shared_weights=config.shared_weights, context_test=config.context_test)
+                       shared_weights=config.shared_weights, context_test=config.context_test,
+                       context_open_std=config.context_open_std)
     return options
 
 

@@ -611,3 +611,32 @@ def test_an_unknown_context_test_or_one_without_a_test_level_is_refused():
             _tested(test)
     with pytest.raises(ValueError, match="context_test: the statistic of the context_alpha test; expected 'episodic'"):
         CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2), context_fit="residual", context_test="halves")
+
+
+def test_context_open_std_widens_the_search_at_the_update_whose_test_opens_and_changes_nothing_before():
+    """``context_open_std``: until the test opens, every update is the plain tested learner's to the
+    bit; the opening update floors every eigenvalue of the covariance at ``context_open_std**2``; later
+    updates narrow it again by the KL-bounded fit."""
+    rng_a, rng_b = np.random.default_rng(2), np.random.default_rng(2)
+    plain, widened = _tested("halves"), _tested("halves", context_open_std=0.5)
+    for _ in range(25):
+        s = rng_a.uniform(0.3, 1.5, 10)
+        assert np.array_equal(s, rng_b.uniform(0.3, 1.5, 10))
+        theta = plain.sample(s, rng_a)
+        assert np.array_equal(theta, widened.sample(s, rng_b))
+        returns = -np.sum((theta - optimum(s)) ** 2, axis=1)
+        before = np.linalg.eigvalsh(widened.cov).min()
+        plain.update(s, theta, returns)
+        widened.update(s, theta, returns)
+        if widened.context_open:
+            break
+        np.testing.assert_array_equal(widened.W, plain.W)
+        np.testing.assert_array_equal(widened.cov, plain.cov)
+    assert widened.context_open and before < 0.5**2
+    assert np.linalg.eigvalsh(widened.cov).min() >= 0.5**2 * (1 - 1e-9)
+    assert np.linalg.eigvalsh(plain.cov).min() < 0.5**2
+    with pytest.raises(ValueError, match="context_open_std: expected a positive standard deviation with a context test"):
+        CREPS(np.zeros(2), np.eye(2), RBF.spanning(0.3, 1.5, 2), context_fit="residual", context_open_std=0.5)
+    for bad in (0.0, -1.0, float("nan"), True):
+        with pytest.raises(ValueError, match="context_open_std: expected a positive standard deviation"):
+            _tested("halves", context_open_std=bad)

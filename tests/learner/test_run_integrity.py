@@ -240,6 +240,11 @@ def test_seeds_are_ascii_ranges_and_comma_lists():
                                                      "'episodic' without the test (context_alpha 1), got 'halves' "
                                                      "(creps, context_alpha 1)"),
     (dict(context_test="halves", algo="ereps"), "got 'halves' (ereps, context_alpha 1)"),
+    (dict(context_open_std=0.0), "context_open_std: expected a positive standard deviation with CREPS's context "
+                                 "test (context_alpha below 1) or none, got 0.0 (creps, context_alpha 0.01)"),
+    (dict(context_open_std=float("inf")), "context_open_std: expected a positive standard deviation"),
+    (dict(context_open_std="0.3"), "context_open_std: expected a positive standard deviation"),
+    (dict(context_open_std=0.3, algo="ereps"), "got 0.3 (ereps, context_alpha 1.0)"),
     (dict(dual_context=False), "dual_context: CREPS's context_fit 'residual' fits the context weights by the "
                                "contextual dual; expected true with it (or context_fit 'joint'), got False"),
     (dict(shared_weights="baseline"), "shared_weights: expected one of ['episodic', 'contextual'], got 'baseline'"),
@@ -438,7 +443,7 @@ def test_a_checkpoint_from_before_the_batch_fields_resumes_as_the_default_run(tr
     import numpy as np
 
     run = copy(trained, tmp_path)
-    fields = ("context_open_success", "context_sampling", "context_test")
+    fields = ("context_open_success", "context_sampling", "context_test", "context_open_std")
 
     def earlier(state):
         [state["config"].pop(k) for k in fields]
@@ -454,7 +459,8 @@ def test_a_checkpoint_from_before_the_batch_fields_resumes_as_the_default_run(tr
     np.testing.assert_array_equal(resumed.learner.W, full.learner.W)
     run = copy(trained, tmp_path / "again")
     edit_checkpoint(run, earlier)
-    for change in (dict(context_open_success=0.5), dict(context_sampling="stratified"), dict(context_test="halves")):
+    for change in (dict(context_open_success=0.5), dict(context_sampling="stratified"), dict(context_test="halves"),
+                   dict(context_open_std=0.3)):
         with pytest.raises(ValueError, match="use another --out"):
             Trainer(replace(CONFIG, **change), client, run)
 
