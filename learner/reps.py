@@ -252,6 +252,9 @@ class CREPS:
                 and not isinstance(context_open_std, bool) and math.isfinite(context_open_std) and context_open_std > 0):
             raise ValueError(f"context_open_std: expected a positive standard deviation with a context test "
                              f"(context_alpha), got {context_open_std!r} with context_alpha {context_alpha!r}")
+        if context_open_std is not None and not 0.0 < float(context_open_std) * float(context_open_std) < math.inf:
+            raise ValueError(f"context_open_std: expected a standard deviation whose square (the floor of every "
+                             f"eigenvalue) is a positive finite variance, got {context_open_std!r}")
         self.context_open_std = None if context_open_std is None else float(context_open_std)
         self.last_context_p = None  # the last update's context test p-value (context_alpha)
         self.context_open = context_alpha is None  # the context weights step (context_alpha: once shown)

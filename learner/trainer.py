@@ -203,6 +203,9 @@ class TrainConfig:
             raise ValueError(f"context_open_std: expected a positive standard deviation with CREPS's context test "
                              f"(context_alpha below 1) or none, got {self.context_open_std!r} ({self.algo}, "
                              f"context_alpha {self.context_alpha!r})")
+        if self.context_open_std is not None and not 0.0 < float(self.context_open_std) * float(self.context_open_std) < math.inf:
+            raise ValueError(f"context_open_std: expected a standard deviation whose square (the floor of every "
+                             f"eigenvalue) is a positive finite variance, got {self.context_open_std!r}")
         if self.context_fit == "residual" and not self.dual_context:
             raise ValueError(f"dual_context: CREPS's context_fit 'residual' fits the context weights by the contextual "
                              f"dual; expected true with it (or context_fit 'joint'), got {self.dual_context!r}")

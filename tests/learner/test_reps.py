@@ -640,3 +640,6 @@ def test_context_open_std_widens_the_search_at_the_update_whose_test_opens_and_c
     for bad in (0.0, -1.0, float("nan"), True):
         with pytest.raises(ValueError, match="context_open_std: expected a positive standard deviation"):
             _tested("halves", context_open_std=bad)
+    for bad in (1e200, 1e-200):  # a square that overflows (the opening update would raise) or vanishes (no floor)
+        with pytest.raises(ValueError, match="context_open_std: expected a standard deviation whose square"):
+            _tested("halves", context_open_std=bad)

@@ -245,6 +245,9 @@ def test_seeds_are_ascii_ranges_and_comma_lists():
     (dict(context_open_std=float("inf")), "context_open_std: expected a positive standard deviation"),
     (dict(context_open_std="0.3"), "context_open_std: expected a positive standard deviation"),
     (dict(context_open_std=0.3, algo="ereps"), "got 0.3 (ereps, context_alpha 1.0)"),
+    (dict(context_open_std=1e200), "context_open_std: expected a standard deviation whose square (the floor of "
+                                   "every eigenvalue) is a positive finite variance, got 1e+200"),
+    (dict(context_open_std=1e-200), "context_open_std: expected a standard deviation whose square"),
     (dict(dual_context=False), "dual_context: CREPS's context_fit 'residual' fits the context weights by the "
                                "contextual dual; expected true with it (or context_fit 'joint'), got False"),
     (dict(shared_weights="baseline"), "shared_weights: expected one of ['episodic', 'contextual'], got 'baseline'"),
