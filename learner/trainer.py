@@ -83,7 +83,8 @@ class TrainConfig:
     statistic (``learner.reps``: "episodic", the default's; "halves", the kept samples split at their
     median context; another than "episodic" only with the test); ``context_open_std`` (with the test;
     None: none) widens the covariance to at least that standard deviation in every direction at the
-    update whose test opens the context step (``learner.reps``); ``shared_weights``
+    update whose test opens the context step (``learner.reps``; not with ``context_open_success``, whose
+    opening skips the test); ``shared_weights``
     "contextual" (residual fit only) fits the
     context-free part by the contextual dual's weights instead of the episodic dual's (an ablation);
     ``context_sampling`` how a training batch's frictions are drawn (``training_contexts``: "uniform",
@@ -206,6 +207,11 @@ class TrainConfig:
         if self.context_open_std is not None and not 0.0 < float(self.context_open_std) * float(self.context_open_std) < math.inf:
             raise ValueError(f"context_open_std: expected a standard deviation whose square (the floor of every "
                              f"eigenvalue) is a positive finite variance, got {self.context_open_std!r}")
+        if self.context_open_std is not None and self.context_open_success is not None:
+            raise ValueError(f"context_open_std: widens at the update whose test opens the context step, which a batch's "
+                             f"success (context_open_success) opening it first skips; expected none with "
+                             f"context_open_success, got {self.context_open_std!r} (context_open_success "
+                             f"{self.context_open_success!r})")
         if self.context_fit == "residual" and not self.dual_context:
             raise ValueError(f"dual_context: CREPS's context_fit 'residual' fits the context weights by the contextual "
                              f"dual; expected true with it (or context_fit 'joint'), got {self.dual_context!r}")

@@ -248,6 +248,9 @@ def test_seeds_are_ascii_ranges_and_comma_lists():
     (dict(context_open_std=1e200), "context_open_std: expected a standard deviation whose square (the floor of "
                                    "every eigenvalue) is a positive finite variance, got 1e+200"),
     (dict(context_open_std=1e-200), "context_open_std: expected a standard deviation whose square"),
+    (dict(context_open_std=0.3, context_open_success=0.5), "context_open_std: widens at the update whose test "
+                                                            "opens the context step, which a batch's success "
+                                                            "(context_open_success) opening it first skips"),
     (dict(dual_context=False), "dual_context: CREPS's context_fit 'residual' fits the context weights by the "
                                "contextual dual; expected true with it (or context_fit 'joint'), got False"),
     (dict(shared_weights="baseline"), "shared_weights: expected one of ['episodic', 'contextual'], got 'baseline'"),
