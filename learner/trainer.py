@@ -384,12 +384,12 @@ class Trainer:
         if with_earlier_fields(state["config"]) != asdict(self.config):
             raise ValueError(f"checkpoint {self.checkpoint_path}: written by config {state['config']}, "
                              f"expected {asdict(self.config)}; use another --out")
-        prefix = self._verify_log(state)
+        prefix, records = self._verify_log(state)
         try:  # checked against this config's features and parameters before anything is changed
             self.learner.load_state_dict(state["learner"])
         except ValueError as err:
             raise self._corrupt(f"learner.{err}") from None
-        self._verify_kept(state, prefix)
+        self._verify_kept(state, records)
         try:
             self.rng.bit_generator.state = state["rng"]
         except (KeyError, TypeError, ValueError) as err:
@@ -437,8 +437,9 @@ class Trainer:
                                 f"got {state['log_lines']}")
         return state
 
-    def _verify_log(self, state: dict) -> bytes:
-        """The log's first ``log_lines`` lines, checked against the checkpoint (count, digest, means)."""
+    def _verify_log(self, state: dict) -> tuple[bytes, list[dict]]:
+        """The log's first ``log_lines`` lines, checked against the checkpoint (count, digest, means), and
+        their rows."""
         try:
             prefix = checked_log_prefix(self.log_path, state["log_lines"], state["log_sha256"])
         except ValueError as err:
@@ -459,9 +460,9 @@ class Trainer:
                     raise self._corrupt(f"history of iteration {i} ({r_key} {state['history'][r_key][i]!r:.20}, "
                                         f"{s_key} {state['history'][s_key][i]!r:.20}) does not match its "
                                         f"{kind} rollouts in {self.log_path.name} ({returns:.6g}, {success:.3g})")
-        return prefix
+        return prefix, records
 
-    def _verify_kept(self, state: dict, prefix: bytes) -> None:
+    def _verify_kept(self, state: dict, records: list[dict]) -> None:
         """The learner's kept batches, as loaded, against the last training batches of the checked log:
         as many as the updates done keep, each one's contexts, parameters and returns those logged
         (its features those of the logged contexts), so an edited or reordered batch is refused."""
@@ -471,7 +472,6 @@ class Trainer:
         if len(batches) != expected:
             raise self._corrupt(f"learner.history: expected {expected} kept batches (the last of {updates} updates), "
                                 f"got {len(batches)}")
-        records = [json.loads(line) for line in prefix.splitlines()]
         for i, (features, params, returns, contexts) in enumerate(batches):
             iteration = updates - expected + 1 + i
             rows = [r for r in records if r["iteration"] == iteration and r["kind"] == "train"]

@@ -47,7 +47,6 @@ import argparse
 import json
 import math
 import sys
-from collections import deque
 from dataclasses import asdict
 from pathlib import Path
 
@@ -134,17 +133,16 @@ def replayed_p_values(seed_dir: Path, null: bool) -> dict:
         shuffled = np.random.default_rng(config.seed).permutation(np.concatenate([b[0] for b in batches]))
         parts = np.split(shuffled, np.cumsum([len(b[0]) for b in batches])[:-1])
         batches = [(part, z, R) for part, (_, z, R) in zip(parts, batches)]
-    kept: deque = deque(maxlen=learner.reuse + 1)
     p = {test: [] for test in TESTS}
     for iteration, (contexts, z, returns) in enumerate(batches, start=1):
-        kept.append(contexts)
         try:
             learner.keep(contexts, z, returns)
         except ValueError as err:
             raise ValueError(f"run: {seed_dir} iteration {iteration}: {err}") from None
         psi, theta, R, q = learner.kept_samples()  # what the update fits, before it moves the policy
         deviations = np.linalg.solve(np.linalg.cholesky(learner.cov), (theta - psi @ learner.W).T).T
-        p["halves"].append(halves_test_p(np.concatenate(kept), deviations, R, q, learner.epsilon))
+        kept = np.concatenate([batch[3] for batch in learner.kept_batches()])  # the contexts of the kept samples
+        p["halves"].append(halves_test_p(kept, deviations, R, q, learner.epsilon))
         p["returns"].append(returns_p(psi[:, 1:], deviations, R, q))
         learner.fit()
         p["episodic"].append(learner.last_context_p)

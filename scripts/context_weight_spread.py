@@ -13,12 +13,13 @@ median and range over seeds, of
 import argparse
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 
 from learner.policy import seed_policies
 
-sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
+sys.path.insert(0, str(Path(__file__).parent))
 from specialists import specialist  # noqa: E402
 
 

@@ -556,7 +556,7 @@ def test_the_halves_test_holds_its_level_where_the_returns_ignore_the_context_an
             old_W, old_cov = learner.W.copy(), learner.cov.copy()
             learner.keep(s, theta, -np.sum((theta - target(s)) ** 2, axis=1))
             psi, kept, R, q = learner.kept_samples()
-            contexts = np.concatenate([batch[5] for batch in learner._history])
+            contexts = np.concatenate([batch[3] for batch in learner.kept_batches()])
             deviations = np.linalg.solve(np.linalg.cholesky(old_cov), (kept - psi @ old_W).T).T
             expected = halves_test_p(contexts, deviations, R, q, learner.epsilon) if test == "halves" else None
             learner.fit()
